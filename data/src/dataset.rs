@@ -1,0 +1,552 @@
+//! Datasets: a KITTI raw drive, a KITTI odometry sequence, and a manifest-described recording,
+//! all loaded into one `Sequence` (camera, LiDAR mounts, frame records) so everything downstream
+//! is format-agnostic. Loading checks that every frame's files exist, so a missing frame is
+//! reported at once, by name, not halfway through a training run.
+
+use std::path::{Path, PathBuf};
+
+use image::RgbImage;
+use nalgebra::{Isometry3, Matrix3, Quaternion, UnitQuaternion, Vector3};
+use serde::Deserialize;
+
+use crate::calib::{isometry_from_rt, load_poses, KittiOdometryCalibration, KittiRawCalibration};
+use crate::camera::{Camera, Fisheye, Pinhole};
+use crate::error::{DataError, Result};
+use crate::image_io::load_rgb;
+use crate::pointcloud::PointCloud;
+use crate::projection::LidarScan;
+
+/// A LiDAR and where it sits relative to the camera.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LidarMount {
+    pub name: String,
+    pub camera_from_lidar: Isometry3<f64>,
+}
+
+/// The files of one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameRecord {
+    /// Seconds (KITTI raw: seconds of the day).
+    pub timestamp: Option<f64>,
+    pub image: PathBuf,
+    /// One point-cloud file per LiDAR, in `Sequence::lidars` order.
+    pub clouds: Vec<PathBuf>,
+    pub world_from_camera: Option<Isometry3<f64>>,
+}
+
+/// One recording seen through one camera.
+#[derive(Debug, Clone)]
+pub struct Sequence {
+    pub name: String,
+    /// The folder or file it was loaded from.
+    pub source: PathBuf,
+    pub camera: Camera,
+    pub lidars: Vec<LidarMount>,
+    pub frames: Vec<FrameRecord>,
+}
+
+/// A half-open range of frame indices, written `START..END` (`START..` for "to the end").
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameRange {
+    pub start: usize,
+    pub end: Option<usize>,
+}
+
+impl std::str::FromStr for FrameRange {
+    type Err = DataError;
+    fn from_str(text: &str) -> Result<Self> {
+        let bad = || DataError::Argument(format!("frame range `{text}` is not START..END"));
+        let (a, b) = text.split_once("..").ok_or_else(bad)?;
+        let start = if a.trim().is_empty() { 0 } else { a.trim().parse().map_err(|_| bad())? };
+        let end = if b.trim().is_empty() { None } else { Some(b.trim().parse().map_err(|_| bad())?) };
+        if end.is_some_and(|e| e <= start) {
+            return Err(DataError::Argument(format!("frame range `{text}` is empty")));
+        }
+        Ok(FrameRange { start, end })
+    }
+}
+
+impl std::fmt::Display for FrameRange {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.end {
+            Some(e) => write!(f, "{}..{}", self.start, e),
+            None => write!(f, "{}..", self.start),
+        }
+    }
+}
+
+fn sorted_files(dir: &Path, extension: &str) -> Result<Vec<PathBuf>> {
+    let entries = std::fs::read_dir(dir).map_err(|e| DataError::io(dir, e))?;
+    let mut files = Vec::new();
+    for entry in entries {
+        let path = entry.map_err(|e| DataError::io(dir, e))?.path();
+        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case(extension)) {
+            files.push(path);
+        }
+    }
+    files.sort();
+    Ok(files)
+}
+
+/// The partner file of `image` (same stem) in `dir`, which must exist.
+fn partner(image: &Path, dir: &Path, extension: &str) -> Result<PathBuf> {
+    let stem = image.file_stem().unwrap_or_default();
+    let path = dir.join(stem).with_extension(extension);
+    if !path.is_file() {
+        return Err(DataError::invalid(
+            &path,
+            format!("missing point cloud for image {}", image.display()),
+        ));
+    }
+    Ok(path)
+}
+
+/// KITTI raw timestamps (`2011-09-26 13:02:25.964389445`) as seconds of the day.
+fn load_kitti_timestamps(path: &Path) -> Result<Vec<f64>> {
+    let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() {
+            continue;
+        }
+        let bad = || DataError::parse(path, i + 1, format!("`{line}` is not a timestamp"));
+        let time = line.split_whitespace().nth(1).ok_or_else(bad)?;
+        let parts: Vec<&str> = time.split(':').collect();
+        if parts.len() != 3 {
+            return Err(bad());
+        }
+        let h: f64 = parts[0].parse().map_err(|_| bad())?;
+        let m: f64 = parts[1].parse().map_err(|_| bad())?;
+        let s: f64 = parts[2].parse().map_err(|_| bad())?;
+        out.push(h * 3600.0 + m * 60.0 + s);
+    }
+    Ok(out)
+}
+
+/// Seconds per line, as in KITTI odometry's `times.txt`.
+fn load_times(path: &Path) -> Result<Vec<f64>> {
+    let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let v = crate::calib::parse_numbers(path, i + 1, line)?;
+        if v.len() != 1 {
+            return Err(DataError::parse(path, i + 1, "expected one time in seconds"));
+        }
+        out.push(v[0]);
+    }
+    Ok(out)
+}
+
+fn check_count(path: &Path, what: &str, got: usize, frames: usize) -> Result<()> {
+    if got != frames {
+        return Err(DataError::invalid(
+            path,
+            format!("{got} {what}, but the sequence has {frames} frames"),
+        ));
+    }
+    Ok(())
+}
+
+impl Sequence {
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+
+    /// A KITTI raw drive (`<date>/<drive>/`, calibration in `<date>/`) seen through camera
+    /// `camera` (0-3). Loads `<drive>/poses.txt` (world_from_camera of camera 2, one 3x4 per
+    /// line, as our synthetic drives write it) and `image_0c/timestamps.txt` when present.
+    pub fn kitti_raw(drive: &Path, camera: usize) -> Result<Self> {
+        let calib_dir = drive.parent().unwrap_or(Path::new("."));
+        let calib_dir = if calib_dir.as_os_str().is_empty() { Path::new(".") } else { calib_dir };
+        let calib = KittiRawCalibration::load(calib_dir)?;
+        let pinhole = calib.camera(camera)?;
+        let camera_from_lidar = calib.camera_from_lidar(camera)?;
+        let image_dir = drive.join(format!("image_0{camera}")).join("data");
+        let velo_dir = drive.join("velodyne_points").join("data");
+        let images = sorted_files(&image_dir, "png")?;
+        if images.is_empty() {
+            return Err(DataError::invalid(&image_dir, "no PNG images"));
+        }
+        let mut frames = Vec::with_capacity(images.len());
+        for image in images {
+            let cloud = partner(&image, &velo_dir, "bin")?;
+            frames.push(FrameRecord {
+                timestamp: None,
+                image,
+                clouds: vec![cloud],
+                world_from_camera: None,
+            });
+        }
+        let ts_path = drive.join(format!("image_0{camera}")).join("timestamps.txt");
+        if ts_path.is_file() {
+            let ts = load_kitti_timestamps(&ts_path)?;
+            check_count(&ts_path, "timestamps", ts.len(), frames.len())?;
+            for (f, t) in frames.iter_mut().zip(ts) {
+                f.timestamp = Some(t);
+            }
+        }
+        let poses_path = drive.join("poses.txt");
+        if poses_path.is_file() {
+            let poses = load_poses(&poses_path)?;
+            check_count(&poses_path, "poses", poses.len(), frames.len())?;
+            // world_from_camera_c = world_from_camera_2 * camera2_from_lidar * lidar_from_camera_c
+            let cam2_from_cam = calib.camera_from_lidar(2)? * camera_from_lidar.inverse();
+            for (f, pose) in frames.iter_mut().zip(poses) {
+                f.world_from_camera = Some(pose * cam2_from_cam);
+            }
+        }
+        let name = drive
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| drive.display().to_string());
+        Ok(Sequence {
+            name,
+            source: drive.to_path_buf(),
+            camera: Camera::Pinhole(pinhole),
+            lidars: vec![LidarMount {
+                name: "velodyne".into(),
+                camera_from_lidar,
+            }],
+            frames,
+        })
+    }
+
+    /// A KITTI odometry sequence (`sequences/NN/`), camera `camera` (0-3). Poses come from
+    /// `../../poses/NN.txt` when present (KITTI gives world_from_camera of camera 0).
+    pub fn kitti_odometry(sequence: &Path, camera: usize) -> Result<Self> {
+        let calib = KittiOdometryCalibration::load(&sequence.join("calib.txt"))?;
+        let image_dir = sequence.join(format!("image_{camera}"));
+        let velo_dir = sequence.join("velodyne");
+        let images = sorted_files(&image_dir, "png")?;
+        let first = images
+            .first()
+            .ok_or_else(|| DataError::invalid(&image_dir, "no PNG images"))?;
+        let (w, h) = image::image_dimensions(first).map_err(|source| DataError::Image {
+            path: first.clone(),
+            source,
+        })?;
+        let pinhole = calib.camera(camera, w, h)?;
+        let camera_from_lidar = calib.camera_from_lidar(camera)?;
+        let mut frames = Vec::with_capacity(images.len());
+        for image in images {
+            let cloud = partner(&image, &velo_dir, "bin")?;
+            frames.push(FrameRecord {
+                timestamp: None,
+                image,
+                clouds: vec![cloud],
+                world_from_camera: None,
+            });
+        }
+        let times_path = sequence.join("times.txt");
+        if times_path.is_file() {
+            let ts = load_times(&times_path)?;
+            check_count(&times_path, "times", ts.len(), frames.len())?;
+            for (f, t) in frames.iter_mut().zip(ts) {
+                f.timestamp = Some(t);
+            }
+        }
+        let name = sequence
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let poses_path = sequence
+            .parent()
+            .and_then(Path::parent)
+            .map(|root| root.join("poses").join(format!("{name}.txt")));
+        if let Some(poses_path) = poses_path.filter(|p| p.is_file()) {
+            let poses = load_poses(&poses_path)?;
+            check_count(&poses_path, "poses", poses.len(), frames.len())?;
+            let cam0_from_cam = calib.camera_from_lidar(0)? * camera_from_lidar.inverse();
+            for (f, pose) in frames.iter_mut().zip(poses) {
+                f.world_from_camera = Some(pose * cam0_from_cam);
+            }
+        }
+        Ok(Sequence {
+            name,
+            source: sequence.to_path_buf(),
+            camera: Camera::Pinhole(pinhole),
+            lidars: vec![LidarMount {
+                name: "velodyne".into(),
+                camera_from_lidar,
+            }],
+            frames,
+        })
+    }
+
+    /// A recording described by a manifest (see `manifest` module docs and the README), camera
+    /// `camera` by index.
+    pub fn manifest(path: &Path, camera: usize) -> Result<Self> {
+        manifest::load(path, camera)
+    }
+
+    /// The frames in `range`, as a sequence of their own (for train / validation / test splits).
+    pub fn split(&self, range: FrameRange) -> Result<Sequence> {
+        let end = range.end.unwrap_or(self.frames.len());
+        if end > self.frames.len() || range.start >= end {
+            return Err(DataError::invalid(
+                &self.source,
+                format!("frame range {range} does not fit the {} frames", self.frames.len()),
+            ));
+        }
+        Ok(Sequence {
+            frames: self.frames[range.start..end].to_vec(),
+            ..self.clone()
+        })
+    }
+
+    fn record(&self, frame: usize) -> Result<&FrameRecord> {
+        self.frames.get(frame).ok_or_else(|| {
+            DataError::invalid(
+                &self.source,
+                format!("frame {frame} does not exist ({} frames)", self.frames.len()),
+            )
+        })
+    }
+
+    /// The frame's camera image; its size must be the camera's.
+    pub fn load_image(&self, frame: usize) -> Result<RgbImage> {
+        let record = self.record(frame)?;
+        let image = load_rgb(&record.image)?;
+        let (w, h) = (self.camera.width(), self.camera.height());
+        if (image.width(), image.height()) != (w, h) {
+            return Err(DataError::invalid(
+                &record.image,
+                format!(
+                    "image is {}x{}, the calibration says {w}x{h}",
+                    image.width(),
+                    image.height()
+                ),
+            ));
+        }
+        Ok(image)
+    }
+
+    /// The frame's point clouds, one per LiDAR.
+    pub fn load_clouds(&self, frame: usize) -> Result<Vec<PointCloud>> {
+        self.record(frame)?
+            .clouds
+            .iter()
+            .map(|p| PointCloud::load(p))
+            .collect()
+    }
+
+    /// The clouds paired with their mounts, ready for `project_scans`.
+    pub fn scans<'a>(&self, clouds: &'a [PointCloud]) -> Vec<LidarScan<'a>> {
+        clouds
+            .iter()
+            .zip(&self.lidars)
+            .map(|(cloud, mount)| LidarScan {
+                cloud,
+                camera_from_lidar: mount.camera_from_lidar,
+            })
+            .collect()
+    }
+}
+
+/// The manifest format: TOML, paths relative to the manifest's folder, unknown keys rejected.
+///
+/// ```toml
+/// name = "updrive-0001"
+/// [[camera]]
+/// model = "fisheye"          # or "pinhole"
+/// width = 1280
+/// height = 800
+/// fx = 420.0
+/// fy = 420.0
+/// cx = 640.0
+/// cy = 400.0
+/// distortion = [0.05, -0.01, 0.0, 0.0]   # k1..k4, fisheye only
+/// [[lidar]]
+/// name = "front"
+/// camera_from_lidar = { translation = [0.0, -0.2, 0.3], rotation = [[0, -1, 0], [0, 0, -1], [1, 0, 0]] }
+/// [[frame]]
+/// timestamp = 0.0
+/// images = ["images/000000.png"]         # one per camera
+/// clouds = ["front/000000.pcd"]          # one per lidar
+/// world_from_camera = { translation = [0, 0, 0], quaternion = [1, 0, 0, 0] }   # optional, w x y z
+/// ```
+pub mod manifest {
+    use super::*;
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Manifest {
+        name: Option<String>,
+        #[serde(rename = "camera")]
+        cameras: Vec<CameraSpec>,
+        #[serde(rename = "lidar")]
+        lidars: Vec<LidarSpec>,
+        #[serde(rename = "frame")]
+        frames: Vec<FrameSpec>,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields, rename_all = "lowercase")]
+    enum Model {
+        Pinhole,
+        Fisheye,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct CameraSpec {
+        model: Model,
+        width: u32,
+        height: u32,
+        fx: f64,
+        fy: f64,
+        cx: f64,
+        cy: f64,
+        distortion: Option<Vec<f64>>,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct LidarSpec {
+        name: String,
+        camera_from_lidar: TransformSpec,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct TransformSpec {
+        translation: [f64; 3],
+        rotation: Option<[[f64; 3]; 3]>,
+        quaternion: Option<[f64; 4]>,
+    }
+
+    #[derive(Debug, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct FrameSpec {
+        timestamp: Option<f64>,
+        images: Vec<PathBuf>,
+        clouds: Vec<PathBuf>,
+        world_from_camera: Option<TransformSpec>,
+    }
+
+    fn transform(path: &Path, what: &str, t: &TransformSpec) -> Result<Isometry3<f64>> {
+        let err = |m: String| DataError::Manifest { path: path.to_path_buf(), message: format!("{what}: {m}") };
+        if t.translation.iter().any(|v| !v.is_finite()) {
+            return Err(err("translation is not finite".into()));
+        }
+        let translation = Vector3::from(t.translation);
+        match (&t.rotation, &t.quaternion) {
+            (Some(r), None) => {
+                let m = Matrix3::from_fn(|i, j| r[i][j]);
+                isometry_from_rt(path, what, &m, &translation)
+            }
+            (None, Some([w, x, y, z])) => {
+                let q = Quaternion::new(*w, *x, *y, *z);
+                let n = q.norm();
+                if !n.is_finite() || (n - 1.0).abs() > 1e-3 {
+                    return Err(err(format!("quaternion has norm {n}, expected 1")));
+                }
+                Ok(Isometry3::from_parts(translation.into(), UnitQuaternion::from_quaternion(q)))
+            }
+            _ => Err(err("give exactly one of `rotation` (3x3 rows) and `quaternion` (w x y z)".into())),
+        }
+    }
+
+    fn camera_model(path: &Path, index: usize, c: &CameraSpec) -> Result<Camera> {
+        let err = |m: &str| DataError::Manifest { path: path.to_path_buf(), message: format!("camera {index}: {m}") };
+        let values = [c.fx, c.fy, c.cx, c.cy];
+        if values.iter().any(|v| !v.is_finite()) || c.fx <= 0.0 || c.fy <= 0.0 {
+            return Err(err("fx, fy must be positive and fx, fy, cx, cy finite"));
+        }
+        if c.width == 0 || c.height == 0 {
+            return Err(err("width and height must be positive"));
+        }
+        let k = Pinhole::new(c.fx, c.fy, c.cx, c.cy, c.width, c.height);
+        match (&c.model, &c.distortion) {
+            (Model::Pinhole, None) => Ok(Camera::Pinhole(k)),
+            (Model::Pinhole, Some(_)) => Err(err("a pinhole camera takes no `distortion`")),
+            (Model::Fisheye, Some(d)) if d.len() == 4 && d.iter().all(|v| v.is_finite()) => {
+                Ok(Camera::Fisheye(Fisheye { intrinsics: k, k: [d[0], d[1], d[2], d[3]] }))
+            }
+            (Model::Fisheye, _) => Err(err("a fisheye camera needs `distortion = [k1, k2, k3, k4]`")),
+        }
+    }
+
+    pub(super) fn load(path: &Path, camera: usize) -> Result<Sequence> {
+        let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+        let m: Manifest = toml::from_str(&text).map_err(|e| DataError::Manifest {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let merr = |message: String| DataError::Manifest { path: path.to_path_buf(), message };
+        let spec = m.cameras.get(camera).ok_or_else(|| {
+            merr(format!("camera {camera} requested, the manifest has {}", m.cameras.len()))
+        })?;
+        let cam = camera_model(path, camera, spec)?;
+        if m.lidars.is_empty() {
+            return Err(merr("no [[lidar]]".into()));
+        }
+        if m.frames.is_empty() {
+            return Err(merr("no [[frame]]".into()));
+        }
+        let mut lidars = Vec::new();
+        for (i, l) in m.lidars.iter().enumerate() {
+            lidars.push(LidarMount {
+                name: l.name.clone(),
+                camera_from_lidar: transform(path, &format!("lidar {i} camera_from_lidar"), &l.camera_from_lidar)?,
+            });
+        }
+        let root = path.parent().unwrap_or(Path::new("."));
+        let mut frames = Vec::new();
+        for (i, f) in m.frames.iter().enumerate() {
+            if f.images.len() != m.cameras.len() || f.clouds.len() != m.lidars.len() {
+                return Err(merr(format!(
+                    "frame {i} lists {} images and {} clouds, expected {} and {}",
+                    f.images.len(),
+                    f.clouds.len(),
+                    m.cameras.len(),
+                    m.lidars.len()
+                )));
+            }
+            if f.timestamp.is_some_and(|t| !t.is_finite()) {
+                return Err(merr(format!("frame {i}: timestamp is not finite")));
+            }
+            let image = root.join(&f.images[camera]);
+            let clouds: Vec<PathBuf> = f.clouds.iter().map(|c| root.join(c)).collect();
+            for file in std::iter::once(&image).chain(&clouds) {
+                if !file.is_file() {
+                    return Err(merr(format!("frame {i}: missing file {}", file.display())));
+                }
+            }
+            let pose = match &f.world_from_camera {
+                Some(t) => Some(transform(path, &format!("frame {i} world_from_camera"), t)?),
+                None => None,
+            };
+            frames.push(FrameRecord { timestamp: f.timestamp, image, clouds, world_from_camera: pose });
+        }
+        Ok(Sequence {
+            name: m.name.unwrap_or_else(|| path.file_stem().unwrap_or_default().to_string_lossy().into_owned()),
+            source: path.to_path_buf(),
+            camera: cam,
+            lidars,
+            frames,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_ranges() {
+        assert_eq!("0..30".parse::<FrameRange>().unwrap(), FrameRange { start: 0, end: Some(30) });
+        assert_eq!("30..".parse::<FrameRange>().unwrap(), FrameRange { start: 30, end: None });
+        assert!("5..5".parse::<FrameRange>().is_err());
+        assert!("a..b".parse::<FrameRange>().is_err());
+        assert!("7".parse::<FrameRange>().is_err());
+    }
+}

@@ -1,0 +1,291 @@
+//! Training samples: the Double Siamese pair sampler (DESIGN section 3) and the Common Edges
+//! sample, both deterministic for a seed. The random generator is our own SplitMix64 so that a
+//! seed means the same pairs on every platform and every version of the `rand` ecosystem.
+
+use crate::error::{DataError, Result};
+use crate::preprocess::{canny_edges, chebyshev_distance, CannyParams};
+use crate::raster::ImageF32;
+
+/// SplitMix64: tiny, fast, and good enough to draw frames.
+#[derive(Debug, Clone)]
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    pub fn new(seed: u64) -> Self {
+        SplitMix64(seed)
+    }
+
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Uniform in `0..n` (n > 0), by rejection so there is no modulo bias.
+    pub fn below(&mut self, n: usize) -> usize {
+        let n = n as u64;
+        let zone = u64::MAX - u64::MAX % n;
+        loop {
+            let v = self.next_u64();
+            if v < zone {
+                return (v % n) as usize;
+            }
+        }
+    }
+
+    /// Uniform in `[lo, hi)`.
+    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.next_f64()
+    }
+
+    /// Fisher-Yates shuffle.
+    pub fn shuffle<T>(&mut self, items: &mut [T]) {
+        for i in (1..items.len()).rev() {
+            let j = self.below(i + 1);
+            items.swap(i, j);
+        }
+    }
+}
+
+/// A frame of one of several sequences.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct FrameId {
+    pub sequence: usize,
+    pub frame: usize,
+}
+
+/// Settings of the Double Siamese pair sampler.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PairSamplerConfig {
+    /// Probability that a pair is drawn as "similar".
+    pub p_similar: f64,
+    /// Similar partners are this many frames away (inclusive range).
+    pub similar_window: (usize, usize),
+    /// Dissimilar partners are at least this many frames away, or in another sequence.
+    pub dissimilar_gap: usize,
+}
+
+impl Default for PairSamplerConfig {
+    fn default() -> Self {
+        PairSamplerConfig {
+            p_similar: 0.5,
+            similar_window: (1, 3),
+            dissimilar_gap: 20,
+        }
+    }
+}
+
+/// Two frames and whether they were drawn as similar.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FramePair {
+    pub first: FrameId,
+    pub second: FrameId,
+    pub similar: bool,
+}
+
+/// Draws Double Siamese pairs over sequences of the given lengths.
+#[derive(Debug, Clone)]
+pub struct PairSampler {
+    config: PairSamplerConfig,
+    lengths: Vec<usize>,
+    rng: SplitMix64,
+}
+
+impl PairSampler {
+    pub fn new(config: PairSamplerConfig, lengths: &[usize], seed: u64) -> Result<Self> {
+        let (lo, hi) = config.similar_window;
+        if !(0.0..=1.0).contains(&config.p_similar) {
+            return Err(DataError::Argument(format!("p_similar {} is not in [0, 1]", config.p_similar)));
+        }
+        if lo == 0 || hi < lo {
+            return Err(DataError::Argument(format!(
+                "similar_window {lo}..={hi} must be a non-empty range of at least 1 frame"
+            )));
+        }
+        let total: usize = lengths.iter().sum();
+        if total == 0 {
+            return Err(DataError::Argument("the pair sampler has no frames".into()));
+        }
+        let longest = lengths.iter().copied().max().unwrap_or(0);
+        if config.p_similar > 0.0 && longest <= lo {
+            return Err(DataError::Argument(format!(
+                "similar pairs need a sequence of more than {lo} frames, the longest has {longest}"
+            )));
+        }
+        let dissimilar_possible = lengths.iter().filter(|&&l| l > 0).count() > 1
+            || (config.dissimilar_gap > 0 && longest > config.dissimilar_gap);
+        if config.p_similar < 1.0 && !dissimilar_possible {
+            return Err(DataError::Argument(format!(
+                "dissimilar pairs need two sequences or one of more than {} frames (dissimilar_gap), the longest has {longest}",
+                config.dissimilar_gap
+            )));
+        }
+        Ok(PairSampler { config, lengths: lengths.to_vec(), rng: SplitMix64::new(seed) })
+    }
+
+    /// A uniformly drawn frame over all sequences.
+    fn any_frame(&mut self) -> FrameId {
+        let total: usize = self.lengths.iter().sum();
+        let mut k = self.rng.below(total);
+        for (sequence, &len) in self.lengths.iter().enumerate() {
+            if k < len {
+                return FrameId { sequence, frame: k };
+            }
+            k -= len;
+        }
+        unreachable!("k < total by construction")
+    }
+
+    pub fn next_pair(&mut self) -> FramePair {
+        let similar = self.rng.next_f64() < self.config.p_similar;
+        loop {
+            let first = self.any_frame();
+            let second = if similar { self.similar_partner(first) } else { self.dissimilar_partner(first) };
+            if let Some(second) = second {
+                return FramePair { first, second, similar };
+            }
+        }
+    }
+
+    fn similar_partner(&mut self, first: FrameId) -> Option<FrameId> {
+        let (lo, hi) = self.config.similar_window;
+        let len = self.lengths[first.sequence];
+        let candidates: Vec<usize> = (lo..=hi)
+            .flat_map(|d| [first.frame.checked_sub(d), first.frame.checked_add(d)])
+            .flatten()
+            .filter(|&f| f < len)
+            .collect();
+        if candidates.is_empty() {
+            return None;
+        }
+        let frame = candidates[self.rng.below(candidates.len())];
+        Some(FrameId { sequence: first.sequence, frame })
+    }
+
+    /// Up to a bounded number of draws; `None` sends the caller to a new first frame (some first
+    /// frames of a short single sequence have no partner far enough away).
+    fn dissimilar_partner(&mut self, first: FrameId) -> Option<FrameId> {
+        const TRIES: usize = 64;
+        for _ in 0..TRIES {
+            let second = self.any_frame();
+            if second.sequence != first.sequence || second.frame.abs_diff(first.frame) >= self.config.dissimilar_gap.max(1) {
+                return Some(second);
+            }
+        }
+        None
+    }
+}
+
+/// One Double Siamese training sample: two images, their depth inputs, and `delta`.
+#[derive(Debug, Clone)]
+pub struct DoubleSiameseSample {
+    pub image_1: ImageF32,
+    pub depth_1: ImageF32,
+    pub image_2: ImageF32,
+    pub depth_2: ImageF32,
+    pub delta: f32,
+}
+
+impl DoubleSiameseSample {
+    pub fn new(
+        image_1: ImageF32,
+        depth_1: ImageF32,
+        image_2: ImageF32,
+        depth_2: ImageF32,
+        chebyshev_downsample: u32,
+    ) -> Result<Self> {
+        let delta = chebyshev_distance(&image_1, &image_2, chebyshev_downsample)?;
+        Ok(DoubleSiameseSample { image_1, depth_1, image_2, depth_2, delta })
+    }
+}
+
+/// One Common Edges training sample.
+#[derive(Debug, Clone)]
+pub struct CommonEdgesSample {
+    pub image: ImageF32,
+    pub depth: ImageF32,
+    pub edges: ImageF32,
+}
+
+impl CommonEdgesSample {
+    pub fn new(image: ImageF32, depth: ImageF32, canny: &CannyParams) -> Self {
+        let edges = canny_edges(&image, canny);
+        CommonEdgesSample { image, depth, edges }
+    }
+}
+
+/// The frames of an epoch of Common Edges training, shuffled for a seed.
+pub fn shuffled_frames(lengths: &[usize], seed: u64) -> Vec<FrameId> {
+    let mut frames: Vec<FrameId> = lengths
+        .iter()
+        .enumerate()
+        .flat_map(|(sequence, &len)| (0..len).map(move |frame| FrameId { sequence, frame }))
+        .collect();
+    SplitMix64::new(seed).shuffle(&mut frames);
+    frames
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pairs_follow_the_rules_and_the_seed() {
+        let cfg = PairSamplerConfig::default();
+        let mut s = PairSampler::new(cfg, &[100, 30], 7).unwrap();
+        let pairs: Vec<FramePair> = (0..2000).map(|_| s.next_pair()).collect();
+        let similar = pairs.iter().filter(|p| p.similar).count();
+        assert!((850..1150).contains(&similar), "{similar} similar of 2000");
+        for p in &pairs {
+            if p.similar {
+                assert_eq!(p.first.sequence, p.second.sequence);
+                let d = p.first.frame.abs_diff(p.second.frame);
+                assert!((1..=3).contains(&d), "{p:?}");
+            } else {
+                assert!(p.first.sequence != p.second.sequence || p.first.frame.abs_diff(p.second.frame) >= 20, "{p:?}");
+            }
+        }
+        let mut again = PairSampler::new(cfg, &[100, 30], 7).unwrap();
+        assert!(pairs.iter().all(|p| *p == again.next_pair()));
+        let mut other = PairSampler::new(cfg, &[100, 30], 8).unwrap();
+        assert!(pairs.iter().take(20).any(|p| *p != other.next_pair()));
+    }
+
+    #[test]
+    fn impossible_settings_are_errors() {
+        let cfg = PairSamplerConfig::default();
+        assert!(PairSampler::new(cfg, &[15], 1).is_err()); // no frame 20 apart
+        assert!(PairSampler::new(cfg, &[1], 1).is_err());
+        assert!(PairSampler::new(PairSamplerConfig { p_similar: 1.5, ..cfg }, &[100], 1).is_err());
+        assert!(PairSampler::new(PairSamplerConfig { similar_window: (0, 2), ..cfg }, &[100], 1).is_err());
+        assert!(PairSampler::new(cfg, &[15, 15], 1).is_ok()); // another sequence is dissimilar
+    }
+
+    #[test]
+    fn rng_is_uniform_enough() {
+        let mut r = SplitMix64::new(3);
+        let mut counts = [0usize; 5];
+        for _ in 0..10_000 {
+            counts[r.below(5)] += 1;
+        }
+        assert!(counts.iter().all(|&c| (1800..2200).contains(&c)), "{counts:?}");
+        let f = shuffled_frames(&[3, 2], 1);
+        assert_eq!(f.len(), 5);
+        assert_eq!(f, shuffled_frames(&[3, 2], 1));
+    }
+
+    #[test]
+    fn sample_delta() {
+        let a = ImageF32::from_vec(2, 1, vec![0.0, 0.8]).unwrap();
+        let b = ImageF32::from_vec(2, 1, vec![0.2, 0.0]).unwrap();
+        let s = DoubleSiameseSample::new(a.clone(), a.clone(), b.clone(), b, 1).unwrap();
+        assert!((s.delta - 0.8).abs() < 1e-6);
+    }
+}
