@@ -27,9 +27,9 @@ impl KeyValueFile {
             if line.trim().is_empty() {
                 continue;
             }
-            let (key, value) = line.split_once(':').ok_or_else(|| {
-                DataError::parse(path, i + 1, "expected `key: values`")
-            })?;
+            let (key, value) = line
+                .split_once(':')
+                .ok_or_else(|| DataError::parse(path, i + 1, "expected `key: values`"))?;
             entries.insert(key.trim().to_string(), (i + 1, value.trim().to_string()));
         }
         Ok(KeyValueFile {
@@ -81,7 +81,11 @@ pub(crate) fn parse_numbers(path: &Path, line: usize, text: &str) -> Result<Vec<
     text.split_whitespace()
         .map(|w| match w.parse::<f64>() {
             Ok(v) if v.is_finite() => Ok(v),
-            _ => Err(DataError::parse(path, line, format!("`{w}` is not a finite number"))),
+            _ => Err(DataError::parse(
+                path,
+                line,
+                format!("`{w}` is not a finite number"),
+            )),
         })
         .collect()
 }
@@ -98,7 +102,10 @@ pub fn isometry_from_rt(
     if off > ROTATION_TOLERANCE || r.determinant() <= 0.0 {
         return Err(DataError::invalid(
             path,
-            format!("{what} is not a rotation matrix (|R^T R - I| = {off:.2e}, det = {:.4})", r.determinant()),
+            format!(
+                "{what} is not a rotation matrix (|R^T R - I| = {off:.2e}, det = {:.4})",
+                r.determinant()
+            ),
         ));
     }
     let rotation = Rotation3::from_matrix_eps(r, 1e-15, 100, Rotation3::identity());
@@ -125,7 +132,11 @@ fn rectified_camera(
     height: u32,
 ) -> Result<(Pinhole, Vector3<f64>)> {
     let k: Matrix3<f64> = p.fixed_view::<3, 3>(0, 0).into_owned();
-    let is_pinhole_k = k[(0, 1)] == 0.0 && k[(1, 0)] == 0.0 && k[(2, 0)] == 0.0 && k[(2, 1)] == 0.0 && k[(2, 2)] == 1.0;
+    let is_pinhole_k = k[(0, 1)] == 0.0
+        && k[(1, 0)] == 0.0
+        && k[(2, 0)] == 0.0
+        && k[(2, 1)] == 0.0
+        && k[(2, 2)] == 1.0;
     if !is_pinhole_k || k[(0, 0)] <= 0.0 || k[(1, 1)] <= 0.0 {
         return Err(DataError::invalid(
             path,
@@ -216,7 +227,12 @@ impl KittiRawCalibration {
         let (w, h) = self.s_rect[camera];
         let what = format!("P_rect_0{camera}");
         let (_, t) = rectified_camera(&self.cam_to_cam_path, &what, &self.p_rect[camera], w, h)?;
-        let rect = isometry_from_rt(&self.cam_to_cam_path, "R_rect_00", &self.r_rect_00, &Vector3::zeros())?;
+        let rect = isometry_from_rt(
+            &self.cam_to_cam_path,
+            "R_rect_00",
+            &self.r_rect_00,
+            &Vector3::zeros(),
+        )?;
         let velo = isometry_from_rt(&self.velo_to_cam_path, "R", &self.velo_r, &self.velo_t)?;
         Ok(Translation3::from(t) * rect * velo)
     }
@@ -255,15 +271,26 @@ impl KittiOdometryCalibration {
     /// Camera `c` for images of `width` x `height` (the odometry calibration holds no size).
     pub fn camera(&self, camera: usize, width: u32, height: u32) -> Result<Pinhole> {
         if camera > 3 {
-            return Err(DataError::Argument(format!("KITTI has cameras 0..3, not {camera}")));
+            return Err(DataError::Argument(format!(
+                "KITTI has cameras 0..3, not {camera}"
+            )));
         }
-        Ok(rectified_camera(&self.path, &format!("P{camera}"), &self.p[camera], width, height)?.0)
+        Ok(rectified_camera(
+            &self.path,
+            &format!("P{camera}"),
+            &self.p[camera],
+            width,
+            height,
+        )?
+        .0)
     }
 
     /// `camera_from_lidar = [I | K^-1 P_c[:, 3]] * Tr`.
     pub fn camera_from_lidar(&self, camera: usize) -> Result<Isometry3<f64>> {
         if camera > 3 {
-            return Err(DataError::Argument(format!("KITTI has cameras 0..3, not {camera}")));
+            return Err(DataError::Argument(format!(
+                "KITTI has cameras 0..3, not {camera}"
+            )));
         }
         let (_, t) = rectified_camera(&self.path, &format!("P{camera}"), &self.p[camera], 1, 1)?;
         let tr = isometry_from_3x4(&self.path, "Tr", &self.tr)?;
@@ -281,10 +308,18 @@ pub fn load_poses(path: &Path) -> Result<Vec<Isometry3<f64>>> {
         }
         let v = parse_numbers(path, i + 1, line)?;
         if v.len() != 12 {
-            return Err(DataError::parse(path, i + 1, format!("{} values, a pose has 12", v.len())));
+            return Err(DataError::parse(
+                path,
+                i + 1,
+                format!("{} values, a pose has 12", v.len()),
+            ));
         }
         let m = Matrix3x4::from_row_slice(&v);
-        poses.push(isometry_from_3x4(path, &format!("pose on line {}", i + 1), &m)?);
+        poses.push(isometry_from_3x4(
+            path,
+            &format!("pose on line {}", i + 1),
+            &m,
+        )?);
     }
     Ok(poses)
 }
@@ -308,15 +343,37 @@ mod tests {
     #[test]
     fn missing_key_and_bad_number_are_named() {
         let dir = tempfile::tempdir().unwrap();
-        std::fs::write(dir.path().join("calib_cam_to_cam.txt"), "R_rect_00: 1 0 0 0 1 0 0 0 1\n").unwrap();
-        std::fs::write(dir.path().join("calib_velo_to_cam.txt"), "R: 1 0 0 0 1 0 0 0 1\nT: 0 0 0\n").unwrap();
-        let e = KittiRawCalibration::load(dir.path()).unwrap_err().to_string();
-        assert!(e.contains("calib_cam_to_cam.txt") && e.contains("`P_rect_00`"), "{e}");
+        std::fs::write(
+            dir.path().join("calib_cam_to_cam.txt"),
+            "R_rect_00: 1 0 0 0 1 0 0 0 1\n",
+        )
+        .unwrap();
+        std::fs::write(
+            dir.path().join("calib_velo_to_cam.txt"),
+            "R: 1 0 0 0 1 0 0 0 1\nT: 0 0 0\n",
+        )
+        .unwrap();
+        let e = KittiRawCalibration::load(dir.path())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("calib_cam_to_cam.txt") && e.contains("`P_rect_00`"),
+            "{e}"
+        );
 
         let path = dir.path().join("calib.txt");
-        std::fs::write(&path, "P0: 1 0 0 0 0 1 0 0 0 0 1 0\nP1: 1 0 0 0 0 1 0 0 0 0 1 zero\n").unwrap();
-        let e = KittiOdometryCalibration::load(&path).unwrap_err().to_string();
-        assert!(e.contains("calib.txt: line 2") && e.contains("`zero`"), "{e}");
+        std::fs::write(
+            &path,
+            "P0: 1 0 0 0 0 1 0 0 0 0 1 0\nP1: 1 0 0 0 0 1 0 0 0 0 1 zero\n",
+        )
+        .unwrap();
+        let e = KittiOdometryCalibration::load(&path)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("calib.txt: line 2") && e.contains("`zero`"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -330,12 +387,31 @@ mod tests {
     fn pose_file_round_trip() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("00.txt");
-        let pose = Isometry3::new(Vector3::new(1.0, -2.0, 30.5), Vector3::new(0.01, 0.2, -0.03));
-        std::fs::write(&path, format!("{}\n{}\n", format_pose(&Isometry3::identity()), format_pose(&pose))).unwrap();
+        let pose = Isometry3::new(
+            Vector3::new(1.0, -2.0, 30.5),
+            Vector3::new(0.01, 0.2, -0.03),
+        );
+        std::fs::write(
+            &path,
+            format!(
+                "{}\n{}\n",
+                format_pose(&Isometry3::identity()),
+                format_pose(&pose)
+            ),
+        )
+        .unwrap();
         let poses = load_poses(&path).unwrap();
         assert_eq!(poses.len(), 2);
-        assert!((poses[1].to_homogeneous() - pose.to_homogeneous()).abs().max() < 1e-8);
+        assert!(
+            (poses[1].to_homogeneous() - pose.to_homogeneous())
+                .abs()
+                .max()
+                < 1e-8
+        );
         std::fs::write(&path, "1 0 0 0 0 1 0 0 0 0 1\n").unwrap();
-        assert!(load_poses(&path).unwrap_err().to_string().contains("line 1: 11 values"));
+        assert!(load_poses(&path)
+            .unwrap_err()
+            .to_string()
+            .contains("line 1: 11 values"));
     }
 }

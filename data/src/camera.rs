@@ -69,9 +69,7 @@ impl Pinhole {
 
     /// The 3x3 intrinsic matrix K.
     pub fn k_matrix(&self) -> nalgebra::Matrix3<f64> {
-        nalgebra::Matrix3::new(
-            self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0,
-        )
+        nalgebra::Matrix3::new(self.fx, 0.0, self.cx, 0.0, self.fy, self.cy, 0.0, 0.0, 1.0)
     }
 
     /// Projects a camera-frame point; no image-bounds check.
@@ -322,17 +320,29 @@ mod tests {
         let uv = c.project(&Point3::new(1.0, 0.5, 10.0)).unwrap();
         assert!((uv.x - (609.5593 + 72.15377)).abs() < 1e-9);
         assert!((uv.y - (172.854 + 36.076885)).abs() < 1e-9);
-        assert_eq!(c.project(&Point3::new(1.0, 0.0, -1.0)), Err(Rejection::BehindCamera));
-        assert_eq!(c.project(&Point3::new(1.0, 0.0, 0.0)), Err(Rejection::BehindCamera));
+        assert_eq!(
+            c.project(&Point3::new(1.0, 0.0, -1.0)),
+            Err(Rejection::BehindCamera)
+        );
+        assert_eq!(
+            c.project(&Point3::new(1.0, 0.0, 0.0)),
+            Err(Rejection::BehindCamera)
+        );
     }
 
     #[test]
     fn pixel_rounding_and_bounds() {
         let cam = Camera::Pinhole(Pinhole::new(1.0, 1.0, 0.0, 0.0, 4, 3));
         assert_eq!(cam.pixel(&Point2::new(-0.5, 0.0)), Ok((0, 0)));
-        assert_eq!(cam.pixel(&Point2::new(-0.51, 0.0)), Err(Rejection::OutsideImage));
+        assert_eq!(
+            cam.pixel(&Point2::new(-0.51, 0.0)),
+            Err(Rejection::OutsideImage)
+        );
         assert_eq!(cam.pixel(&Point2::new(3.49, 2.49)), Ok((3, 2)));
-        assert_eq!(cam.pixel(&Point2::new(3.5, 0.0)), Err(Rejection::OutsideImage));
+        assert_eq!(
+            cam.pixel(&Point2::new(3.5, 0.0)),
+            Err(Rejection::OutsideImage)
+        );
         assert_eq!(cam.pixel(&Point2::new(1.5, 0.5)), Ok((2, 1)));
     }
 
@@ -363,7 +373,12 @@ mod tests {
             intrinsics: Pinhole::new(400.0, 410.0, 640.0, 400.0, 1280, 800),
             k: [0.05, -0.01, 0.002, -0.0003],
         };
-        for &(x, y, z) in &[(0.0, 0.0, 5.0), (1.0, 2.0, 3.0), (-4.0, 1.0, 2.0), (3.0, -3.0, 0.5)] {
+        for &(x, y, z) in &[
+            (0.0, 0.0, 5.0),
+            (1.0, 2.0, 3.0),
+            (-4.0, 1.0, 2.0),
+            (3.0, -3.0, 0.5),
+        ] {
             let p = Point3::new(x, y, z);
             let uv = f.project(&p).unwrap();
             let back = f.unproject(&uv, z).unwrap();

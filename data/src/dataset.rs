@@ -57,10 +57,20 @@ impl std::str::FromStr for FrameRange {
     fn from_str(text: &str) -> Result<Self> {
         let bad = || DataError::Argument(format!("frame range `{text}` is not START..END"));
         let (a, b) = text.split_once("..").ok_or_else(bad)?;
-        let start = if a.trim().is_empty() { 0 } else { a.trim().parse().map_err(|_| bad())? };
-        let end = if b.trim().is_empty() { None } else { Some(b.trim().parse().map_err(|_| bad())?) };
+        let start = if a.trim().is_empty() {
+            0
+        } else {
+            a.trim().parse().map_err(|_| bad())?
+        };
+        let end = if b.trim().is_empty() {
+            None
+        } else {
+            Some(b.trim().parse().map_err(|_| bad())?)
+        };
         if end.is_some_and(|e| e <= start) {
-            return Err(DataError::Argument(format!("frame range `{text}` is empty")));
+            return Err(DataError::Argument(format!(
+                "frame range `{text}` is empty"
+            )));
         }
         Ok(FrameRange { start, end })
     }
@@ -80,7 +90,10 @@ fn sorted_files(dir: &Path, extension: &str) -> Result<Vec<PathBuf>> {
     let mut files = Vec::new();
     for entry in entries {
         let path = entry.map_err(|e| DataError::io(dir, e))?.path();
-        if path.extension().is_some_and(|e| e.eq_ignore_ascii_case(extension)) {
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case(extension))
+        {
             files.push(path);
         }
     }
@@ -134,7 +147,11 @@ fn load_times(path: &Path) -> Result<Vec<f64>> {
         }
         let v = crate::calib::parse_numbers(path, i + 1, line)?;
         if v.len() != 1 {
-            return Err(DataError::parse(path, i + 1, "expected one time in seconds"));
+            return Err(DataError::parse(
+                path,
+                i + 1,
+                "expected one time in seconds",
+            ));
         }
         out.push(v[0]);
     }
@@ -165,7 +182,11 @@ impl Sequence {
     /// line, as our synthetic drives write it) and `image_0c/timestamps.txt` when present.
     pub fn kitti_raw(drive: &Path, camera: usize) -> Result<Self> {
         let calib_dir = drive.parent().unwrap_or(Path::new("."));
-        let calib_dir = if calib_dir.as_os_str().is_empty() { Path::new(".") } else { calib_dir };
+        let calib_dir = if calib_dir.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            calib_dir
+        };
         let calib = KittiRawCalibration::load(calib_dir)?;
         let pinhole = calib.camera(camera)?;
         let camera_from_lidar = calib.camera_from_lidar(camera)?;
@@ -185,7 +206,9 @@ impl Sequence {
                 world_from_camera: None,
             });
         }
-        let ts_path = drive.join(format!("image_0{camera}")).join("timestamps.txt");
+        let ts_path = drive
+            .join(format!("image_0{camera}"))
+            .join("timestamps.txt");
         if ts_path.is_file() {
             let ts = load_kitti_timestamps(&ts_path)?;
             check_count(&ts_path, "timestamps", ts.len(), frames.len())?;
@@ -293,7 +316,10 @@ impl Sequence {
         if end > self.frames.len() || range.start >= end {
             return Err(DataError::invalid(
                 &self.source,
-                format!("frame range {range} does not fit the {} frames", self.frames.len()),
+                format!(
+                    "frame range {range} does not fit the {} frames",
+                    self.frames.len()
+                ),
             ));
         }
         Ok(Sequence {
@@ -306,7 +332,10 @@ impl Sequence {
         self.frames.get(frame).ok_or_else(|| {
             DataError::invalid(
                 &self.source,
-                format!("frame {frame} does not exist ({} frames)", self.frames.len()),
+                format!(
+                    "frame {frame} does not exist ({} frames)",
+                    self.frames.len()
+                ),
             )
         })
     }
@@ -433,7 +462,10 @@ pub mod manifest {
     }
 
     fn transform(path: &Path, what: &str, t: &TransformSpec) -> Result<Isometry3<f64>> {
-        let err = |m: String| DataError::Manifest { path: path.to_path_buf(), message: format!("{what}: {m}") };
+        let err = |m: String| DataError::Manifest {
+            path: path.to_path_buf(),
+            message: format!("{what}: {m}"),
+        };
         if t.translation.iter().any(|v| !v.is_finite()) {
             return Err(err("translation is not finite".into()));
         }
@@ -449,14 +481,22 @@ pub mod manifest {
                 if !n.is_finite() || (n - 1.0).abs() > 1e-3 {
                     return Err(err(format!("quaternion has norm {n}, expected 1")));
                 }
-                Ok(Isometry3::from_parts(translation.into(), UnitQuaternion::from_quaternion(q)))
+                Ok(Isometry3::from_parts(
+                    translation.into(),
+                    UnitQuaternion::from_quaternion(q),
+                ))
             }
-            _ => Err(err("give exactly one of `rotation` (3x3 rows) and `quaternion` (w x y z)".into())),
+            _ => Err(err(
+                "give exactly one of `rotation` (3x3 rows) and `quaternion` (w x y z)".into(),
+            )),
         }
     }
 
     fn camera_model(path: &Path, index: usize, c: &CameraSpec) -> Result<Camera> {
-        let err = |m: &str| DataError::Manifest { path: path.to_path_buf(), message: format!("camera {index}: {m}") };
+        let err = |m: &str| DataError::Manifest {
+            path: path.to_path_buf(),
+            message: format!("camera {index}: {m}"),
+        };
         let values = [c.fx, c.fy, c.cx, c.cy];
         if values.iter().any(|v| !v.is_finite()) || c.fx <= 0.0 || c.fy <= 0.0 {
             return Err(err("fx, fy must be positive and fx, fy, cx, cy finite"));
@@ -469,9 +509,14 @@ pub mod manifest {
             (Model::Pinhole, None) => Ok(Camera::Pinhole(k)),
             (Model::Pinhole, Some(_)) => Err(err("a pinhole camera takes no `distortion`")),
             (Model::Fisheye, Some(d)) if d.len() == 4 && d.iter().all(|v| v.is_finite()) => {
-                Ok(Camera::Fisheye(Fisheye { intrinsics: k, k: [d[0], d[1], d[2], d[3]] }))
+                Ok(Camera::Fisheye(Fisheye {
+                    intrinsics: k,
+                    k: [d[0], d[1], d[2], d[3]],
+                }))
             }
-            (Model::Fisheye, _) => Err(err("a fisheye camera needs `distortion = [k1, k2, k3, k4]`")),
+            (Model::Fisheye, _) => Err(err(
+                "a fisheye camera needs `distortion = [k1, k2, k3, k4]`",
+            )),
         }
     }
 
@@ -481,9 +526,15 @@ pub mod manifest {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-        let merr = |message: String| DataError::Manifest { path: path.to_path_buf(), message };
+        let merr = |message: String| DataError::Manifest {
+            path: path.to_path_buf(),
+            message,
+        };
         let spec = m.cameras.get(camera).ok_or_else(|| {
-            merr(format!("camera {camera} requested, the manifest has {}", m.cameras.len()))
+            merr(format!(
+                "camera {camera} requested, the manifest has {}",
+                m.cameras.len()
+            ))
         })?;
         let cam = camera_model(path, camera, spec)?;
         if m.lidars.is_empty() {
@@ -496,7 +547,11 @@ pub mod manifest {
         for (i, l) in m.lidars.iter().enumerate() {
             lidars.push(LidarMount {
                 name: l.name.clone(),
-                camera_from_lidar: transform(path, &format!("lidar {i} camera_from_lidar"), &l.camera_from_lidar)?,
+                camera_from_lidar: transform(
+                    path,
+                    &format!("lidar {i} camera_from_lidar"),
+                    &l.camera_from_lidar,
+                )?,
             });
         }
         let root = path.parent().unwrap_or(Path::new("."));
@@ -525,10 +580,20 @@ pub mod manifest {
                 Some(t) => Some(transform(path, &format!("frame {i} world_from_camera"), t)?),
                 None => None,
             };
-            frames.push(FrameRecord { timestamp: f.timestamp, image, clouds, world_from_camera: pose });
+            frames.push(FrameRecord {
+                timestamp: f.timestamp,
+                image,
+                clouds,
+                world_from_camera: pose,
+            });
         }
         Ok(Sequence {
-            name: m.name.unwrap_or_else(|| path.file_stem().unwrap_or_default().to_string_lossy().into_owned()),
+            name: m.name.unwrap_or_else(|| {
+                path.file_stem()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .into_owned()
+            }),
             source: path.to_path_buf(),
             camera: cam,
             lidars,
@@ -543,8 +608,20 @@ mod tests {
 
     #[test]
     fn frame_ranges() {
-        assert_eq!("0..30".parse::<FrameRange>().unwrap(), FrameRange { start: 0, end: Some(30) });
-        assert_eq!("30..".parse::<FrameRange>().unwrap(), FrameRange { start: 30, end: None });
+        assert_eq!(
+            "0..30".parse::<FrameRange>().unwrap(),
+            FrameRange {
+                start: 0,
+                end: Some(30)
+            }
+        );
+        assert_eq!(
+            "30..".parse::<FrameRange>().unwrap(),
+            FrameRange {
+                start: 30,
+                end: None
+            }
+        );
         assert!("5..5".parse::<FrameRange>().is_err());
         assert!("a..b".parse::<FrameRange>().is_err());
         assert!("7".parse::<FrameRange>().is_err());

@@ -68,9 +68,9 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage> {
     let img = open_image(path)?;
     match img {
         DynamicImage::ImageRgb8(i) => Ok(i),
-        DynamicImage::ImageLuma8(_) | DynamicImage::ImageRgba8(_) | DynamicImage::ImageLumaA8(_) => {
-            Ok(img.to_rgb8())
-        }
+        DynamicImage::ImageLuma8(_)
+        | DynamicImage::ImageRgba8(_)
+        | DynamicImage::ImageLumaA8(_) => Ok(img.to_rgb8()),
         other => Err(DataError::invalid(
             path,
             format!(
@@ -105,11 +105,23 @@ pub fn load_gray(path: &Path) -> Result<ImageF32> {
 }
 
 pub fn save_rgb(path: &Path, image: &RgbImage) -> Result<()> {
-    encode_png(path, image.as_raw(), image.width(), image.height(), ColorType::Rgb8)
+    encode_png(
+        path,
+        image.as_raw(),
+        image.width(),
+        image.height(),
+        ColorType::Rgb8,
+    )
 }
 
 pub fn save_gray8(path: &Path, image: &GrayImage) -> Result<()> {
-    encode_png(path, image.as_raw(), image.width(), image.height(), ColorType::L8)
+    encode_png(
+        path,
+        image.as_raw(),
+        image.width(),
+        image.height(),
+        ColorType::L8,
+    )
 }
 
 /// Writes a grey `f32` image in [0, 1] as an 8-bit PNG.
@@ -123,7 +135,10 @@ pub fn save_depth_png16(path: &Path, depth: &DepthMap) -> Result<()> {
     let mut raw = Vec::with_capacity(depth.data.len());
     for &d in &depth.data {
         if !d.is_finite() || d < 0.0 {
-            return Err(DataError::invalid(path, format!("depth {d} cannot be stored")));
+            return Err(DataError::invalid(
+                path,
+                format!("depth {d} cannot be stored"),
+            ));
         }
         let v = (d * DEPTH_PNG_SCALE).round();
         if v > u16::MAX as f32 {
@@ -136,7 +151,8 @@ pub fn save_depth_png16(path: &Path, depth: &DepthMap) -> Result<()> {
         raw.push(if d > 0.0 { (v as u16).max(1) } else { 0 });
     }
     let img: ImageBuffer<Luma<u16>, Vec<u16>> =
-        ImageBuffer::from_raw(depth.width, depth.height, raw).expect("size matches by construction");
+        ImageBuffer::from_raw(depth.width, depth.height, raw)
+            .expect("size matches by construction");
     let bytes: Vec<u8> = img.as_raw().iter().flat_map(|v| v.to_ne_bytes()).collect();
     encode_png(path, &bytes, depth.width, depth.height, ColorType::L16)
 }
@@ -147,7 +163,10 @@ pub fn load_depth_png16(path: &Path) -> Result<DepthMap> {
         DynamicImage::ImageLuma16(img) => ImageF32::from_vec(
             img.width(),
             img.height(),
-            img.as_raw().iter().map(|&v| v as f32 / DEPTH_PNG_SCALE).collect(),
+            img.as_raw()
+                .iter()
+                .map(|&v| v as f32 / DEPTH_PNG_SCALE)
+                .collect(),
         ),
         other => Err(DataError::invalid(
             path,
@@ -257,7 +276,9 @@ mod tests {
         std::fs::write(&path, b"\x89PNG\r\n\x1a\nnot really").unwrap();
         let err = load_rgb(&path).unwrap_err().to_string();
         assert!(err.contains("bad.png"), "{err}");
-        let err = load_depth_png16(&dir.path().join("missing.png")).unwrap_err().to_string();
+        let err = load_depth_png16(&dir.path().join("missing.png"))
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("missing.png"), "{err}");
     }
 }

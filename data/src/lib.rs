@@ -14,6 +14,8 @@ pub mod preprocess;
 pub mod projection;
 pub mod raster;
 pub mod sampler;
+pub mod synth;
+pub mod view;
 
 pub use camera::{Camera, Fisheye, FitToSize, Pinhole, Rejection};
 pub use dataset::{FrameRange, FrameRecord, LidarMount, Sequence};
@@ -21,3 +23,4 @@ pub use error::{DataError, Result};
 pub use pointcloud::PointCloud;
 pub use projection::{project_scans, DepthRange, LidarScan, Projection};
 pub use raster::{DepthMap, ImageF32};
+pub use view::NetworkView;

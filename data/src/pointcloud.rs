@@ -301,7 +301,11 @@ mod pcd {
         if counts.is_empty() {
             counts = vec![1; names.len()];
         }
-        if names.is_empty() || sizes.len() != names.len() || types.len() != names.len() || counts.len() != names.len() {
+        if names.is_empty()
+            || sizes.len() != names.len()
+            || types.len() != names.len()
+            || counts.len() != names.len()
+        {
             return Err(DataError::invalid(
                 path,
                 "FIELDS, SIZE, TYPE and COUNT must name the same number of fields",
@@ -368,7 +372,10 @@ mod pcd {
                 if body.len() < need {
                     return Err(DataError::invalid(
                         path,
-                        format!("binary data holds {} bytes, {n} points need {need}", body.len()),
+                        format!(
+                            "binary data holds {} bytes, {n} points need {need}",
+                            body.len()
+                        ),
                     ));
                 }
                 let get = |rec: &[u8], f: &Field| f.scalar.read(&rec[f.offset..], true);
@@ -413,7 +420,10 @@ mod pcd {
         if points.len() != n {
             return Err(DataError::invalid(
                 path,
-                format!("header declares {n} points, the data holds {}", points.len()),
+                format!(
+                    "header declares {n} points, the data holds {}",
+                    points.len()
+                ),
             ));
         }
         Ok(PointCloud { points })
@@ -429,7 +439,9 @@ mod pcd {
         if uncompressed != expected {
             return Err(DataError::invalid(
                 path,
-                format!("compressed data unpacks to {uncompressed} bytes, the header needs {expected}"),
+                format!(
+                    "compressed data unpacks to {uncompressed} bytes, the header needs {expected}"
+                ),
             ));
         }
         let input = body
@@ -557,7 +569,10 @@ mod ply {
             Some("binary_little_endian") => Some(true),
             Some("binary_big_endian") => Some(false),
             Some(other) => {
-                return Err(DataError::invalid(path, format!("unknown PLY format `{other}`")))
+                return Err(DataError::invalid(
+                    path,
+                    format!("unknown PLY format `{other}`"),
+                ))
             }
             None => return Err(DataError::invalid(path, "PLY header has no format line")),
         };
@@ -591,8 +606,8 @@ mod ply {
         vertex_index: usize,
         header_lines: usize,
     ) -> Result<PointCloud> {
-        let text =
-            std::str::from_utf8(body).map_err(|_| DataError::invalid(path, "ascii data is not text"))?;
+        let text = std::str::from_utf8(body)
+            .map_err(|_| DataError::invalid(path, "ascii data is not text"))?;
         // One element instance per line; skip the instances of elements before the vertices.
         let skip: usize = elements[..vertex_index].iter().map(|e| e.count).sum();
         let vertex = &elements[vertex_index];
@@ -607,7 +622,10 @@ mod ply {
             let (i, line) = lines.next().ok_or_else(|| {
                 DataError::invalid(
                     path,
-                    format!("header declares {} vertices, the data holds {k}", vertex.count),
+                    format!(
+                        "header declares {} vertices, the data holds {k}",
+                        vertex.count
+                    ),
                 )
             })?;
             let line_no = header_lines + i + 1;
@@ -616,7 +634,11 @@ mod ply {
                 return Err(DataError::parse(
                     path,
                     line_no,
-                    format!("{} values, the header declares {}", values.len(), vertex.properties.len()),
+                    format!(
+                        "{} values, the header declares {}",
+                        values.len(),
+                        vertex.properties.len()
+                    ),
                 ));
             }
             let get = |c: usize| parse_number(path, line_no, values[c]);
@@ -722,16 +744,25 @@ mod tests {
 
         let bad = write(dir.path(), "short.bin", &[0u8; 20]);
         let e = PointCloud::load(&bad).unwrap_err().to_string();
-        assert!(e.contains("short.bin") && e.contains("multiple of 16"), "{e}");
+        assert!(
+            e.contains("short.bin") && e.contains("multiple of 16"),
+            "{e}"
+        );
         let empty = write(dir.path(), "empty.bin", &[]);
-        assert!(PointCloud::load(&empty).unwrap_err().to_string().contains("empty"));
+        assert!(PointCloud::load(&empty)
+            .unwrap_err()
+            .to_string()
+            .contains("empty"));
         let mut nan = Vec::new();
         for v in [1.0f32, f32::NAN, 0.0, 0.0] {
             nan.extend_from_slice(&v.to_le_bytes());
         }
         let nan = write(dir.path(), "nan.bin", &nan);
         let e = PointCloud::load(&nan).unwrap_err().to_string();
-        assert!(e.contains("nan.bin") && e.contains("point 0 is not finite"), "{e}");
+        assert!(
+            e.contains("nan.bin") && e.contains("point 0 is not finite"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -774,14 +805,23 @@ mod tests {
 
         let truncated = write(dir.path(), "t.pcd", &bin[..bin.len() - 3]);
         let e = PointCloud::load(&truncated).unwrap_err().to_string();
-        assert!(e.contains("t.pcd") && e.contains("binary data holds"), "{e}");
+        assert!(
+            e.contains("t.pcd") && e.contains("binary data holds"),
+            "{e}"
+        );
         let bad = format!("{}1 2 x 0.5\n-4 5.5 6 0.25\n", header("ascii"));
         let p = write(dir.path(), "bad.pcd", bad.as_bytes());
         let e = PointCloud::load(&p).unwrap_err().to_string();
-        assert!(e.contains("bad.pcd") && e.contains("line 12") && e.contains("`x`"), "{e}");
+        assert!(
+            e.contains("bad.pcd") && e.contains("line 12") && e.contains("`x`"),
+            "{e}"
+        );
         let noz = ascii.replace("FIELDS x y z", "FIELDS x y w");
         let p = write(dir.path(), "noz.pcd", noz.as_bytes());
-        assert!(PointCloud::load(&p).unwrap_err().to_string().contains("no `z` field"));
+        assert!(PointCloud::load(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("no `z` field"));
     }
 
     #[test]
@@ -814,15 +854,33 @@ mod tests {
                 bin.extend_from_slice(&f(pt[3]));
             }
             let p = write(dir.path(), "b.ply", &bin);
-            assert_eq!(PointCloud::load(&p).unwrap().points, EXPECTED.to_vec(), "{fmt}");
+            assert_eq!(
+                PointCloud::load(&p).unwrap().points,
+                EXPECTED.to_vec(),
+                "{fmt}"
+            );
             let p = write(dir.path(), "t.ply", &bin[..bin.len() - 1]);
             let e = PointCloud::load(&p).unwrap_err().to_string();
             assert!(e.contains("t.ply") && e.contains("truncated"), "{e}");
         }
-        let p = write(dir.path(), "x.ply", b"plyx\nformat ascii 1.0\nelement vertex 1\nproperty blob x\nend_header\n");
+        let p = write(
+            dir.path(),
+            "x.ply",
+            b"plyx\nformat ascii 1.0\nelement vertex 1\nproperty blob x\nend_header\n",
+        );
         let e = PointCloud::load(&p).unwrap_err().to_string();
-        assert!(e.contains("x.ply") && e.contains("line 4") && e.contains("blob"), "{e}");
-        let p = write(dir.path(), "h.ply", b"ply\nformat ascii 1.0\nelement vertex 1\n");
-        assert!(PointCloud::load(&p).unwrap_err().to_string().contains("ends inside its header"));
+        assert!(
+            e.contains("x.ply") && e.contains("line 4") && e.contains("blob"),
+            "{e}"
+        );
+        let p = write(
+            dir.path(),
+            "h.ply",
+            b"ply\nformat ascii 1.0\nelement vertex 1\n",
+        );
+        assert!(PointCloud::load(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("ends inside its header"));
     }
 }

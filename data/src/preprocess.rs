@@ -172,7 +172,13 @@ pub fn canny_u8(image: &GrayImage, low: f32, high: f32) -> GrayImage {
     }
     let raw = (0..h)
         .flat_map(|y| (0..w).map(move |x| (y, x)))
-        .map(|(y, x)| if map[(y + 1) * mw + x + 1] == STRONG { 255 } else { 0 })
+        .map(|(y, x)| {
+            if map[(y + 1) * mw + x + 1] == STRONG {
+                255
+            } else {
+                0
+            }
+        })
         .collect();
     GrayImage::from_raw(w as u32, h as u32, raw).expect("size matches by construction")
 }
@@ -237,14 +243,20 @@ pub fn canny_edges(image: &ImageF32, params: &CannyParams) -> ImageF32 {
     ImageF32 {
         width: image.width,
         height: image.height,
-        data: edges.as_raw().iter().map(|&v| if v > 0 { 1.0 } else { 0.0 }).collect(),
+        data: edges
+            .as_raw()
+            .iter()
+            .map(|&v| if v > 0 { 1.0 } else { 0.0 })
+            .collect(),
     }
 }
 
 /// Mean over `factor` x `factor` blocks; blocks cut by the border average what they hold.
 pub fn box_downsample(image: &ImageF32, factor: u32) -> Result<ImageF32> {
     if factor == 0 {
-        return Err(DataError::Argument("downsampling factor must be at least 1".into()));
+        return Err(DataError::Argument(
+            "downsampling factor must be at least 1".into(),
+        ));
     }
     if factor == 1 {
         return Ok(image.clone());
@@ -290,8 +302,14 @@ mod tests {
     fn depth_encodings() {
         let d = ImageF32::from_vec(3, 1, vec![0.0, 2.0, 40.0]).unwrap();
         let r = DepthRange::new(1.0, 80.0).unwrap();
-        assert_eq!(encode_depth(&d, DepthEncoding::Linear, &r).data, vec![0.0, 0.025, 0.5]);
-        assert_eq!(encode_depth(&d, DepthEncoding::Inverse, &r).data, vec![0.0, 0.5, 0.025]);
+        assert_eq!(
+            encode_depth(&d, DepthEncoding::Linear, &r).data,
+            vec![0.0, 0.025, 0.5]
+        );
+        assert_eq!(
+            encode_depth(&d, DepthEncoding::Inverse, &r).data,
+            vec![0.0, 0.5, 0.025]
+        );
         assert!("log".parse::<DepthEncoding>().is_err());
     }
 
@@ -306,7 +324,10 @@ mod tests {
         // A 3-wide image in 2x2 blocks: the last block holds one column.
         let c = ImageF32::from_vec(3, 2, vec![0.0, 0.0, 1.0, 0.0, 0.0, 1.0]).unwrap();
         let down = box_downsample(&c, 2).unwrap();
-        assert_eq!((down.width, down.height, down.data.clone()), (2, 1, vec![0.0, 1.0]));
+        assert_eq!(
+            (down.width, down.height, down.data.clone()),
+            (2, 1, vec![0.0, 1.0])
+        );
         assert!(chebyshev_distance(&a, &c, 1).is_err());
     }
 
@@ -322,11 +343,18 @@ mod tests {
         // Sobel peaks on both sides of the step; NMS keeps the left one (strict `>` on the left).
         for y in 0..8 {
             let row: Vec<u8> = (0..12).map(|x| e.get_pixel(x, y)[0]).collect();
-            assert_eq!(row.iter().filter(|&&v| v == 255).count(), 1, "row {y}: {row:?}");
+            assert_eq!(
+                row.iter().filter(|&&v| v == 255).count(),
+                1,
+                "row {y}: {row:?}"
+            );
             assert_eq!(row[5], 255);
         }
         let flat = GrayImage::from_pixel(8, 8, image::Luma([90]));
-        assert!(canny_u8(&flat, 50.0, 150.0).as_raw().iter().all(|&v| v == 0));
+        assert!(canny_u8(&flat, 50.0, 150.0)
+            .as_raw()
+            .iter()
+            .all(|&v| v == 0));
     }
 
     #[test]

@@ -142,7 +142,11 @@ pub fn project_point(
 }
 
 /// Projects several scans into one depth map and index map of `camera`'s size.
-pub fn project_scans(camera: &Camera, scans: &[LidarScan], range: &DepthRange) -> Result<Projection> {
+pub fn project_scans(
+    camera: &Camera,
+    scans: &[LidarScan],
+    range: &DepthRange,
+) -> Result<Projection> {
     let total: usize = scans.iter().map(|s| s.cloud.len()).sum();
     if total >= NO_POINT as usize {
         return Err(DataError::Argument(format!(
@@ -158,8 +162,12 @@ pub fn project_scans(camera: &Camera, scans: &[LidarScan], range: &DepthRange) -
     for scan in scans {
         scan_offsets.push(offset);
         match camera {
-            Camera::Pinhole(_) => project_pinhole(camera, scan, range, offset, &mut zbuf, &mut index, &mut stats),
-            Camera::Fisheye(_) => project_general(camera, scan, range, offset, &mut zbuf, &mut index, &mut stats),
+            Camera::Pinhole(_) => project_pinhole(
+                camera, scan, range, offset, &mut zbuf, &mut index, &mut stats,
+            ),
+            Camera::Fisheye(_) => project_general(
+                camera, scan, range, offset, &mut zbuf, &mut index, &mut stats,
+            ),
         }
         offset += scan.cloud.len() as u32;
     }
@@ -281,10 +289,7 @@ mod tests {
     /// LiDAR x forward, y left, z up; camera x right, y down, z forward.
     fn camera_from_lidar() -> Isometry3<f64> {
         let r = nalgebra::Matrix3::new(0.0, -1.0, 0.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0);
-        Isometry3::from_parts(
-            Translation3::identity(),
-            UnitQuaternion::from_matrix(&r),
-        )
+        Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_matrix(&r))
     }
 
     #[test]
@@ -313,7 +318,14 @@ mod tests {
         assert_eq!(proj.point_at(0, 0), None);
         let s = proj.stats;
         assert_eq!(
-            (s.filled, s.occluded, s.behind_camera, s.too_near, s.too_far, s.outside_image),
+            (
+                s.filled,
+                s.occluded,
+                s.behind_camera,
+                s.too_near,
+                s.too_far,
+                s.outside_image
+            ),
             (2, 2, 1, 1, 1, 1)
         );
         // The single-point API gives the same answers and the reasons.
@@ -332,10 +344,17 @@ mod tests {
         let a = cloud(&[[10.0, 0.0, 0.0]]);
         let b = cloud(&[[30.0, 0.0, 0.0], [9.0, 0.0, 0.0]]);
         // Scan b comes from a LiDAR mounted 1 m further back: its points are 1 m deeper.
-        let back = Isometry3::from_parts(Translation3::new(0.0, 0.0, -1.0), Default::default()) * camera_from_lidar();
+        let back = Isometry3::from_parts(Translation3::new(0.0, 0.0, -1.0), Default::default())
+            * camera_from_lidar();
         let scans = [
-            LidarScan { cloud: &a, camera_from_lidar: camera_from_lidar() },
-            LidarScan { cloud: &b, camera_from_lidar: back },
+            LidarScan {
+                cloud: &a,
+                camera_from_lidar: camera_from_lidar(),
+            },
+            LidarScan {
+                cloud: &b,
+                camera_from_lidar: back,
+            },
         ];
         let proj = project_scans(&camera(), &scans, &DepthRange::default()).unwrap();
         assert_eq!(proj.depth.get(4, 3), 8.0);
@@ -349,9 +368,15 @@ mod tests {
         // With k = 0 a fisheye is the equidistant model: a point on the axis still lands on the
         // principal point, and the general path's depth equals the pinhole path's.
         let k = Pinhole::new(10.0, 10.0, 4.0, 3.0, 10, 8);
-        let fish = Camera::Fisheye(Fisheye { intrinsics: k, k: [0.0; 4] });
+        let fish = Camera::Fisheye(Fisheye {
+            intrinsics: k,
+            k: [0.0; 4],
+        });
         let c = cloud(&[[10.0, 0.0, 0.0], [12.0, 0.0, 0.0]]);
-        let scan = LidarScan { cloud: &c, camera_from_lidar: camera_from_lidar() };
+        let scan = LidarScan {
+            cloud: &c,
+            camera_from_lidar: camera_from_lidar(),
+        };
         let proj = project_scans(&fish, &[scan], &DepthRange::default()).unwrap();
         assert_eq!(proj.depth.get(4, 3), 10.0);
         assert_eq!(proj.stats.occluded, 1);

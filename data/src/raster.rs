@@ -252,7 +252,10 @@ impl RemapTable {
 
     pub fn apply_gray(&self, image: &GrayImage) -> Result<GrayImage> {
         let out = self.apply_u8(image.as_raw(), 1)?;
-        Ok(GrayImage::from_raw(self.width, self.height, out).expect("size matches by construction"))
+        Ok(
+            GrayImage::from_raw(self.width, self.height, out)
+                .expect("size matches by construction"),
+        )
     }
 }
 

@@ -102,7 +102,10 @@ impl PairSampler {
     pub fn new(config: PairSamplerConfig, lengths: &[usize], seed: u64) -> Result<Self> {
         let (lo, hi) = config.similar_window;
         if !(0.0..=1.0).contains(&config.p_similar) {
-            return Err(DataError::Argument(format!("p_similar {} is not in [0, 1]", config.p_similar)));
+            return Err(DataError::Argument(format!(
+                "p_similar {} is not in [0, 1]",
+                config.p_similar
+            )));
         }
         if lo == 0 || hi < lo {
             return Err(DataError::Argument(format!(
@@ -127,7 +130,11 @@ impl PairSampler {
                 config.dissimilar_gap
             )));
         }
-        Ok(PairSampler { config, lengths: lengths.to_vec(), rng: SplitMix64::new(seed) })
+        Ok(PairSampler {
+            config,
+            lengths: lengths.to_vec(),
+            rng: SplitMix64::new(seed),
+        })
     }
 
     /// A uniformly drawn frame over all sequences.
@@ -147,9 +154,17 @@ impl PairSampler {
         let similar = self.rng.next_f64() < self.config.p_similar;
         loop {
             let first = self.any_frame();
-            let second = if similar { self.similar_partner(first) } else { self.dissimilar_partner(first) };
+            let second = if similar {
+                self.similar_partner(first)
+            } else {
+                self.dissimilar_partner(first)
+            };
             if let Some(second) = second {
-                return FramePair { first, second, similar };
+                return FramePair {
+                    first,
+                    second,
+                    similar,
+                };
             }
         }
     }
@@ -166,7 +181,10 @@ impl PairSampler {
             return None;
         }
         let frame = candidates[self.rng.below(candidates.len())];
-        Some(FrameId { sequence: first.sequence, frame })
+        Some(FrameId {
+            sequence: first.sequence,
+            frame,
+        })
     }
 
     /// Up to a bounded number of draws; `None` sends the caller to a new first frame (some first
@@ -175,7 +193,9 @@ impl PairSampler {
         const TRIES: usize = 64;
         for _ in 0..TRIES {
             let second = self.any_frame();
-            if second.sequence != first.sequence || second.frame.abs_diff(first.frame) >= self.config.dissimilar_gap.max(1) {
+            if second.sequence != first.sequence
+                || second.frame.abs_diff(first.frame) >= self.config.dissimilar_gap.max(1)
+            {
                 return Some(second);
             }
         }
@@ -202,7 +222,13 @@ impl DoubleSiameseSample {
         chebyshev_downsample: u32,
     ) -> Result<Self> {
         let delta = chebyshev_distance(&image_1, &image_2, chebyshev_downsample)?;
-        Ok(DoubleSiameseSample { image_1, depth_1, image_2, depth_2, delta })
+        Ok(DoubleSiameseSample {
+            image_1,
+            depth_1,
+            image_2,
+            depth_2,
+            delta,
+        })
     }
 }
 
@@ -217,7 +243,11 @@ pub struct CommonEdgesSample {
 impl CommonEdgesSample {
     pub fn new(image: ImageF32, depth: ImageF32, canny: &CannyParams) -> Self {
         let edges = canny_edges(&image, canny);
-        CommonEdgesSample { image, depth, edges }
+        CommonEdgesSample {
+            image,
+            depth,
+            edges,
+        }
     }
 }
 
@@ -249,7 +279,11 @@ mod tests {
                 let d = p.first.frame.abs_diff(p.second.frame);
                 assert!((1..=3).contains(&d), "{p:?}");
             } else {
-                assert!(p.first.sequence != p.second.sequence || p.first.frame.abs_diff(p.second.frame) >= 20, "{p:?}");
+                assert!(
+                    p.first.sequence != p.second.sequence
+                        || p.first.frame.abs_diff(p.second.frame) >= 20,
+                    "{p:?}"
+                );
             }
         }
         let mut again = PairSampler::new(cfg, &[100, 30], 7).unwrap();
@@ -263,8 +297,24 @@ mod tests {
         let cfg = PairSamplerConfig::default();
         assert!(PairSampler::new(cfg, &[15], 1).is_err()); // no frame 20 apart
         assert!(PairSampler::new(cfg, &[1], 1).is_err());
-        assert!(PairSampler::new(PairSamplerConfig { p_similar: 1.5, ..cfg }, &[100], 1).is_err());
-        assert!(PairSampler::new(PairSamplerConfig { similar_window: (0, 2), ..cfg }, &[100], 1).is_err());
+        assert!(PairSampler::new(
+            PairSamplerConfig {
+                p_similar: 1.5,
+                ..cfg
+            },
+            &[100],
+            1
+        )
+        .is_err());
+        assert!(PairSampler::new(
+            PairSamplerConfig {
+                similar_window: (0, 2),
+                ..cfg
+            },
+            &[100],
+            1
+        )
+        .is_err());
         assert!(PairSampler::new(cfg, &[15, 15], 1).is_ok()); // another sequence is dissimilar
     }
 
@@ -275,7 +325,10 @@ mod tests {
         for _ in 0..10_000 {
             counts[r.below(5)] += 1;
         }
-        assert!(counts.iter().all(|&c| (1800..2200).contains(&c)), "{counts:?}");
+        assert!(
+            counts.iter().all(|&c| (1800..2200).contains(&c)),
+            "{counts:?}"
+        );
         let f = shuffled_frames(&[3, 2], 1);
         assert_eq!(f.len(), 5);
         assert_eq!(f, shuffled_frames(&[3, 2], 1));

@@ -1,1 +1,8 @@
+//! The one integration-test binary (ripgrep style): every end-to-end and reference test, with
+//! shared helpers in `helpers`.
 
+mod bad_input;
+mod helpers;
+mod kitti_sample;
+mod manifest;
+mod opencv_reference;

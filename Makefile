@@ -1,0 +1,47 @@
+# The two set-up commands: `make demo` (the main job) and `make test` (every test).
+# Both install the system packages they need when run as root, else print the command to run.
+
+SHELL := /bin/bash
+APT_PACKAGES := libopencv-dev clang libclang-dev mesa-vulkan-drivers pkg-config
+CARGO ?= cargo
+DEMO_OUT ?= out/demo
+KITTI_SAMPLE ?= ../shared/data/kitti-raw-2011_09_26/2011_09_26_drive_sample
+
+.PHONY: deps build test demo bench
+
+deps:
+	@missing=""; for p in $(APT_PACKAGES); do \
+	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    echo "installing:$$missing"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
+	  else \
+	    echo "missing system packages; run: sudo apt-get install -y$$missing"; exit 1; \
+	  fi; \
+	fi
+
+build: deps
+	$(CARGO) build --workspace --all-targets
+
+test: deps
+	$(CARGO) test --workspace
+
+bench: deps
+	$(CARGO) bench -p commonrep-data --bench projection
+
+demo: deps
+	$(CARGO) build --bin commonrep
+	@mkdir -p $(DEMO_OUT)
+	@if [ -d "$(KITTI_SAMPLE)" ]; then \
+	  set -e; \
+	  echo "== commonrep info on the shared KITTI sample"; \
+	  $(CARGO) run -q --bin commonrep -- info --kitti-raw $(KITTI_SAMPLE); \
+	  echo "== commonrep project, frame 0 at 496x144"; \
+	  $(CARGO) run -q --bin commonrep -- project --kitti-raw $(KITTI_SAMPLE) --frame 0 --size 496x144 \
+	    --out $(DEMO_OUT)/depth.png --overlay $(DEMO_OUT)/overlay.png --colour $(DEMO_OUT)/depth_colour.png; \
+	else \
+	  echo "the shared KITTI sample ($(KITTI_SAMPLE)) is not here: nothing to project yet"; \
+	fi
+	@echo "== not built yet: synthetic data generation (synth), training (train), evaluation (eval), localisation (localize)"

@@ -1,0 +1,385 @@
+//! Synthetic street scenes (DESIGN section 8): the embedded default data set. A procedural
+//! street is ray cast into camera images and HDL-64E-like LiDAR scans along a driven trajectory
+//! and written in KITTI raw layout with ground-truth poses, deterministically for a seed.
+
+pub mod geometry;
+pub mod render;
+pub mod scene;
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::Isometry3;
+use rayon::prelude::*;
+
+use crate::calib::format_pose;
+use crate::camera::{Camera, Fisheye, Pinhole};
+use crate::error::{DataError, Result};
+use crate::image_io::{save_rgb, write_atomic};
+use crate::sampler::SplitMix64;
+use render::{lidar_from_camera, render_camera, scan_lidar, vehicle_from_lidar, Trajectory};
+use scene::{Scene, STREET_MARGIN_AHEAD, STREET_MARGIN_BEHIND};
+
+/// Frames per second of the recording, as KITTI's.
+pub const FRAME_RATE_HZ: f64 = 10.0;
+/// Network sizes are multiples of 2^levels; the generator insists on 16 (4 levels).
+pub const SIZE_MULTIPLE: u32 = 16;
+/// KITTI's rectified focal length at its 1242-pixel width: the synthetic camera keeps KITTI's
+/// horizontal field of view at any size.
+const KITTI_FX: f64 = 721.5377;
+const KITTI_WIDTH: f64 = 1242.0;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SynthCamera {
+    Pinhole,
+    Fisheye,
+}
+
+impl std::str::FromStr for SynthCamera {
+    type Err = DataError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "pinhole" => Ok(SynthCamera::Pinhole),
+            "fisheye" => Ok(SynthCamera::Fisheye),
+            _ => Err(DataError::Argument(format!(
+                "camera `{s}` is not `pinhole` or `fisheye`"
+            ))),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthConfig {
+    pub frames: usize,
+    pub seed: u64,
+    pub width: u32,
+    pub height: u32,
+    pub camera: SynthCamera,
+    pub drives: usize,
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        SynthConfig {
+            frames: 40,
+            seed: 0,
+            width: 496,
+            height: 144,
+            camera: SynthCamera::Pinhole,
+            drives: 1,
+        }
+    }
+}
+
+impl SynthConfig {
+    pub fn validate(&self) -> Result<()> {
+        if self.frames == 0 {
+            return Err(DataError::Argument("--frames must be at least 1".into()));
+        }
+        if self.drives == 0 {
+            return Err(DataError::Argument("--drives must be at least 1".into()));
+        }
+        if self.width == 0
+            || self.height == 0
+            || self.width % SIZE_MULTIPLE != 0
+            || self.height % SIZE_MULTIPLE != 0
+        {
+            return Err(DataError::Argument(format!(
+                "size {}x{} is not a multiple of {SIZE_MULTIPLE} in both directions",
+                self.width, self.height
+            )));
+        }
+        Ok(())
+    }
+
+    /// The camera the generator renders with.
+    pub fn camera_model(&self) -> Camera {
+        let (w, h) = (self.width as f64, self.height as f64);
+        // KITTI's principal point sits slightly left of and above the centre.
+        let (cx, cy) = (0.49 * w, 0.46 * h);
+        match self.camera {
+            SynthCamera::Pinhole => {
+                let f = KITTI_FX * w / KITTI_WIDTH;
+                Camera::Pinhole(Pinhole::new(f, f, cx, cy, self.width, self.height))
+            }
+            SynthCamera::Fisheye => {
+                // About 190 degrees across the width, a mild Kannala-Brandt polynomial.
+                let k = [0.02, -0.004, 0.0008, 0.0];
+                let half = 95f64.to_radians();
+                let theta_d = half
+                    * (1.0 + half.powi(2) * (k[0] + half.powi(2) * (k[1] + half.powi(2) * k[2])));
+                let f = (w / 2.0) / theta_d;
+                Camera::Fisheye(Fisheye {
+                    intrinsics: Pinhole::new(f, f, cx, cy, self.width, self.height),
+                    k,
+                })
+            }
+        }
+    }
+
+    fn drive_seed(&self, drive: usize) -> u64 {
+        let mut r = SplitMix64::new(self.seed);
+        for _ in 0..=drive {
+            r.next_u64();
+        }
+        r.next_u64()
+    }
+}
+
+/// What `generate` wrote.
+#[derive(Debug, Clone)]
+pub struct SynthSummary {
+    pub root: PathBuf,
+    pub drives: Vec<PathBuf>,
+    pub frames: usize,
+    pub points_per_scan: f64,
+}
+
+/// The drive folder name of drive `k`.
+pub fn drive_name(k: usize) -> String {
+    format!("synth_drive_{k:04}")
+}
+
+/// One generated drive in memory-independent form: its scene, trajectory and sensor rig.
+pub struct Drive {
+    pub scene: Scene,
+    pub trajectory: Trajectory,
+    pub camera: Camera,
+    pub camera_from_lidar: Isometry3<f64>,
+}
+
+impl Drive {
+    pub fn new(config: &SynthConfig, drive: usize) -> Drive {
+        let seed = config.drive_seed(drive);
+        let mut rng = SplitMix64::new(seed);
+        let trajectory = Trajectory {
+            speed: rng.uniform(7.0, 11.0),
+            lane_y: -scene::LANE_WIDTH as f64 / 2.0,
+            weave_amplitude: rng.uniform(0.1, 0.35),
+            weave_period: rng.uniform(6.0, 12.0),
+        };
+        let length = trajectory.speed * config.frames as f64 / FRAME_RATE_HZ;
+        let scene = Scene::street(
+            seed,
+            -STREET_MARGIN_BEHIND,
+            length as f32 + STREET_MARGIN_AHEAD,
+        );
+        Drive {
+            scene,
+            trajectory,
+            camera: config.camera_model(),
+            camera_from_lidar: lidar_from_camera().inverse(),
+        }
+    }
+
+    pub fn world_from_lidar(&self, frame: usize) -> Isometry3<f64> {
+        self.trajectory
+            .world_from_vehicle(frame as f64 / FRAME_RATE_HZ)
+            * vehicle_from_lidar()
+    }
+
+    pub fn world_from_camera(&self, frame: usize) -> Isometry3<f64> {
+        self.world_from_lidar(frame) * self.camera_from_lidar.inverse()
+    }
+}
+
+fn io(path: &Path) -> impl Fn(std::io::Error) -> DataError + '_ {
+    move |e| DataError::io(path, e)
+}
+
+/// KITTI raw calibration files holding the synthetic rig: `P_rect_0c = K [I | 0]`,
+/// `R_rect_00 = I`, and `velo_to_cam = camera_from_lidar`.
+fn calibration_files(k: &Pinhole, camera_from_lidar: &Isometry3<f64>) -> (String, String) {
+    let p = format!(
+        "{:e} 0 {:e} 0 0 {:e} {:e} 0 0 0 1 0",
+        k.fx, k.cx, k.fy, k.cy
+    );
+    let mut c2c = String::from("calib_time: synthetic (commonrep synth)\ncorner_dist: 0\n");
+    for c in 0..4 {
+        c2c += &format!("S_rect_0{c}: {} {}\nP_rect_0{c}: {p}\n", k.width, k.height);
+    }
+    c2c += "R_rect_00: 1 0 0 0 1 0 0 0 1\n";
+    let m = camera_from_lidar.to_homogeneous();
+    let r: Vec<String> = (0..3)
+        .flat_map(|i| (0..3).map(move |j| (i, j)))
+        .map(|(i, j)| format!("{:.15e}", m[(i, j)]))
+        .collect();
+    let t: Vec<String> = (0..3).map(|i| format!("{:.15e}", m[(i, 3)])).collect();
+    let v2c = format!(
+        "calib_time: synthetic (commonrep synth)\nR: {}\nT: {}\ndelta_f: 0 0\ndelta_c: 0 0\n",
+        r.join(" "),
+        t.join(" ")
+    );
+    (c2c, v2c)
+}
+
+/// A manifest describing a drive (the only way to describe a fisheye rig, which KITTI's
+/// calibration files cannot hold).
+fn manifest_text(config: &SynthConfig, drive: &Drive, name: &str) -> String {
+    let k = drive.camera.intrinsics();
+    let mut s = format!("name = \"{name}\"\n\n[[camera]]\n");
+    match &drive.camera {
+        Camera::Pinhole(_) => s += "model = \"pinhole\"\n",
+        Camera::Fisheye(f) => {
+            s += &format!(
+                "model = \"fisheye\"\ndistortion = [{:e}, {:e}, {:e}, {:e}]\n",
+                f.k[0], f.k[1], f.k[2], f.k[3]
+            )
+        }
+    }
+    s += &format!(
+        "width = {}\nheight = {}\nfx = {:e}\nfy = {:e}\ncx = {:e}\ncy = {:e}\n\n",
+        k.width, k.height, k.fx, k.fy, k.cx, k.cy
+    );
+    let transform = |iso: &Isometry3<f64>| {
+        let q = iso.rotation.quaternion();
+        let t = iso.translation.vector;
+        format!(
+            "{{ translation = [{:e}, {:e}, {:e}], quaternion = [{:e}, {:e}, {:e}, {:e}] }}",
+            t.x, t.y, t.z, q.w, q.i, q.j, q.k
+        )
+    };
+    s += &format!(
+        "[[lidar]]\nname = \"velodyne\"\ncamera_from_lidar = {}\n",
+        transform(&drive.camera_from_lidar)
+    );
+    for f in 0..config.frames {
+        s += &format!(
+            "\n[[frame]]\ntimestamp = {:.3}\nimages = [\"image_02/data/{f:010}.png\"]\nclouds = [\"velodyne_points/data/{f:010}.bin\"]\nworld_from_camera = {}\n",
+            f as f64 / FRAME_RATE_HZ,
+            transform(&drive.world_from_camera(f))
+        );
+    }
+    s
+}
+
+/// KITTI raw timestamps, starting at noon of an arbitrary day.
+fn timestamps(frames: usize) -> String {
+    (0..frames)
+        .map(|f| {
+            let t = 12.0 * 3600.0 + f as f64 / FRAME_RATE_HZ;
+            let (h, rem) = ((t / 3600.0).floor(), t % 3600.0);
+            let (m, s) = ((rem / 60.0).floor(), rem % 60.0);
+            format!("2000-01-01 {:02}:{:02}:{:012.9}\n", h as u32, m as u32, s)
+        })
+        .collect()
+}
+
+/// Renders and writes one frame of a drive.
+fn write_frame(drive: &Drive, drive_dir: &Path, frame: usize, salt: u64) -> Result<usize> {
+    let frame_salt = salt ^ (frame as u64).wrapping_mul(0x9E37_79B9);
+    let (image, _) = render_camera(
+        &drive.scene,
+        &drive.camera,
+        &drive.world_from_camera(frame),
+        frame_salt,
+    );
+    let scan = scan_lidar(
+        &drive.scene,
+        &drive.world_from_lidar(frame),
+        frame_salt ^ 0x11D4,
+    );
+    save_rgb(
+        &drive_dir.join(format!("image_02/data/{frame:010}.png")),
+        &image,
+    )?;
+    scan.save_kitti_bin(&drive_dir.join(format!("velodyne_points/data/{frame:010}.bin")))?;
+    Ok(scan.len())
+}
+
+/// Generates the data set into `out`, which must not exist or be empty. Everything is written
+/// into a sibling temp folder first and renamed into place at the end, so a failure leaves
+/// nothing behind.
+pub fn generate(out: &Path, config: &SynthConfig) -> Result<SynthSummary> {
+    config.validate()?;
+    if out.exists() {
+        let mut entries = std::fs::read_dir(out).map_err(io(out))?;
+        if entries.next().is_some() {
+            return Err(DataError::invalid(
+                out,
+                "output folder is not empty; give a new or empty folder",
+            ));
+        }
+    }
+    let parent = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    if !parent.is_dir() {
+        return Err(DataError::invalid(
+            out,
+            format!("parent folder {} does not exist", parent.display()),
+        ));
+    }
+    let name = out
+        .file_name()
+        .ok_or_else(|| DataError::invalid(out, "not a folder path"))?;
+    let tmp = parent.join(format!(
+        ".{}.partial-{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    let result = write_all(&tmp, config);
+    match result {
+        Ok(mut summary) => {
+            if out.exists() {
+                std::fs::remove_dir(out).map_err(io(out))?;
+            }
+            std::fs::rename(&tmp, out).map_err(io(out))?;
+            summary.root = out.to_path_buf();
+            summary.drives = (0..config.drives)
+                .map(|k| out.join(drive_name(k)))
+                .collect();
+            Ok(summary)
+        }
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            Err(e)
+        }
+    }
+}
+
+fn write_all(root: &Path, config: &SynthConfig) -> Result<SynthSummary> {
+    std::fs::create_dir_all(root).map_err(io(root))?;
+    let mut total_points = 0usize;
+    for k in 0..config.drives {
+        let drive = Drive::new(config, k);
+        let dir = root.join(drive_name(k));
+        for sub in ["image_02/data", "velodyne_points/data"] {
+            let d = dir.join(sub);
+            std::fs::create_dir_all(&d).map_err(io(&d))?;
+        }
+        if k == 0 {
+            if let Camera::Pinhole(p) = &drive.camera {
+                let (c2c, v2c) = calibration_files(p, &drive.camera_from_lidar);
+                write_atomic(&root.join("calib_cam_to_cam.txt"), c2c.as_bytes())?;
+                write_atomic(&root.join("calib_velo_to_cam.txt"), v2c.as_bytes())?;
+            }
+        }
+        let poses: String = (0..config.frames)
+            .map(|f| format_pose(&drive.world_from_camera(f)) + "\n")
+            .collect();
+        write_atomic(&dir.join("poses.txt"), poses.as_bytes())?;
+        write_atomic(
+            &dir.join("image_02/timestamps.txt"),
+            timestamps(config.frames).as_bytes(),
+        )?;
+        write_atomic(
+            &dir.join("manifest.toml"),
+            manifest_text(config, &drive, &drive_name(k)).as_bytes(),
+        )?;
+        let salt = config.drive_seed(k);
+        // Frames in parallel, each rendered on one thread: no shared state, so the files do not
+        // depend on the schedule.
+        let counts: Vec<usize> = (0..config.frames)
+            .into_par_iter()
+            .map(|f| write_frame(&drive, &dir, f, salt))
+            .collect::<Result<_>>()?;
+        total_points += counts.iter().sum::<usize>();
+    }
+    Ok(SynthSummary {
+        root: root.to_path_buf(),
+        drives: Vec::new(),
+        frames: config.frames,
+        points_per_scan: total_points as f64 / (config.frames * config.drives) as f64,
+    })
+}

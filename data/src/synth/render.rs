@@ -1,0 +1,224 @@
+//! Sensors of the synthetic scenes: a camera (pinhole or fisheye) rendered by ray casting with
+//! Lambertian shading, sun shadows and sensor noise, and an HDL-64E-like LiDAR.
+
+use image::RgbImage;
+use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
+
+use super::geometry::{Ray, Vec3};
+use super::scene::{hash01, Scene};
+use crate::camera::Camera;
+use crate::pointcloud::PointCloud;
+use crate::raster::DepthMap;
+
+pub const LIDAR_BEAMS: usize = 64;
+pub const LIDAR_TOP_DEG: f64 = 2.0;
+pub const LIDAR_BOTTOM_DEG: f64 = -24.8;
+pub const LIDAR_AZIMUTH_STEP_DEG: f64 = 0.17;
+pub const LIDAR_MAX_RANGE: f32 = 120.0;
+/// Returns closer than this are the sensor's own housing and are discarded, as the HDL-64E does.
+pub const LIDAR_MIN_RANGE: f32 = 0.9;
+pub const LIDAR_RANGE_NOISE: f32 = 0.02;
+pub const LIDAR_DROPOUT: f32 = 0.03;
+/// Camera sensor noise, standard deviation per channel in [0, 1] units (about 3 grey levels).
+pub const CAMERA_NOISE: f32 = 0.012;
+pub const CAMERA_MAX_RANGE: f32 = 1000.0;
+const AMBIENT: f32 = 0.4;
+const SUN: f32 = 0.7;
+
+/// A standard normal sample from a hash of its coordinates (Box-Muller), so every pixel's and
+/// every beam's noise is fixed by the seed whatever the thread schedule.
+fn gaussian(a: i64, b: i64, salt: u64) -> f32 {
+    let u1 = hash01(a, b, salt).max(1e-7);
+    let u2 = hash01(a, b, salt ^ 0xA5A5_A5A5);
+    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+}
+
+fn to_vec3(v: &Vector3<f64>) -> Vec3 {
+    Vec3::new(v.x as f32, v.y as f32, v.z as f32)
+}
+
+fn sky(direction: &Vec3) -> [f32; 3] {
+    let up = direction.z.clamp(0.0, 1.0).sqrt();
+    let horizon = [0.86, 0.89, 0.93];
+    let zenith = [0.42, 0.58, 0.86];
+    std::array::from_fn(|c| horizon[c] + (zenith[c] - horizon[c]) * up)
+}
+
+/// Renders one row of the camera image: RGB bytes and camera-frame depth (z), 0 where sky.
+fn render_row(
+    scene: &Scene,
+    camera: &Camera,
+    world_from_camera: &Isometry3<f64>,
+    noise_salt: u64,
+    v: u32,
+    rgb: &mut [u8],
+    depth: &mut [f32],
+) {
+    let origin = to_vec3(&world_from_camera.translation.vector);
+    let rotation = world_from_camera.rotation.to_rotation_matrix();
+    for u in 0..camera.width() {
+        let uv = Point2::new(u as f64, v as f64);
+        let ray_cam = match camera {
+            Camera::Pinhole(k) => k.unproject(&uv, 1.0).coords.normalize(),
+            Camera::Fisheye(f) => match f.unproject_ray(&uv) {
+                Ok(r) => r,
+                Err(_) => {
+                    depth[u as usize] = 0.0;
+                    rgb[u as usize * 3..u as usize * 3 + 3].fill(0);
+                    continue;
+                }
+            },
+        };
+        let direction = to_vec3(&(rotation * ray_cam));
+        let ray = Ray { origin, direction };
+        let colour = match scene.cast(&ray, CAMERA_MAX_RANGE) {
+            Some(hit) => {
+                depth[u as usize] = hit.t * ray_cam.z as f32;
+                let albedo = hit.material.albedo(&hit.point, &hit.normal);
+                let lambert = hit.normal.dot(&scene.sun).max(0.0);
+                let lit = if lambert > 0.0 && !scene.in_shadow(&hit.point, &hit.normal) {
+                    lambert
+                } else {
+                    0.0
+                };
+                let light = AMBIENT + SUN * lit;
+                albedo.map(|a| a * light)
+            }
+            None => {
+                depth[u as usize] = 0.0;
+                sky(&direction)
+            }
+        };
+        let pixel = (v as i64) << 20 | u as i64;
+        for c in 0..3 {
+            let n = CAMERA_NOISE * gaussian(pixel, c as i64, noise_salt);
+            rgb[u as usize * 3 + c] = ((colour[c] + n).clamp(0.0, 1.0) * 255.0).round() as u8;
+        }
+    }
+}
+
+/// The camera image and the renderer's own depth buffer (camera-frame z, 0 = sky).
+pub fn render_camera(
+    scene: &Scene,
+    camera: &Camera,
+    world_from_camera: &Isometry3<f64>,
+    noise_salt: u64,
+) -> (RgbImage, DepthMap) {
+    let (w, h) = (camera.width() as usize, camera.height() as usize);
+    let mut rgb = vec![0u8; w * h * 3];
+    let mut depth = vec![0f32; w * h];
+    for (v, (rgb_row, depth_row)) in rgb.chunks_mut(w * 3).zip(depth.chunks_mut(w)).enumerate() {
+        render_row(
+            scene,
+            camera,
+            world_from_camera,
+            noise_salt,
+            v as u32,
+            rgb_row,
+            depth_row,
+        );
+    }
+    let image = RgbImage::from_raw(w as u32, h as u32, rgb).expect("size matches by construction");
+    (
+        image,
+        DepthMap {
+            width: w as u32,
+            height: h as u32,
+            data: depth,
+        },
+    )
+}
+
+/// Beam elevations, evenly spaced from the top to the bottom beam.
+pub fn beam_elevations() -> Vec<f64> {
+    (0..LIDAR_BEAMS)
+        .map(|b| {
+            (LIDAR_TOP_DEG
+                + (LIDAR_BOTTOM_DEG - LIDAR_TOP_DEG) * b as f64 / (LIDAR_BEAMS - 1) as f64)
+                .to_radians()
+        })
+        .collect()
+}
+
+/// One LiDAR revolution at `world_from_lidar`: x, y, z in the LiDAR frame and reflectance.
+pub fn scan_lidar(scene: &Scene, world_from_lidar: &Isometry3<f64>, noise_salt: u64) -> PointCloud {
+    let origin = to_vec3(&world_from_lidar.translation.vector);
+    let rotation = world_from_lidar.rotation.to_rotation_matrix();
+    let columns = (360.0 / LIDAR_AZIMUTH_STEP_DEG).round() as usize;
+    let mut points = Vec::with_capacity(LIDAR_BEAMS * columns);
+    for (beam, elevation) in beam_elevations().into_iter().enumerate() {
+        let (se, ce) = elevation.sin_cos();
+        for col in 0..columns {
+            let key = (beam as i64) << 20 | col as i64;
+            if hash01(key, 0, noise_salt ^ 0xD0) < LIDAR_DROPOUT {
+                continue;
+            }
+            let azimuth = (col as f64 * LIDAR_AZIMUTH_STEP_DEG).to_radians();
+            let local = Vector3::new(ce * azimuth.cos(), ce * azimuth.sin(), se);
+            let ray = Ray {
+                origin,
+                direction: to_vec3(&(rotation * local)),
+            };
+            let Some(hit) = scene.cast(&ray, LIDAR_MAX_RANGE) else {
+                continue;
+            };
+            let range = hit.t + LIDAR_RANGE_NOISE * gaussian(key, 1, noise_salt);
+            if range < LIDAR_MIN_RANGE {
+                continue;
+            }
+            let reflectance = (hit.material.reflectance(&hit.point)
+                + 0.03 * gaussian(key, 2, noise_salt))
+            .clamp(0.0, 1.0);
+            let p = local * range as f64;
+            points.push([p.x as f32, p.y as f32, p.z as f32, reflectance]);
+        }
+    }
+    PointCloud { points }
+}
+
+/// Where the sensors sit on the vehicle (vehicle frame: x forward, y left, z up, origin on the
+/// ground below the LiDAR), KITTI-like: LiDAR at 1.73 m, camera 0.27 m ahead of and 0.08 m
+/// below it, pitched down by half a degree.
+pub fn vehicle_from_lidar() -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(0.0, 0.0, 1.73),
+        UnitQuaternion::identity(),
+    )
+}
+
+pub fn lidar_from_camera() -> Isometry3<f64> {
+    // Camera axes (x right, y down, z forward) in LiDAR axes (x forward, y left, z up).
+    let axes = nalgebra::Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
+    let pitch = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 0.5f64.to_radians());
+    let rotation = pitch * UnitQuaternion::from_matrix(&axes);
+    Isometry3::from_parts(Translation3::new(0.27, -0.01, -0.08), rotation)
+}
+
+/// The driven path: constant speed along +x in the right lane, weaving gently.
+#[derive(Debug, Clone, Copy)]
+pub struct Trajectory {
+    pub speed: f64,
+    pub lane_y: f64,
+    pub weave_amplitude: f64,
+    pub weave_period: f64,
+}
+
+impl Trajectory {
+    pub fn world_from_vehicle(&self, time: f64) -> Isometry3<f64> {
+        let w = std::f64::consts::TAU / self.weave_period;
+        let x = self.speed * time;
+        let y = self.lane_y + self.weave_amplitude * (w * time).sin();
+        let heading = (self.weave_amplitude * w * (w * time).cos()).atan2(self.speed);
+        Isometry3::from_parts(
+            Translation3::new(x, y, 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading),
+        )
+    }
+}
+
+/// The point a camera-frame depth pixel shows, for checks against the renderer's depth buffer.
+pub fn camera_point(camera: &Camera, u: u32, v: u32, z: f32) -> Option<Point3<f64>> {
+    camera
+        .unproject(&Point2::new(u as f64, v as f64), z as f64)
+        .ok()
+}

@@ -1,0 +1,125 @@
+//! Shared helpers: running the binary, locating the shared KITTI sample, writing fixtures.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The shared real KITTI sample, if this checkout sits next to `shared/`.
+pub fn kitti_sample() -> Option<PathBuf> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = root.join("../shared/data/kitti-raw-2011_09_26");
+    if dir.join("calib_cam_to_cam.txt").is_file() {
+        Some(dir)
+    } else {
+        eprintln!(
+            "SKIPPED: the shared KITTI sample ({}) is not present",
+            dir.display()
+        );
+        None
+    }
+}
+
+pub fn kitti_sample_drive() -> Option<PathBuf> {
+    kitti_sample().map(|d| d.join("2011_09_26_drive_sample"))
+}
+
+/// Runs the `commonrep` binary.
+pub fn commonrep(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_commonrep"))
+        .args(args)
+        .output()
+        .expect("the commonrep binary runs")
+}
+
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Asserts the command succeeded, printing its output otherwise.
+pub fn assert_ok(o: &Output) {
+    assert!(
+        o.status.success(),
+        "failed:\nstdout:\n{}\nstderr:\n{}",
+        stdout(o),
+        stderr(o)
+    );
+}
+
+/// Asserts a clean failure: non-zero exit, no panic, and every `needle` in the error message.
+pub fn assert_fails_with(o: &Output, needles: &[&str]) {
+    let err = stderr(o);
+    assert!(
+        !o.status.success(),
+        "expected failure, got success:\n{}",
+        stdout(o)
+    );
+    assert!(!err.contains("panicked"), "panicked:\n{err}");
+    for n in needles {
+        assert!(err.contains(n), "error message lacks `{n}`:\n{err}");
+    }
+}
+
+/// Files in a folder (for "nothing was written" checks).
+pub fn files_in(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+pub const FIXTURE_WIDTH: u32 = 64;
+pub const FIXTURE_HEIGHT: u32 = 32;
+
+/// A tiny KITTI raw drive: `<root>/calib_*.txt` and `<root>/drive/{image_02,velodyne_points}`,
+/// with K = [50 0 31.5; 0 50 15.5; 0 0 1] for every camera, no rectification, the Velodyne at
+/// the camera (axes swapped only), and `frames` frames of 3 points straight ahead.
+pub fn write_kitti_fixture(root: &Path, frames: usize) -> PathBuf {
+    let mut c2c = String::from("calib_time: 01-Jan-2020 00:00:00\ncorner_dist: 1.0\n");
+    for c in 0..4 {
+        c2c += &format!("S_rect_0{c}: {FIXTURE_WIDTH} {FIXTURE_HEIGHT}\n");
+        c2c += &format!("P_rect_0{c}: 50 0 31.5 0 0 50 15.5 0 0 0 1 0\n");
+    }
+    c2c += "R_rect_00: 1 0 0 0 1 0 0 0 1\n";
+    std::fs::write(root.join("calib_cam_to_cam.txt"), c2c).unwrap();
+    std::fs::write(
+        root.join("calib_velo_to_cam.txt"),
+        "R: 0 -1 0 0 0 -1 1 0 0\nT: 0 0 0\n",
+    )
+    .unwrap();
+    let drive = root.join("drive");
+    let images = drive.join("image_02/data");
+    let velo = drive.join("velodyne_points/data");
+    std::fs::create_dir_all(&images).unwrap();
+    std::fs::create_dir_all(&velo).unwrap();
+    for f in 0..frames {
+        let img = image::RgbImage::from_fn(FIXTURE_WIDTH, FIXTURE_HEIGHT, |x, y| {
+            image::Rgb([(x * 4) as u8, (y * 8) as u8, 100])
+        });
+        img.save(images.join(format!("{f:010}.png"))).unwrap();
+        write_bin(
+            &velo.join(format!("{f:010}.bin")),
+            &[
+                [10.0, 0.0, 0.0, 0.5],
+                [10.0, -1.0, 0.5, 0.5],
+                [20.0, 2.0, 0.0, 0.1],
+            ],
+        );
+    }
+    drive
+}
+
+pub fn write_bin(path: &Path, points: &[[f32; 4]]) {
+    let bytes: Vec<u8> = points
+        .iter()
+        .flat_map(|p| p.iter().flat_map(|v| v.to_le_bytes()))
+        .collect();
+    std::fs::write(path, bytes).unwrap();
+}
