@@ -29,7 +29,7 @@ test: deps
 	$(CARGO) test --workspace
 
 bench: deps
-	$(CARGO) bench -p commonrep-data --bench projection
+	$(CARGO) bench -p commonrep-data
 
 demo: deps
 	$(CARGO) build --bin commonrep

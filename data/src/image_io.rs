@@ -81,13 +81,14 @@ pub fn load_rgb(path: &Path) -> Result<RgbImage> {
     }
 }
 
-/// RGB to grey with OpenCV's fixed-point `cvtColor(RGB2GRAY)` weights (0.299, 0.587, 0.114 in
-/// 14-bit fixed point), so grey images here and in OpenCV agree to the bit.
+/// RGB to grey as OpenCV 4's `cvtColor(RGB2GRAY)` does it for 8-bit images: the weights
+/// (0.299, 0.587, 0.114) in 15-bit fixed point with rounding, so grey images here and in OpenCV
+/// agree to the bit (checked against OpenCV in the integration tests).
 pub fn rgb_to_gray(image: &RgbImage) -> GrayImage {
-    const R: u32 = 4899;
-    const G: u32 = 9617;
-    const B: u32 = 1868;
-    const SHIFT: u32 = 14;
+    const R: u32 = 9798;
+    const G: u32 = 19235;
+    const B: u32 = 3735;
+    const SHIFT: u32 = 15;
     let raw = image
         .as_raw()
         .chunks_exact(3)
@@ -263,10 +264,12 @@ mod tests {
 
     #[test]
     fn gray_weights_match_opencv_fixed_point() {
-        let img = RgbImage::from_raw(3, 1, vec![255, 0, 0, 0, 255, 0, 10, 20, 30]).unwrap();
+        let img =
+            RgbImage::from_raw(4, 1, vec![255, 0, 0, 0, 255, 0, 10, 20, 30, 25, 37, 29]).unwrap();
         let g = rgb_to_gray(&img);
-        // (255*4899 + 8192) >> 14 = 76, (255*9617 + 8192) >> 14 = 150.
-        assert_eq!(g.as_raw(), &vec![76, 150, 18]);
+        // (255*9798 + 16384) >> 15 = 76, (255*19235 + 16384) >> 15 = 150.
+        // (25, 37, 29) is where 14-bit weights would give 32 instead of OpenCV's 33.
+        assert_eq!(g.as_raw(), &vec![76, 150, 18, 33]);
     }
 
     #[test]

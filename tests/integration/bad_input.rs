@@ -182,19 +182,31 @@ fn missing_frame_files_and_frame_out_of_range() {
         "--kitti-raw",
         dir.path().join("nope").to_str().unwrap(),
     ]);
-    assert_fails_with(&o, &["calib_cam_to_cam.txt"]);
+    assert_fails_with(&o, &["nope/image_02/data"]);
+    let o = commonrep(&[
+        "info",
+        "--kitti-raw",
+        dir.path().join("a/b").to_str().unwrap(),
+    ]);
+    assert_fails_with(&o, &["a/calib_cam_to_cam.txt"]);
 }
 
 #[test]
 fn bad_arguments() {
     let dir = tempfile::tempdir().unwrap();
     let drive = write_kitti_fixture(dir.path(), 1);
-    project_fails(
-        &drive,
-        &dir.path().join("out"),
-        &["--size", "64"],
-        &["`64`", "WIDTHxHEIGHT"],
-    );
+    let depth = dir.path().join("d.png");
+    let args = [
+        "project",
+        "--kitti-raw",
+        drive.to_str().unwrap(),
+        "--size",
+        "64",
+        "--out",
+        depth.to_str().unwrap(),
+    ];
+    assert_fails_with(&commonrep(&args), &["`64`", "WIDTHxHEIGHT"]);
+    assert!(!depth.exists());
     project_fails(
         &drive,
         &dir.path().join("out"),

@@ -6,3 +6,4 @@ mod helpers;
 mod kitti_sample;
 mod manifest;
 mod opencv_reference;
+mod synth;

@@ -14,8 +14,8 @@ width = 80
 height = 60
 fx = 30.0
 fy = 30.0
-cx = 39.5
-cy = 29.5
+cx = 40.0
+cy = 30.0
 distortion = [0.0, 0.0, 0.0, 0.0]
 
 [[lidar]]

@@ -79,7 +79,7 @@ fn fisheye_matches_fisheye_project_points_and_round_trips() {
     let zero = Mat::from_slice(&[0.0f64, 0.0, 0.0]).unwrap();
     let d = Mat::from_slice(&f.k).unwrap();
     let mut image_points = Vector::<Point2d>::new();
-    opencv::calib3d::fisheye_project_points_def(
+    opencv::calib3d::fisheye_project_points_vec_def(
         &to_cv(&points),
         &mut image_points,
         &zero,
@@ -113,9 +113,8 @@ fn fisheye_undistortion_matches_undistort_image() {
     });
     // The virtual pinhole: a narrower view so the whole target lies inside the fisheye image.
     let target = Pinhole::new(250.0, 250.0, 319.5, 239.5, w, h);
-    let ours = RemapTable::fisheye_to_pinhole(&f, &target)
-        .apply_gray(&src)
-        .unwrap();
+    let table = RemapTable::fisheye_to_pinhole(&f, &target);
+    let ours = table.apply_gray(&src).unwrap();
     let mut theirs = Mat::default();
     let d = Mat::from_slice(&f.k).unwrap();
     opencv::calib3d::fisheye_undistort_image(
@@ -128,13 +127,38 @@ fn fisheye_undistortion_matches_undistort_image() {
     )
     .unwrap();
     let theirs = mat_to_gray(&theirs).unwrap();
-    let mut worst = 0i32;
-    for (a, b) in ours.as_raw().iter().zip(theirs.as_raw()) {
-        worst = worst.max((*a as i32 - *b as i32).abs());
+    // OpenCV samples in 1/32-pixel fixed point; where the bilinear footprint reaches the black
+    // border, that quantisation alone moves a pixel by up to 255/64 grey levels. Compare the
+    // pixels whose footprint lies inside the source image.
+    let inside = |i: usize| {
+        let [x, y] = table.coords[i];
+        x >= 1.0 && y >= 1.0 && x <= (w - 2) as f32 && y <= (h - 2) as f32
+    };
+    let compared = (0..table.coords.len()).filter(|&i| inside(i)).count();
+    assert!(
+        compared * 10 > table.coords.len() * 9,
+        "only {compared} pixels compared"
+    );
+    let mut worst = (0i32, 0u32, 0u32);
+    let mut over = 0;
+    for (i, (a, b)) in ours.as_raw().iter().zip(theirs.as_raw()).enumerate() {
+        if !inside(i) {
+            continue;
+        }
+        let d = (*a as i32 - *b as i32).abs();
+        if d > 1 {
+            over += 1;
+        }
+        if d > worst.0 {
+            worst = (d, i as u32 % w, i as u32 / w);
+        }
     }
     assert!(
-        worst <= 1,
-        "undistorted images differ by {worst} grey levels"
+        worst.0 <= 1,
+        "undistorted images differ by {} grey levels at ({}, {}); {over} pixels by more than 1",
+        worst.0,
+        worst.1,
+        worst.2
     );
     // And the geometry: a target pixel's ray lands where cv::fisheye::distortPoints puts it.
     let uv = Point2::new(100.0, 400.0);
@@ -183,10 +207,19 @@ fn grey_and_canny_match_opencv() {
     let mut cv_grey = Mat::default();
     opencv::imgproc::cvt_color_def(&rgb_mat, &mut cv_grey, opencv::imgproc::COLOR_RGB2GRAY)
         .unwrap();
-    assert_eq!(
-        mat_to_gray(&cv_grey).unwrap(),
-        grey,
-        "grey conversion differs from cvtColor"
+    let cv_grey = mat_to_gray(&cv_grey).unwrap();
+    let differ: Vec<(u8, u8, [u8; 3])> = cv_grey
+        .as_raw()
+        .iter()
+        .zip(grey.as_raw())
+        .zip(rgb.pixels())
+        .filter(|((a, b), _)| a != b)
+        .map(|((a, b), p)| (*a, *b, p.0))
+        .take(8)
+        .collect();
+    assert!(
+        differ.is_empty(),
+        "grey differs from cvtColor (opencv, ours, rgb): {differ:?}"
     );
 
     for (low, high) in [(50.0, 150.0), (20.0, 60.0), (100.0, 101.0)] {

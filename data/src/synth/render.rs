@@ -22,8 +22,9 @@ pub const LIDAR_DROPOUT: f32 = 0.03;
 /// Camera sensor noise, standard deviation per channel in [0, 1] units (about 3 grey levels).
 pub const CAMERA_NOISE: f32 = 0.012;
 pub const CAMERA_MAX_RANGE: f32 = 1000.0;
-const AMBIENT: f32 = 0.4;
-const SUN: f32 = 0.7;
+const AMBIENT: f32 = 0.25;
+const DISPLAY_GAMMA: f32 = 2.2;
+const SUN: f32 = 0.85;
 
 /// A standard normal sample from a hash of its coordinates (Box-Muller), so every pixel's and
 /// every beam's noise is fixed by the seed whatever the thread schedule.
@@ -91,8 +92,10 @@ fn render_row(
         };
         let pixel = (v as i64) << 20 | u as i64;
         for c in 0..3 {
+            // Shading is linear; the sensor writes gamma-encoded values, noise on top.
+            let encoded = colour[c].clamp(0.0, 1.0).powf(1.0 / DISPLAY_GAMMA);
             let n = CAMERA_NOISE * gaussian(pixel, c as i64, noise_salt);
-            rgb[u as usize * 3 + c] = ((colour[c] + n).clamp(0.0, 1.0) * 255.0).round() as u8;
+            rgb[u as usize * 3 + c] = ((encoded + n).clamp(0.0, 1.0) * 255.0).round() as u8;
         }
     }
 }
