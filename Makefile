@@ -34,14 +34,21 @@ bench: deps
 demo: deps
 	$(CARGO) build --bin commonrep
 	@mkdir -p $(DEMO_OUT)
+	@rm -rf $(DEMO_OUT)/synth
+	@echo "== commonrep synth: a synthetic street, 40 frames at 496x144"
+	$(CARGO) run -q --bin commonrep -- synth --out $(DEMO_OUT)/synth --frames 40 --seed 0
+	@echo "== commonrep project on synthetic frame 10"
+	$(CARGO) run -q --bin commonrep -- project --kitti-raw $(DEMO_OUT)/synth/synth_drive_0000 --frame 10 \
+	  --size 496x144 --out $(DEMO_OUT)/synth_depth.png --overlay $(DEMO_OUT)/synth_overlay.png
 	@if [ -d "$(KITTI_SAMPLE)" ]; then \
 	  set -e; \
 	  echo "== commonrep info on the shared KITTI sample"; \
 	  $(CARGO) run -q --bin commonrep -- info --kitti-raw $(KITTI_SAMPLE); \
-	  echo "== commonrep project, frame 0 at 496x144"; \
+	  echo "== commonrep project, KITTI frame 0 at 496x144"; \
 	  $(CARGO) run -q --bin commonrep -- project --kitti-raw $(KITTI_SAMPLE) --frame 0 --size 496x144 \
-	    --out $(DEMO_OUT)/depth.png --overlay $(DEMO_OUT)/overlay.png --colour $(DEMO_OUT)/depth_colour.png; \
+	    --out $(DEMO_OUT)/kitti_depth.png --overlay $(DEMO_OUT)/kitti_overlay.png --colour $(DEMO_OUT)/kitti_depth_colour.png; \
 	else \
-	  echo "the shared KITTI sample ($(KITTI_SAMPLE)) is not here: nothing to project yet"; \
+	  echo "the shared KITTI sample ($(KITTI_SAMPLE)) is not here: skipped"; \
 	fi
-	@echo "== not built yet: synthetic data generation (synth), training (train), evaluation (eval), localisation (localize)"
+	@echo "== outputs in $(DEMO_OUT)/"
+	@echo "== not built yet: training (train), evaluation and its report (eval), localisation (localize)"

@@ -41,7 +41,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     })
 }
 
-fn encode_png(path: &Path, raw: &[u8], width: u32, height: u32, color: ColorType) -> Result<()> {
+/// PNG-encodes raw pixels in memory; `path` only names the file in errors.
+fn png_bytes(
+    path: &Path,
+    raw: &[u8],
+    width: u32,
+    height: u32,
+    color: ColorType,
+) -> Result<Vec<u8>> {
     let mut bytes = Vec::new();
     PngEncoder::new(&mut bytes)
         .write_image(raw, width, height, color.into())
@@ -49,7 +56,23 @@ fn encode_png(path: &Path, raw: &[u8], width: u32, height: u32, color: ColorType
             path: path.to_path_buf(),
             source,
         })?;
-    write_atomic(path, &bytes)
+    Ok(bytes)
+}
+
+fn encode_png(path: &Path, raw: &[u8], width: u32, height: u32, color: ColorType) -> Result<()> {
+    write_atomic(path, &png_bytes(path, raw, width, height, color)?)
+}
+
+/// A colour image as PNG bytes, for writers that make a whole folder atomic instead of each
+/// file (the synthetic generator).
+pub fn rgb_png_bytes(path: &Path, image: &RgbImage) -> Result<Vec<u8>> {
+    png_bytes(
+        path,
+        image.as_raw(),
+        image.width(),
+        image.height(),
+        ColorType::Rgb8,
+    )
 }
 
 fn open_image(path: &Path) -> Result<DynamicImage> {

@@ -72,14 +72,17 @@ impl PointCloud {
         PointCloud { points }.validated(path)
     }
 
-    /// Writes a KITTI `.bin` scan atomically.
-    pub fn save_kitti_bin(&self, path: &Path) -> Result<()> {
-        let bytes: Vec<u8> = self
-            .points
+    /// The scan in KITTI `.bin` layout.
+    pub fn to_kitti_bin_bytes(&self) -> Vec<u8> {
+        self.points
             .iter()
             .flat_map(|p| p.iter().flat_map(|v| v.to_le_bytes()))
-            .collect();
-        crate::image_io::write_atomic(path, &bytes)
+            .collect()
+    }
+
+    /// Writes a KITTI `.bin` scan atomically.
+    pub fn save_kitti_bin(&self, path: &Path) -> Result<()> {
+        crate::image_io::write_atomic(path, &self.to_kitti_bin_bytes())
     }
 
     /// Rejects empty clouds and non-finite coordinates, naming the first bad point.

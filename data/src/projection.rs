@@ -171,7 +171,14 @@ pub fn project_scans(
         }
         offset += scan.cloud.len() as u32;
     }
-    stats.filled = index.iter().filter(|&&i| i != NO_POINT).count();
+    // One pass over the pixels: empty ones become 0 and filled ones are counted.
+    let mut filled = 0;
+    for z in &mut zbuf {
+        let empty = *z == f32::INFINITY;
+        filled += usize::from(!empty);
+        *z = if empty { 0.0 } else { *z };
+    }
+    stats.filled = filled;
     stats.occluded = total
         - stats.filled
         - stats.behind_camera
@@ -179,11 +186,6 @@ pub fn project_scans(
         - stats.too_far
         - stats.outside_image
         - stats.not_invertible;
-    for z in &mut zbuf {
-        if !z.is_finite() {
-            *z = 0.0;
-        }
-    }
     Ok(Projection {
         depth: DepthMap {
             width: w,

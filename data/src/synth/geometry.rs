@@ -276,6 +276,18 @@ impl Bvh {
 
     /// Nearest hit among `shapes` (the slice the hierarchy was built over) closer than `t_max`.
     pub fn intersect(&self, shapes: &[Shape], ray: &Ray, t_max: f32) -> Option<Hit> {
+        self.traverse(shapes, ray, t_max, false)
+    }
+
+    /// Whether anything lies along the ray closer than `t_max` (shadow rays): stops at the
+    /// first hit instead of searching for the nearest.
+    pub fn occluded(&self, shapes: &[Shape], ray: &Ray, t_max: f32) -> bool {
+        self.traverse(shapes, ray, t_max, true).is_some()
+    }
+
+    /// Front-to-back traversal: the nearer child is visited first, so the nearest hit found
+    /// early prunes the farther subtree.
+    fn traverse(&self, shapes: &[Shape], ray: &Ray, t_max: f32, any_hit: bool) -> Option<Hit> {
         if shapes.is_empty() {
             return None;
         }
@@ -284,16 +296,21 @@ impl Bvh {
             1.0 / ray.direction.y,
             1.0 / ray.direction.z,
         );
+        if self.nodes[0].bounds.hit(&ray.origin, &inv, t_max).is_none() {
+            return None;
+        }
         let mut best: Option<Hit> = None;
         let mut limit = t_max;
-        let mut stack = [0u32; 64];
+        // (node, entry distance): nodes are pushed only after their box was hit.
+        let mut stack = [(0u32, 0f32); 64];
         let mut top = 1;
         while top > 0 {
             top -= 1;
-            let node = &self.nodes[stack[top] as usize];
-            if node.bounds.hit(&ray.origin, &inv, limit).is_none() {
+            let (index, entry) = stack[top];
+            if entry > limit {
                 continue;
             }
+            let node = &self.nodes[index as usize];
             if node.count > 0 {
                 for &i in &self.order[node.start as usize..(node.start + node.count) as usize] {
                     if let Some((t, normal)) = shapes[i as usize].intersect(ray, &inv, limit) {
@@ -303,20 +320,40 @@ impl Bvh {
                             normal,
                             primitive: i,
                         });
+                        if any_hit {
+                            return best;
+                        }
                     }
                 }
-            } else {
-                stack[top] = node.left;
-                stack[top + 1] = node.left + 1;
-                top += 2;
+                continue;
+            }
+            let (l, r) = (node.left, node.left + 1);
+            let tl = self.nodes[l as usize].bounds.hit(&ray.origin, &inv, limit);
+            let tr = self.nodes[r as usize].bounds.hit(&ray.origin, &inv, limit);
+            match (tl, tr) {
+                (Some(a), Some(b)) => {
+                    // Farther one below, nearer one on top.
+                    let (near, far) = if a <= b {
+                        ((l, a), (r, b))
+                    } else {
+                        ((r, b), (l, a))
+                    };
+                    stack[top] = far;
+                    stack[top + 1] = near;
+                    top += 2;
+                }
+                (Some(a), None) => {
+                    stack[top] = (l, a);
+                    top += 1;
+                }
+                (None, Some(b)) => {
+                    stack[top] = (r, b);
+                    top += 1;
+                }
+                (None, None) => {}
             }
         }
         best
-    }
-
-    /// Whether anything lies along the ray closer than `t_max` (shadow rays).
-    pub fn occluded(&self, shapes: &[Shape], ray: &Ray, t_max: f32) -> bool {
-        self.intersect(shapes, ray, t_max).is_some()
     }
 }
 

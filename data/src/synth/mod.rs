@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use crate::calib::format_pose;
 use crate::camera::{Camera, Fisheye, Pinhole};
 use crate::error::{DataError, Result};
-use crate::image_io::{save_rgb, write_atomic};
+use crate::image_io::{rgb_png_bytes, write_atomic};
 use crate::sampler::SplitMix64;
 use render::{lidar_from_camera, render_camera, scan_lidar, vehicle_from_lidar, Trajectory};
 use scene::{Scene, STREET_MARGIN_AHEAD, STREET_MARGIN_BEHIND};
@@ -278,11 +278,12 @@ fn write_frame(drive: &Drive, drive_dir: &Path, frame: usize, salt: u64) -> Resu
         &drive.world_from_lidar(frame),
         frame_salt ^ 0x11D4,
     );
-    save_rgb(
-        &drive_dir.join(format!("image_02/data/{frame:010}.png")),
-        &image,
-    )?;
-    scan.save_kitti_bin(&drive_dir.join(format!("velodyne_points/data/{frame:010}.bin")))?;
+    // Plain writes: the whole data set lives in a temp folder that is renamed into place at the
+    // end, so per-file atomicity (and its fsyncs) would buy nothing.
+    let image_path = drive_dir.join(format!("image_02/data/{frame:010}.png"));
+    std::fs::write(&image_path, rgb_png_bytes(&image_path, &image)?).map_err(io(&image_path))?;
+    let scan_path = drive_dir.join(format!("velodyne_points/data/{frame:010}.bin"));
+    std::fs::write(&scan_path, scan.to_kitti_bin_bytes()).map_err(io(&scan_path))?;
     Ok(scan.len())
 }
 

@@ -14,6 +14,8 @@ pub const KERB_HEIGHT: f32 = 0.15;
 /// Metres of street before the first frame and beyond the last one (the LiDAR sees 120 m).
 pub const STREET_MARGIN_BEHIND: f32 = 60.0;
 pub const STREET_MARGIN_AHEAD: f32 = 160.0;
+/// Length of the pieces long objects (sidewalks, kerbs) are cut into.
+const SEGMENT_LENGTH: f32 = 20.0;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Material {
@@ -273,21 +275,28 @@ impl Scene {
             } else {
                 (-sidewalk_outer, -ROAD_HALF_WIDTH)
             };
-            b.add(
-                Shape::Cuboid {
-                    min: Vec3::new(x_start, y0, 0.0),
-                    max: Vec3::new(x_end, y1, KERB_HEIGHT),
-                },
-                Material::Sidewalk,
-            );
             let ky = side * ROAD_HALF_WIDTH;
-            b.add(
-                Shape::Cuboid {
-                    min: Vec3::new(x_start, ky.min(ky + side * 0.2), 0.0),
-                    max: Vec3::new(x_end, ky.max(ky + side * 0.2), KERB_HEIGHT + 0.005),
-                },
-                Material::Kerb,
-            );
+            // In segments: one box the length of the street would make every node of the
+            // hierarchy as long as the street, and every ray would test it.
+            let mut x = x_start;
+            while x < x_end {
+                let x1 = (x + SEGMENT_LENGTH).min(x_end);
+                b.add(
+                    Shape::Cuboid {
+                        min: Vec3::new(x, y0, 0.0),
+                        max: Vec3::new(x1, y1, KERB_HEIGHT),
+                    },
+                    Material::Sidewalk,
+                );
+                b.add(
+                    Shape::Cuboid {
+                        min: Vec3::new(x, ky.min(ky + side * 0.2), 0.0),
+                        max: Vec3::new(x1, ky.max(ky + side * 0.2), KERB_HEIGHT + 0.005),
+                    },
+                    Material::Kerb,
+                );
+                x = x1;
+            }
             add_buildings(&mut b, &mut rng, side, x_start, x_end, sidewalk_outer);
             add_street_furniture(&mut b, &mut rng, side, x_start, x_end);
             add_parked_cars(&mut b, &mut rng, side, x_start, x_end);
