@@ -25,8 +25,12 @@ deps:
 build: deps
 	$(CARGO) build --workspace --all-targets
 
+# Ends with one "N passed, N failed" line summing every test binary's result.
 test: deps
-	$(CARGO) test --workspace
+	@log=$$(mktemp); set -o pipefail; \
+	$(CARGO) test --workspace 2>&1 | tee $$log; status=$$?; \
+	awk '/^test result:/ { p += $$4; f += $$6 } END { printf "%d passed, %d failed\n", p, f }' $$log; \
+	rm -f $$log; exit $$status
 
 bench: deps
 	$(CARGO) bench -p commonrep-data
