@@ -114,6 +114,22 @@ fn partner(image: &Path, dir: &Path, extension: &str) -> Result<PathBuf> {
     Ok(path)
 }
 
+/// One frame per image, each with the same-named `.bin` scan of `velo_dir` (KITTI layouts).
+fn frames_with_scans(images: Vec<PathBuf>, velo_dir: &Path) -> Result<Vec<FrameRecord>> {
+    images
+        .into_iter()
+        .map(|image| {
+            let cloud = partner(&image, velo_dir, "bin")?;
+            Ok(FrameRecord {
+                timestamp: None,
+                image,
+                clouds: vec![cloud],
+                world_from_camera: None,
+            })
+        })
+        .collect()
+}
+
 /// KITTI raw timestamps (`2011-09-26 13:02:25.964389445`) as seconds of the day.
 fn load_kitti_timestamps(path: &Path) -> Result<Vec<f64>> {
     let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
@@ -196,16 +212,7 @@ impl Sequence {
         if images.is_empty() {
             return Err(DataError::invalid(&image_dir, "no PNG images"));
         }
-        let mut frames = Vec::with_capacity(images.len());
-        for image in images {
-            let cloud = partner(&image, &velo_dir, "bin")?;
-            frames.push(FrameRecord {
-                timestamp: None,
-                image,
-                clouds: vec![cloud],
-                world_from_camera: None,
-            });
-        }
+        let mut frames = frames_with_scans(images, &velo_dir)?;
         let ts_path = drive
             .join(format!("image_0{camera}"))
             .join("timestamps.txt");
@@ -258,16 +265,7 @@ impl Sequence {
         })?;
         let pinhole = calib.camera(camera, w, h)?;
         let camera_from_lidar = calib.camera_from_lidar(camera)?;
-        let mut frames = Vec::with_capacity(images.len());
-        for image in images {
-            let cloud = partner(&image, &velo_dir, "bin")?;
-            frames.push(FrameRecord {
-                timestamp: None,
-                image,
-                clouds: vec![cloud],
-                world_from_camera: None,
-            });
-        }
+        let mut frames = frames_with_scans(images, &velo_dir)?;
         let times_path = sequence.join("times.txt");
         if times_path.is_file() {
             let ts = load_times(&times_path)?;

@@ -14,21 +14,30 @@ use crate::raster::{DepthMap, ImageF32};
 /// KITTI depth-completion PNGs store `depth_m * 256` as `u16`.
 pub const DEPTH_PNG_SCALE: f32 = 256.0;
 
+/// The folder `path` lives in (`.` for a bare name).
+pub(crate) fn parent_dir(path: &Path) -> PathBuf {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// A hidden name next to `path` for writing before a rename: `.NAME.TAG-PID`.
+pub(crate) fn sibling_temp_path(path: &Path, tag: &str) -> Result<PathBuf> {
+    let name = path
+        .file_name()
+        .ok_or_else(|| DataError::invalid(path, "not a file or folder path"))?;
+    Ok(parent_dir(path).join(format!(
+        ".{}.{tag}-{}",
+        name.to_string_lossy(),
+        std::process::id()
+    )))
+}
+
 /// Writes `bytes` to `path` through a temp file in the same folder and a rename, so readers
 /// never see a partial file and a failure leaves any previous file untouched.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let name = path
-        .file_name()
-        .ok_or_else(|| DataError::invalid(path, "not a file path"))?;
-    let tmp = dir.join(format!(
-        ".{}.tmp-{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
+    let tmp = sibling_temp_path(path, "tmp")?;
     let result = (|| {
         let mut file = std::fs::File::create(&tmp)?;
         file.write_all(bytes)?;

@@ -154,24 +154,28 @@ pub fn project_scans(
         )));
     }
     let (w, h) = (camera.width(), camera.height());
-    let mut zbuf = vec![f32::INFINITY; w as usize * h as usize];
-    let mut index = vec![NO_POINT; zbuf.len()];
-    let mut stats = ProjectionStats::default();
+    let pixels = w as usize * h as usize;
+    let mut zb = ZBuffer {
+        depth: vec![f32::INFINITY; pixels],
+        index: vec![NO_POINT; pixels],
+        stats: ProjectionStats::default(),
+    };
     let mut scan_offsets = Vec::with_capacity(scans.len());
     let mut offset = 0u32;
     for scan in scans {
         scan_offsets.push(offset);
         match camera {
-            Camera::Pinhole(_) => project_pinhole(
-                camera, scan, range, offset, &mut zbuf, &mut index, &mut stats,
-            ),
-            Camera::Fisheye(_) => project_general(
-                camera, scan, range, offset, &mut zbuf, &mut index, &mut stats,
-            ),
+            Camera::Pinhole(_) => project_pinhole(camera, scan, range, offset, &mut zb),
+            Camera::Fisheye(_) => project_general(camera, scan, range, offset, &mut zb),
         }
         offset += scan.cloud.len() as u32;
     }
     // One pass over the pixels: empty ones become 0 and filled ones are counted.
+    let ZBuffer {
+        depth: mut zbuf,
+        index,
+        mut stats,
+    } = zb;
     let mut filled = 0;
     for z in &mut zbuf {
         let empty = *z == f32::INFINITY;
@@ -198,6 +202,24 @@ pub fn project_scans(
     })
 }
 
+/// The buffers being filled: nearest depth and its point per pixel, and the rejection counts.
+struct ZBuffer {
+    depth: Vec<f32>,
+    index: Vec<u32>,
+    stats: ProjectionStats,
+}
+
+impl ZBuffer {
+    /// Keeps the point if it is nearer than what the pixel holds (the first of equals stays).
+    #[inline]
+    fn offer(&mut self, pixel: usize, z: f32, point: u32) {
+        if z < self.depth[pixel] {
+            self.depth[pixel] = z;
+            self.index[pixel] = point;
+        }
+    }
+}
+
 /// The pinhole hot loop: `K [R | t]` as one `f32` 3x4 matrix, so a point costs 9 multiply-adds,
 /// one division and a compare. The depth (camera z) is the third row, as K's is `[0 0 1]`.
 fn project_pinhole(
@@ -205,9 +227,7 @@ fn project_pinhole(
     scan: &LidarScan,
     range: &DepthRange,
     offset: u32,
-    zbuf: &mut [f32],
-    index: &mut [u32],
-    stats: &mut ProjectionStats,
+    zb: &mut ZBuffer,
 ) {
     let k = camera.intrinsics();
     let rt = scan.camera_from_lidar.to_homogeneous();
@@ -220,7 +240,7 @@ fn project_pinhole(
     for (i, p) in scan.cloud.points.iter().enumerate() {
         let z = m[2][0] * p[0] + m[2][1] * p[1] + m[2][2] * p[2] + m[2][3];
         if !(z >= zmin && z <= zmax) {
-            stats.reject(if z <= 0.0 {
+            zb.stats.reject(if z <= 0.0 {
                 Rejection::BehindCamera
             } else if z < zmin {
                 Rejection::TooNear
@@ -233,15 +253,12 @@ fn project_pinhole(
         let u = (m[0][0] * p[0] + m[0][1] * p[1] + m[0][2] * p[2] + m[0][3]) * inv;
         let v = (m[1][0] * p[0] + m[1][1] * p[1] + m[1][2] * p[2] + m[1][3]) * inv;
         if !(u >= -0.5 && u < umax && v >= -0.5 && v < vmax) {
-            stats.outside_image += 1;
+            zb.stats.outside_image += 1;
             continue;
         }
         // u + 0.5 >= 0, so truncation is floor, and floor(u + 0.5) is round(u).
         let pixel = (v + 0.5) as usize * w + (u + 0.5) as usize;
-        if z < zbuf[pixel] {
-            zbuf[pixel] = z;
-            index[pixel] = offset + i as u32;
-        }
+        zb.offer(pixel, z, offset + i as u32);
     }
 }
 
@@ -251,22 +268,14 @@ fn project_general(
     scan: &LidarScan,
     range: &DepthRange,
     offset: u32,
-    zbuf: &mut [f32],
-    index: &mut [u32],
-    stats: &mut ProjectionStats,
+    zb: &mut ZBuffer,
 ) {
     let w = camera.width() as usize;
     for (i, p) in scan.cloud.points.iter().enumerate() {
         let point = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
         match project_point(camera, &scan.camera_from_lidar, &point, range) {
-            Ok(((u, v), z)) => {
-                let pixel = v as usize * w + u as usize;
-                if z < zbuf[pixel] {
-                    zbuf[pixel] = z;
-                    index[pixel] = offset + i as u32;
-                }
-            }
-            Err(why) => stats.reject(why),
+            Ok(((u, v), z)) => zb.offer(v as usize * w + u as usize, z, offset + i as u32),
+            Err(why) => zb.stats.reject(why),
         }
     }
 }

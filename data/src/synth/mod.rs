@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use crate::calib::format_pose;
 use crate::camera::{Camera, Fisheye, Pinhole};
 use crate::error::{DataError, Result};
-use crate::image_io::{rgb_png_bytes, write_atomic};
+use crate::image_io::{parent_dir, rgb_png_bytes, sibling_temp_path, write_atomic};
 use crate::sampler::SplitMix64;
 use render::{lidar_from_camera, render_camera, scan_lidar, vehicle_from_lidar, Trajectory};
 use scene::{Scene, STREET_MARGIN_AHEAD, STREET_MARGIN_BEHIND};
@@ -301,24 +301,14 @@ pub fn generate(out: &Path, config: &SynthConfig) -> Result<SynthSummary> {
             ));
         }
     }
-    let parent = match out.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
+    let parent = parent_dir(out);
     if !parent.is_dir() {
         return Err(DataError::invalid(
             out,
             format!("parent folder {} does not exist", parent.display()),
         ));
     }
-    let name = out
-        .file_name()
-        .ok_or_else(|| DataError::invalid(out, "not a folder path"))?;
-    let tmp = parent.join(format!(
-        ".{}.partial-{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
+    let tmp = sibling_temp_path(out, "partial")?;
     let result = write_all(&tmp, config);
     match result {
         Ok(mut summary) => {
