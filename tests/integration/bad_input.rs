@@ -161,6 +161,22 @@ fn image_of_wrong_size_and_corrupt_png() {
 }
 
 #[test]
+fn image_of_wrong_bit_depth() {
+    let dir = tempfile::tempdir().unwrap();
+    let drive = write_kitti_fixture(dir.path(), 1);
+    let png = drive.join("image_02/data/0000000000.png");
+    let deep: image::ImageBuffer<image::Rgb<u16>, Vec<u16>> =
+        image::ImageBuffer::new(FIXTURE_WIDTH, FIXTURE_HEIGHT);
+    deep.save(&png).unwrap();
+    project_fails(
+        &drive,
+        &dir.path().join("out"),
+        &[],
+        &["0000000000.png", "unsupported pixel format"],
+    );
+}
+
+#[test]
 fn missing_frame_files_and_frame_out_of_range() {
     let dir = tempfile::tempdir().unwrap();
     let drive = write_kitti_fixture(dir.path(), 2);

@@ -123,3 +123,36 @@ pub fn write_bin(path: &Path, points: &[[f32; 4]]) {
         .collect();
     std::fs::write(path, bytes).unwrap();
 }
+
+/// A tiny KITTI odometry sequence `<root>/sequences/07` with `frames` frames and
+/// `<root>/poses/07.txt` (camera 0 moving 1 m forward per frame). Camera 2 sits 0.06 m to the
+/// left of camera 0 (`P2[0, 3] = fx * 0.06`), as in KITTI.
+pub fn write_odometry_fixture(root: &Path, frames: usize) -> PathBuf {
+    let seq = root.join("sequences/07");
+    std::fs::create_dir_all(seq.join("image_2")).unwrap();
+    std::fs::create_dir_all(seq.join("velodyne")).unwrap();
+    std::fs::create_dir_all(root.join("poses")).unwrap();
+    let mut calib = String::new();
+    for c in 0..4 {
+        let tx = if c == 2 { 50.0 * 0.06 } else { 0.0 };
+        calib += &format!("P{c}: 50 0 31.5 {tx} 0 50 15.5 0 0 0 1 0\n");
+    }
+    calib += "Tr: 0 -1 0 0 0 0 -1 0 1 0 0 0\n";
+    std::fs::write(seq.join("calib.txt"), calib).unwrap();
+    let mut times = String::new();
+    let mut poses = String::new();
+    for f in 0..frames {
+        image::RgbImage::from_pixel(FIXTURE_WIDTH, FIXTURE_HEIGHT, image::Rgb([80, 90, 100]))
+            .save(seq.join(format!("image_2/{f:06}.png")))
+            .unwrap();
+        write_bin(
+            &seq.join(format!("velodyne/{f:06}.bin")),
+            &[[10.0, 0.0, 0.0, 0.5]],
+        );
+        times += &format!("{:.6e}\n", f as f64 * 0.1);
+        poses += &format!("1 0 0 0 0 1 0 0 0 0 1 {}\n", f as f64);
+    }
+    std::fs::write(seq.join("times.txt"), times).unwrap();
+    std::fs::write(root.join("poses/07.txt"), poses).unwrap();
+    seq
+}

@@ -5,5 +5,6 @@ mod bad_input;
 mod helpers;
 mod kitti_sample;
 mod manifest;
+mod odometry;
 mod opencv_reference;
 mod synth;
