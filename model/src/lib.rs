@@ -1,5 +1,18 @@
-//! commonrep-model: the Burn modules of commonrep (CR generators, Double Siamese, Common Edges,
-//! losses).
+//! commonrep-model: the Burn modules of commonrep (DESIGN section 4). No file I/O here: the
+//! train crate loads and saves.
 //!
-//! Status: not built yet. This crate only fixes the Burn dependency (0.22.1 with the flex,
-//! ndarray and wgpu backends); the networks of DESIGN section 4 arrive with the training issue.
+//! - `generator`: the CR generator (conv encoder, upsampling decoder, 1x1 + sigmoid head).
+//! - `architecture`: Double Siamese (an image and a depth generator, each run on both pair
+//!   members with one set of weights) and Common Edges.
+//! - `loss`: both losses, every term returned separately, with the configurable norm.
+
+pub mod architecture;
+pub mod generator;
+pub mod loss;
+
+pub use architecture::{CommonEdges, CommonEdgesConfig, DoubleSiamese, DoubleSiameseConfig};
+pub use generator::{Generator, GeneratorConfig};
+pub use loss::{common_edges_loss, double_siamese_loss, CommonEdgesLoss, DoubleSiameseLoss, Norm};
+
+#[cfg(test)]
+mod tests;

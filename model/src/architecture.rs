@@ -1,0 +1,83 @@
+//! The two architectures of the paper: Double Siamese Networks and Common Edges. Each has an
+//! image generator and a depth generator that share no weights.
+
+use burn::prelude::*;
+
+use crate::generator::{Generator, GeneratorConfig};
+
+#[derive(Config, Debug)]
+pub struct DoubleSiameseConfig {
+    pub generator: GeneratorConfig,
+}
+
+#[derive(Module, Debug)]
+pub struct DoubleSiamese {
+    pub image: Generator,
+    pub depth: Generator,
+}
+
+/// The four CRs of a Double Siamese pair: `k1x` from images, `k2x` from depth maps, x = member.
+pub struct SiameseOutput {
+    pub k11: Tensor<4>,
+    pub k12: Tensor<4>,
+    pub k21: Tensor<4>,
+    pub k22: Tensor<4>,
+}
+
+impl DoubleSiameseConfig {
+    pub fn init(&self, device: &Device) -> DoubleSiamese {
+        DoubleSiamese {
+            image: self.generator.init(device),
+            depth: self.generator.init(device),
+        }
+    }
+}
+
+/// Runs `generator` on both members in one forward over the concatenated batch: the same
+/// weights see both, which is what makes the pair Siamese.
+fn siamese(generator: &Generator, first: Tensor<4>, second: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
+    let n = first.dims()[0];
+    let both = generator.forward(Tensor::cat(vec![first, second], 0));
+    (both.clone().narrow(0, 0, n), both.narrow(0, n, n))
+}
+
+impl DoubleSiamese {
+    pub fn forward(
+        &self,
+        image_1: Tensor<4>,
+        image_2: Tensor<4>,
+        depth_1: Tensor<4>,
+        depth_2: Tensor<4>,
+    ) -> SiameseOutput {
+        let (k11, k12) = siamese(&self.image, image_1, image_2);
+        let (k21, k22) = siamese(&self.depth, depth_1, depth_2);
+        SiameseOutput { k11, k12, k21, k22 }
+    }
+}
+
+#[derive(Config, Debug)]
+pub struct CommonEdgesConfig {
+    pub generator: GeneratorConfig,
+}
+
+#[derive(Module, Debug)]
+pub struct CommonEdges {
+    pub image: Generator,
+    pub depth: Generator,
+}
+
+impl CommonEdgesConfig {
+    pub fn init(&self, device: &Device) -> CommonEdges {
+        CommonEdges {
+            image: self.generator.init(device),
+            depth: self.generator.init(device),
+        }
+    }
+}
+
+impl CommonEdges {
+    /// `(k1, k2)`: the CR of the image and of the depth map.
+    pub fn forward(&self, image: Tensor<4>, depth: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
+        (self.image.forward(image), self.depth.forward(depth))
+    }
+}

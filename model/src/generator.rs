@@ -1,0 +1,177 @@
+//! The CR generator of paper fig. 5 / DESIGN section 4: `levels` encoder blocks (conv -> [batch
+//! norm] -> ReLU -> max-pool 2x2), `levels` decoder blocks (upsample x2 -> [U-Net skip concat] ->
+//! conv -> [batch norm] -> ReLU), and a 1x1 convolution with a sigmoid: one channel in [0, 1],
+//! the input's size.
+//!
+//! With `transposed_convolution` a learnable 2x2 stride-2 transposed convolution replaces the
+//! nearest-neighbour upsampling; the convolution after it stays, so U-Net skips join the same way
+//! in both variants.
+
+use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
+use burn::nn::interpolate::{Interpolate2d, Interpolate2dConfig, InterpolateMode};
+use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
+use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
+use burn::prelude::*;
+use burn::tensor::activation::{relu, sigmoid};
+
+#[derive(Config, Debug)]
+pub struct GeneratorConfig {
+    /// Channels per level, e.g. `[16, 32, 64, 128]`; the level count is their number.
+    pub channels: Vec<usize>,
+    #[config(default = 3)]
+    pub kernel_size: usize,
+    #[config(default = false)]
+    pub batch_norm: bool,
+    #[config(default = false)]
+    pub skip_connections: bool,
+    #[config(default = false)]
+    pub transposed_convolution: bool,
+}
+
+/// Convolution, optional batch norm; the ReLU is applied in `forward`.
+#[derive(Module, Debug)]
+pub struct ConvBlock {
+    conv: Conv2d,
+    norm: Option<BatchNorm>,
+}
+
+impl ConvBlock {
+    fn new(input: usize, output: usize, kernel: usize, batch_norm: bool, device: &Device) -> Self {
+        ConvBlock {
+            conv: Conv2dConfig::new([input, output], [kernel, kernel])
+                .with_padding(PaddingConfig2d::Same)
+                .init(device),
+            norm: batch_norm.then(|| BatchNormConfig::new(output).init(device)),
+        }
+    }
+
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let x = self.conv.forward(x);
+        let x = match &self.norm {
+            Some(n) => n.forward(x),
+            None => x,
+        };
+        relu(x)
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct DecoderBlock {
+    /// Present in the transposed-convolution variant.
+    upsample: Option<ConvTranspose2d>,
+    block: ConvBlock,
+}
+
+#[derive(Module, Debug)]
+pub struct Generator {
+    encoder: Vec<ConvBlock>,
+    /// Deepest level first.
+    decoder: Vec<DecoderBlock>,
+    head: Conv2d,
+    pool: MaxPool2d,
+    nearest: Interpolate2d,
+    skip_connections: bool,
+}
+
+impl GeneratorConfig {
+    pub fn levels(&self) -> usize {
+        self.channels.len()
+    }
+
+    /// Input sizes must be multiples of this.
+    pub fn size_multiple(&self) -> usize {
+        1 << self.levels()
+    }
+
+    pub fn init(&self, device: &Device) -> Generator {
+        let ch = &self.channels;
+        let k = self.kernel_size;
+        let encoder = (0..ch.len())
+            .map(|i| {
+                ConvBlock::new(
+                    if i == 0 { 1 } else { ch[i - 1] },
+                    ch[i],
+                    k,
+                    self.batch_norm,
+                    device,
+                )
+            })
+            .collect();
+        // Decoder block j brings ch[j] channels from resolution 1/2^(j+1) to 1/2^j and hands
+        // ch[j-1] (ch[0] for the last) to the next block.
+        let decoder = (0..ch.len())
+            .rev()
+            .map(|j| {
+                let output = if j == 0 { ch[0] } else { ch[j - 1] };
+                let input = if self.skip_connections {
+                    2 * ch[j]
+                } else {
+                    ch[j]
+                };
+                DecoderBlock {
+                    upsample: self.transposed_convolution.then(|| {
+                        ConvTranspose2dConfig::new([ch[j], ch[j]], [2, 2])
+                            .with_stride([2, 2])
+                            .init(device)
+                    }),
+                    block: ConvBlock::new(input, output, k, self.batch_norm, device),
+                }
+            })
+            .collect();
+        Generator {
+            encoder,
+            decoder,
+            head: Conv2dConfig::new([ch[0], 1], [1, 1]).init(device),
+            pool: MaxPool2dConfig::new([2, 2]).init(),
+            nearest: Interpolate2dConfig::new()
+                .with_scale_factor(Some([2.0, 2.0]))
+                .with_mode(InterpolateMode::Nearest)
+                .init(),
+            skip_connections: self.skip_connections,
+        }
+    }
+}
+
+impl Generator {
+    /// `[batch, 1, H, W]` in, `[batch, 1, H, W]` CR in [0, 1] out.
+    pub fn forward(&self, input: Tensor<4>) -> Tensor<4> {
+        let mut x = input;
+        let mut skips = Vec::with_capacity(self.encoder.len());
+        for block in &self.encoder {
+            let features = block.forward(x);
+            x = self.pool.forward(features.clone());
+            skips.push(features);
+        }
+        for block in &self.decoder {
+            x = match &block.upsample {
+                Some(t) => t.forward(x),
+                None => self.nearest.forward(x),
+            };
+            let skip = skips.pop().expect("one skip per level");
+            if self.skip_connections {
+                x = Tensor::cat(vec![x, skip], 1);
+            }
+            x = block.block.forward(x);
+        }
+        sigmoid(self.head.forward(x))
+    }
+}
+
+impl Generator {
+    /// The head's weights, for tests and diagnostics.
+    pub fn head_weight_values(&self) -> Vec<f32> {
+        self.head
+            .weight
+            .val()
+            .try_into_vec_as::<f32>()
+            .unwrap_or_default()
+    }
+
+    /// The gradient of the head's weights in `grads`, if the head took part.
+    pub fn head_weight_grad(&self, grads: &burn::tensor::Gradients) -> Option<Vec<f32>> {
+        self.head
+            .weight
+            .grad(grads)
+            .and_then(|g| g.try_into_vec_as::<f32>().ok())
+    }
+}

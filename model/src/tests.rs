@@ -1,0 +1,206 @@
+//! Unit tests of the networks and losses on the flex backend, small tensors.
+
+use burn::prelude::*;
+
+use crate::loss::distance;
+use crate::*;
+
+fn device() -> Device {
+    Device::flex()
+}
+
+fn tensor(values: Vec<f32>, shape: [usize; 4], device: &Device) -> Tensor<4> {
+    Tensor::<4>::from_data(TensorData::new(values, shape), device)
+}
+
+fn scalar(t: Tensor<1>) -> f32 {
+    t.into_scalar::<f32>()
+}
+
+fn values(t: Tensor<4>) -> Vec<f32> {
+    t.try_into_vec_as::<f32>().unwrap()
+}
+
+#[test]
+fn shapes_for_every_level_count_and_option() {
+    let dev = device();
+    for levels in 1..=4 {
+        let channels: Vec<usize> = (0..levels).map(|i| 4 << i).collect();
+        for (bn, skip, transposed) in [
+            (false, false, false),
+            (true, false, false),
+            (false, true, false),
+            (false, false, true),
+            (true, true, true),
+        ] {
+            let config = GeneratorConfig::new(channels.clone())
+                .with_batch_norm(bn)
+                .with_skip_connections(skip)
+                .with_transposed_convolution(transposed);
+            let g = config.init(&dev);
+            let m = config.size_multiple();
+            let (h, w) = (2 * m, 3 * m);
+            let input = Tensor::<4>::random(
+                [2, 1, h, w],
+                burn::tensor::Distribution::Uniform(0.0, 1.0),
+                &dev,
+            );
+            let out = g.forward(input);
+            assert_eq!(
+                out.dims(),
+                [2, 1, h, w],
+                "levels {levels} bn {bn} skip {skip} transposed {transposed}"
+            );
+            let v = values(out);
+            assert!(v.iter().all(|x| (0.0..=1.0).contains(x) && x.is_finite()));
+        }
+    }
+}
+
+#[test]
+fn distance_norms_by_hand() {
+    let dev = device();
+    // Two samples of 2x2 pixels.
+    let a = tensor(
+        vec![0.0, 0.5, 1.0, 0.0, 1.0, 1.0, 1.0, 1.0],
+        [2, 1, 2, 2],
+        &dev,
+    );
+    let b = tensor(
+        vec![0.0, 0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 0.5],
+        [2, 1, 2, 2],
+        &dev,
+    );
+    let l1 = distance(a.clone(), b.clone(), Norm::L1Mean)
+        .try_into_vec_as::<f32>()
+        .unwrap();
+    assert_eq!(l1, vec![0.375, 0.5]);
+    let l1s = distance(a.clone(), b.clone(), Norm::L1Sum)
+        .try_into_vec_as::<f32>()
+        .unwrap();
+    assert_eq!(l1s, vec![1.5, 2.0]);
+    let l2 = distance(a, b, Norm::L2Mean)
+        .try_into_vec_as::<f32>()
+        .unwrap();
+    assert_eq!(l2, vec![0.3125, 0.25]);
+}
+
+#[test]
+fn double_siamese_loss_by_hand() {
+    let dev = device();
+    let px = |v: [f32; 2]| tensor(vec![v[0], v[0], v[1], v[1]], [2, 1, 1, 2], &dev);
+    // Per sample (2 pixels, constant per sample): k11 = [0.2, 0.6], k12 = [0.4, 0.6],
+    // k21 = [0.1, 0.6], k22 = [0.4, 0.9], delta = [0.3, 0.1].
+    let (k11, k12, k21, k22) = (
+        px([0.2, 0.6]),
+        px([0.4, 0.6]),
+        px([0.1, 0.6]),
+        px([0.4, 0.9]),
+    );
+    let delta = Tensor::<1>::from_floats([0.3, 0.1], &dev);
+    let l = double_siamese_loss(k11, k12, k21, k22, delta, Norm::L1Mean);
+    let close = |a: f32, b: f32| (a - b).abs() < 1e-6;
+    // ||k11-k21|| = [0.1, 0.0] -> 0.05; ||k12-k22|| = [0.0, 0.3] -> 0.15
+    assert!(close(scalar(l.cross_1.clone()), 0.05));
+    assert!(close(scalar(l.cross_2.clone()), 0.15));
+    // | ||k11-k12|| - delta | = |[0.2, 0.0] - [0.3, 0.1]| = [0.1, 0.1] -> 0.1
+    assert!(close(scalar(l.image_pair.clone()), 0.1));
+    // | ||k21-k22|| - delta | = |[0.3, 0.3] - [0.3, 0.1]| = [0.0, 0.2] -> 0.1
+    assert!(close(scalar(l.depth_pair.clone()), 0.1));
+    assert!(close(scalar(l.total), 0.4));
+}
+
+#[test]
+fn losses_are_zero_where_they_must_be() {
+    let dev = device();
+    let k = tensor(vec![0.3, 0.7, 0.1, 0.9], [1, 1, 2, 2], &dev);
+    // Identical CRs everywhere and delta 0: every Double Siamese term is 0.
+    let l = double_siamese_loss(
+        k.clone(),
+        k.clone(),
+        k.clone(),
+        k.clone(),
+        Tensor::<1>::from_floats([0.0], &dev),
+        Norm::L1Mean,
+    );
+    assert_eq!(scalar(l.total), 0.0);
+    // Both CRs equal to the edge image: Common Edges loss 0.
+    let e = common_edges_loss(k.clone(), k.clone(), k, Norm::L2Mean);
+    assert_eq!(scalar(e.total), 0.0);
+}
+
+#[test]
+fn common_edges_loss_by_hand() {
+    let dev = device();
+    let k1 = tensor(vec![1.0, 0.0, 0.0, 0.0], [1, 1, 2, 2], &dev);
+    let k2 = tensor(vec![0.5, 0.5, 0.0, 0.0], [1, 1, 2, 2], &dev);
+    let edges = tensor(vec![1.0, 1.0, 0.0, 0.0], [1, 1, 2, 2], &dev);
+    let l = common_edges_loss(k1, k2, edges, Norm::L1Mean);
+    assert!((scalar(l.cross) - 0.25).abs() < 1e-6);
+    assert!((scalar(l.image_edge) - 0.25).abs() < 1e-6);
+    assert!((scalar(l.depth_edge) - 0.25).abs() < 1e-6);
+    assert!((scalar(l.total) - 0.75).abs() < 1e-6);
+}
+
+fn small_config() -> GeneratorConfig {
+    GeneratorConfig::new(vec![4, 8])
+}
+
+#[test]
+fn siamese_weights_are_shared_and_generators_are_not() {
+    let dev = device().autodiff();
+    dev.seed(3);
+    let model = DoubleSiameseConfig::new(small_config()).init(&dev);
+    let input = |seed: f32| {
+        Tensor::<4>::random(
+            [1, 1, 8, 8],
+            burn::tensor::Distribution::Uniform(0.0, seed as f64),
+            &dev,
+        )
+    };
+    // A loss that sees only the second member's image CR still reaches the image generator's
+    // one set of weights; the depth generator gets nothing from it.
+    let out = model.forward(input(1.0), input(0.5), input(1.0), input(0.5));
+    let grads = out.k12.sum().backward();
+    let head_grad = model
+        .image
+        .head_weight_grad(&grads)
+        .expect("image head has a gradient");
+    assert!(head_grad.iter().any(|g| *g != 0.0));
+    assert!(model
+        .depth
+        .head_weight_grad(&grads)
+        .map_or(true, |g| g.iter().all(|v| *v == 0.0)));
+    // The same for the first member alone.
+    let out = model.forward(input(1.0), input(0.5), input(1.0), input(0.5));
+    let grads = out.k11.sum().backward();
+    assert!(model
+        .image
+        .head_weight_grad(&grads)
+        .expect("gradient")
+        .iter()
+        .any(|g| *g != 0.0));
+    // Two generators, two sets of weights.
+    assert_ne!(
+        model.image.head_weight_values(),
+        model.depth.head_weight_values()
+    );
+}
+
+#[test]
+fn common_edges_generators_are_independent() {
+    let dev = device().autodiff();
+    let model = CommonEdgesConfig::new(small_config()).init(&dev);
+    let x = Tensor::<4>::random(
+        [1, 1, 8, 8],
+        burn::tensor::Distribution::Uniform(0.0, 1.0),
+        &dev,
+    );
+    let (k1, _k2) = model.forward(x.clone(), x);
+    let grads = k1.sum().backward();
+    assert!(model.image.head_weight_grad(&grads).is_some());
+    assert!(model
+        .depth
+        .head_weight_grad(&grads)
+        .map_or(true, |g| g.iter().all(|v| *v == 0.0)));
+}
