@@ -79,12 +79,15 @@ pub struct SamplerConfig {
     pub p_similar: f64,
     pub similar_window: [usize; 2],
     pub dissimilar_gap: usize,
+    /// For the validation split, which may be too short for `dissimilar_gap` (defaults to it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation_dissimilar_gap: Option<usize>,
     pub chebyshev_downsample: u32,
 }
 
 impl Default for SamplerConfig {
     fn default() -> Self {
-        SamplerConfig { p_similar: 0.5, similar_window: [1, 3], dissimilar_gap: 20, chebyshev_downsample: 8 }
+        SamplerConfig { p_similar: 0.5, similar_window: [1, 3], dissimilar_gap: 20, validation_dissimilar_gap: None, chebyshev_downsample: 8 }
     }
 }
 
@@ -213,6 +216,17 @@ pub fn apply_override(root: &mut toml::Table, spec: &str) -> Result<()> {
     }
     table.insert(last.to_string(), parsed);
     Ok(())
+}
+
+impl SamplerConfig {
+    /// The data crate's sampler settings, for training or validation pairs.
+    pub fn pair_sampler(&self, validation: bool) -> commonrep_data::sampler::PairSamplerConfig {
+        commonrep_data::sampler::PairSamplerConfig {
+            p_similar: self.p_similar,
+            similar_window: (self.similar_window[0], self.similar_window[1]),
+            dissimilar_gap: if validation { self.validation_dissimilar_gap.unwrap_or(self.dissimilar_gap) } else { self.dissimilar_gap },
+        }
+    }
 }
 
 impl TrainConfig {

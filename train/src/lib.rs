@@ -1,3 +1,21 @@
-//! commonrep-train: configs, data loading into tensors, the training loop, checkpoints.
+//! commonrep-train: configs, data loading into tensors, the training loop, checkpoints, metrics.
 //!
-//! Status: not built yet; DESIGN section 5 describes what arrives with the training issue.
+//! The loop is our own rather than burn-train's `Learner`: resuming must give bit-for-bit the
+//! run that was never interrupted, which needs the batch of every step to be a pure function of
+//! (seed, step) and the checkpoint to hold exactly the model, the optimiser and the step; the
+//! Learner's data loaders and checkpointer keep state of their own that we would have to mirror.
+
+pub mod backend;
+pub mod checkpoint;
+pub mod config;
+pub mod data;
+pub mod error;
+pub mod network;
+pub mod plot;
+pub mod training;
+
+pub use backend::Backend;
+pub use config::TrainConfig;
+pub use error::{Result, TrainError};
+pub use network::Network;
+pub use training::{train, TrainOptions, TrainSummary};

@@ -1,0 +1,106 @@
+//! Checkpoints: the model, the optimiser state and the step, written as a folder that replaces
+//! the previous one by renames, so a crash at any moment leaves a complete checkpoint (the new
+//! or the old one) behind.
+
+use std::path::{Path, PathBuf};
+
+use burn::optim::ModuleOptimizer;
+use serde::{Deserialize, Serialize};
+
+use commonrep_data::image_io::write_atomic;
+
+use crate::config::ModelConfig;
+use crate::error::{Result, TrainError};
+use crate::network::Network;
+
+pub const CHECKPOINT: &str = "checkpoint";
+const NEW: &str = "checkpoint.new";
+const OLD: &str = "checkpoint.old";
+pub const MODEL_FILE: &str = "model.bpk";
+pub const OPTIMIZER_FILE: &str = "optimizer.bpk";
+pub const STATE_FILE: &str = "state.toml";
+
+/// What a checkpoint says about itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointState {
+    /// Steps completed.
+    pub step: usize,
+    pub model: ModelConfig,
+}
+
+fn io(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
+    move |e| TrainError::io(path, e)
+}
+
+fn record_error(path: &Path, e: burn::store::RecordError) -> TrainError {
+    TrainError::Checkpoint { path: path.to_path_buf(), message: format!("cannot load: {e}") }
+}
+
+pub fn save(run_dir: &Path, net: &Network, optim: &ModuleOptimizer, state: &CheckpointState) -> Result<()> {
+    let new = run_dir.join(NEW);
+    if new.exists() {
+        std::fs::remove_dir_all(&new).map_err(io(&new))?;
+    }
+    std::fs::create_dir_all(&new).map_err(io(&new))?;
+    let model = new.join(MODEL_FILE);
+    let bytes = net.to_bytes().map_err(|e| TrainError::Checkpoint { path: model.clone(), message: e.to_string() })?;
+    write_atomic(&model, &bytes)?;
+    let optimizer = new.join(OPTIMIZER_FILE);
+    let bytes = optim.into_bytes().map_err(|e| TrainError::Checkpoint { path: optimizer.clone(), message: e.to_string() })?;
+    write_atomic(&optimizer, &bytes)?;
+    let text = toml::to_string_pretty(state).expect("state serialises");
+    write_atomic(&new.join(STATE_FILE), text.as_bytes())?;
+    let (current, old) = (run_dir.join(CHECKPOINT), run_dir.join(OLD));
+    if current.exists() {
+        if old.exists() {
+            std::fs::remove_dir_all(&old).map_err(io(&old))?;
+        }
+        std::fs::rename(&current, &old).map_err(io(&current))?;
+    }
+    std::fs::rename(&new, &current).map_err(io(&current))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(io(&old))?;
+    }
+    Ok(())
+}
+
+/// The complete checkpoint folder of a run, if any (the old one if a crash hit the swap).
+pub fn find(run_dir: &Path) -> Option<PathBuf> {
+    [CHECKPOINT, OLD]
+        .iter()
+        .map(|d| run_dir.join(d))
+        .find(|d| d.join(STATE_FILE).is_file() && d.join(MODEL_FILE).is_file())
+}
+
+pub fn read_state(dir: &Path) -> Result<CheckpointState> {
+    let path = dir.join(STATE_FILE);
+    let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+    toml::from_str(&text).map_err(|e| TrainError::Checkpoint { path, message: e.to_string() })
+}
+
+/// Loads the weights into `template` (built from `model`), refusing a checkpoint of another
+/// architecture with an error that says what differs.
+pub fn load_network(dir: &Path, model: &ModelConfig, template: Network) -> Result<(Network, CheckpointState)> {
+    let state = read_state(dir)?;
+    if &state.model != model {
+        return Err(TrainError::Checkpoint {
+            path: dir.join(STATE_FILE),
+            message: format!(
+                "the checkpoint is a {} network with channels {:?} (batch norm {}, skips {}, transposed {}), the config asks for {} with {:?} (batch norm {}, skips {}, transposed {})",
+                state.model.architecture, state.model.channels, state.model.batch_norm, state.model.skip_connections, state.model.transposed_convolution,
+                model.architecture, model.channels, model.batch_norm, model.skip_connections, model.transposed_convolution
+            ),
+        });
+    }
+    let path = dir.join(MODEL_FILE);
+    let bytes = std::fs::read(&path).map_err(io(&path))?;
+    let net = template.load_bytes(bytes).map_err(|e| record_error(&path, e))?;
+    Ok((net, state))
+}
+
+pub fn load_optimizer(dir: &Path, template: ModuleOptimizer) -> Result<ModuleOptimizer> {
+    let path = dir.join(OPTIMIZER_FILE);
+    let bytes = std::fs::read(&path).map_err(io(&path))?;
+    template.from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes)).map_err(|e| record_error(&path, e))
+}

@@ -1,0 +1,161 @@
+//! The network of a run: either architecture, built from the config, with one training step and
+//! one evaluation of the loss for each.
+
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use burn::store::RecordError;
+
+use commonrep_model::{
+    common_edges_loss, double_siamese_loss, CommonEdges, CommonEdgesConfig, DoubleSiamese, DoubleSiameseConfig, GeneratorConfig, Norm,
+};
+
+use crate::config::ModelConfig;
+use crate::data::{EdgeBatch, PairBatch};
+
+#[derive(Debug, Clone)]
+pub enum Network {
+    DoubleSiamese(DoubleSiamese),
+    CommonEdges(CommonEdges),
+}
+
+/// A batch of either kind.
+pub enum Batch {
+    Pairs(PairBatch),
+    Edges(EdgeBatch),
+}
+
+/// Loss terms of one evaluation, named for the metrics log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LossTerms {
+    pub total: f32,
+    pub terms: Vec<(&'static str, f32)>,
+}
+
+pub fn generator_config(m: &ModelConfig) -> GeneratorConfig {
+    GeneratorConfig::new(m.channels.clone())
+        .with_kernel_size(m.kernel_size)
+        .with_batch_norm(m.batch_norm)
+        .with_skip_connections(m.skip_connections)
+        .with_transposed_convolution(m.transposed_convolution)
+}
+
+/// The names of the loss terms of an architecture, in log order.
+pub fn term_names(architecture: &str) -> &'static [&'static str] {
+    if architecture == "common_edges" {
+        &["cross", "image_edge", "depth_edge"]
+    } else {
+        &["cross_1", "cross_2", "image_pair", "depth_pair"]
+    }
+}
+
+fn images(data: &[f32], n: usize, h: usize, w: usize, device: &Device) -> Tensor<4> {
+    Tensor::<4>::from_data(TensorData::new(data.to_vec(), [n, 1, h, w]), device)
+}
+
+fn value(t: Tensor<1>) -> f32 {
+    t.into_scalar::<f32>()
+}
+
+impl Network {
+    pub fn init(m: &ModelConfig, device: &Device) -> Network {
+        let g = generator_config(m);
+        let net = if m.architecture == "common_edges" {
+            Network::CommonEdges(CommonEdgesConfig::new(g).init(device))
+        } else {
+            Network::DoubleSiamese(DoubleSiameseConfig::new(g).init(device))
+        };
+        // Parameters initialise lazily at first use; draw them now, in a fixed order, so the
+        // seed alone decides the weights.
+        let _ = net.to_bytes();
+        net
+    }
+
+    pub fn to_bytes(&self) -> Result<Vec<u8>, RecordError> {
+        let bytes = match self {
+            Network::DoubleSiamese(m) => m.clone().into_record().into_bytes()?,
+            Network::CommonEdges(m) => m.clone().into_record().into_bytes()?,
+        };
+        Ok(bytes.to_vec())
+    }
+
+    /// Loads weights saved by `to_bytes`; an architecture mismatch is an error, not a panic.
+    pub fn load_bytes(self, bytes: Vec<u8>) -> Result<Network, RecordError> {
+        let record = burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))?;
+        Ok(match self {
+            Network::DoubleSiamese(m) => Network::DoubleSiamese(m.try_load_record(record)?),
+            Network::CommonEdges(m) => Network::CommonEdges(m.try_load_record(record)?),
+        })
+    }
+
+    /// The same network for inference: no autodiff, batch norm on running statistics.
+    pub fn valid(&self) -> Network {
+        match self {
+            Network::DoubleSiamese(m) => Network::DoubleSiamese(m.valid()),
+            Network::CommonEdges(m) => Network::CommonEdges(m.valid()),
+        }
+    }
+
+    /// The image and depth generators.
+    pub fn generators(&self) -> (&commonrep_model::Generator, &commonrep_model::Generator) {
+        match self {
+            Network::DoubleSiamese(m) => (&m.image, &m.depth),
+            Network::CommonEdges(m) => (&m.image, &m.depth),
+        }
+    }
+
+    /// The loss of a batch, as a graph (for `backward`) and as numbers.
+    fn loss(&self, batch: &Batch, h: usize, w: usize, norm: Norm, device: &Device) -> (Tensor<1>, LossTerms) {
+        match (self, batch) {
+            (Network::DoubleSiamese(m), Batch::Pairs(b)) => {
+                let n = b.size;
+                let out = m.forward(
+                    images(&b.image_1, n, h, w, device),
+                    images(&b.image_2, n, h, w, device),
+                    images(&b.depth_1, n, h, w, device),
+                    images(&b.depth_2, n, h, w, device),
+                );
+                let delta = Tensor::<1>::from_data(TensorData::new(b.delta.clone(), [n]), device);
+                let l = double_siamese_loss(out.k11, out.k12, out.k21, out.k22, delta, norm);
+                let terms = vec![
+                    ("cross_1", value(l.cross_1)),
+                    ("cross_2", value(l.cross_2)),
+                    ("image_pair", value(l.image_pair)),
+                    ("depth_pair", value(l.depth_pair)),
+                ];
+                let total = l.total;
+                (total.clone(), LossTerms { total: value(total), terms })
+            }
+            (Network::CommonEdges(m), Batch::Edges(b)) => {
+                let n = b.size;
+                let (k1, k2) = m.forward(images(&b.image, n, h, w, device), images(&b.depth, n, h, w, device));
+                let l = common_edges_loss(k1, k2, images(&b.edges, n, h, w, device), norm);
+                let terms = vec![("cross", value(l.cross)), ("image_edge", value(l.image_edge)), ("depth_edge", value(l.depth_edge))];
+                let total = l.total;
+                (total.clone(), LossTerms { total: value(total), terms })
+            }
+            _ => unreachable!("the batch kind follows the architecture"),
+        }
+    }
+
+    /// The loss without training (validation); `self` should come from `valid()`.
+    pub fn evaluate(&self, batch: &Batch, h: usize, w: usize, norm: Norm, device: &Device) -> LossTerms {
+        self.loss(batch, h, w, norm, device).1
+    }
+
+    /// One optimiser step on a batch.
+    pub fn step(self, batch: &Batch, h: usize, w: usize, norm: Norm, lr: f64, optim: &mut ModuleOptimizer, device: &Device) -> (Network, LossTerms) {
+        let (loss, terms) = self.loss(batch, h, w, norm, device);
+        let grads = loss.backward();
+        let net = match self {
+            Network::DoubleSiamese(m) => {
+                let g = GradientsParams::from_grads(grads, &m);
+                Network::DoubleSiamese(optim.step(lr, m, g))
+            }
+            Network::CommonEdges(m) => {
+                let g = GradientsParams::from_grads(grads, &m);
+                Network::CommonEdges(optim.step(lr, m, g))
+            }
+        };
+        (net, terms)
+    }
+}
