@@ -9,6 +9,8 @@ use commonrep_data::camera::parse_size;
 use commonrep_data::image_io::{colorize_depth, overlay_depth, save_depth_png16, save_rgb};
 use commonrep_data::synth::{generate, SynthConfig};
 use commonrep_data::{project_scans, Camera, DepthRange, NetworkView, Sequence};
+use commonrep_train::inference::Run;
+use commonrep_train::{train, Backend, TrainConfig, TrainOptions};
 
 #[derive(Parser)]
 #[command(
@@ -32,6 +34,63 @@ enum Command {
     Project(ProjectArgs),
     /// Generate a synthetic street data set (KITTI raw layout with poses).
     Synth(SynthArgs),
+    /// Train a network from a TOML config.
+    Train(TrainArgs),
+    /// The CR of one image or one projected scan, with a trained run.
+    Infer(InferArgs),
+    /// Training-step and inference throughput of a config's network, as one JSON line.
+    Bench(BenchArgs),
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    #[arg(long)]
+    config: PathBuf,
+    /// flex (default), ndarray or wgpu.
+    #[arg(long, default_value = "flex")]
+    backend: String,
+    /// Override a config value, e.g. --set training.steps=20 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Run directory (overrides training.output_dir).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in the output directory from its last checkpoint.
+    #[arg(long)]
+    resume: bool,
+}
+
+#[derive(Args)]
+struct InferArgs {
+    #[arg(long)]
+    run: PathBuf,
+    /// A camera image (any size; fitted to the network size).
+    #[arg(long, conflicts_with = "kitti_raw")]
+    image: Option<PathBuf>,
+    /// A KITTI raw drive whose frame's scan is projected and run through the depth generator.
+    #[arg(long, value_name = "DRIVE_DIR")]
+    kitti_raw: Option<PathBuf>,
+    #[arg(long, default_value_t = 0)]
+    frame: usize,
+    #[arg(long, default_value_t = 2)]
+    camera: usize,
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value = "flex")]
+    backend: String,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    #[arg(long)]
+    config: PathBuf,
+    #[arg(long, default_value = "flex")]
+    backend: String,
+    /// Timed steps (after a warm-up of 2).
+    #[arg(long, default_value_t = 5)]
+    steps: usize,
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
 }
 
 #[derive(Args)]
@@ -285,11 +344,90 @@ fn synth(args: &SynthArgs) -> Result<()> {
     Ok(())
 }
 
+fn load_config(path: &Path, overrides: &[String]) -> Result<TrainConfig> {
+    TrainConfig::load(path, overrides).with_context(|| format!("reading config {}", path.display()))
+}
+
+fn train_command(args: &TrainArgs) -> Result<()> {
+    let mut overrides = args.overrides.clone();
+    if let Some(out) = &args.out {
+        overrides.push(format!(
+            "training.output_dir={}",
+            toml_string(&out.display().to_string())
+        ));
+    }
+    let config = load_config(&args.config, &overrides)?;
+    let backend: Backend = args.backend.parse()?;
+    let run_dir = config.training.output_dir.clone();
+    let options = TrainOptions {
+        backend,
+        resume: args.resume,
+        progress: true,
+    };
+    let summary = train(&config, &run_dir, &options)
+        .with_context(|| format!("training into {}", run_dir.display()))?;
+    println!(
+        "trained steps {}..{} in {:.1} s ({:.1} pairs/s on {backend}); final loss {:.5}{}",
+        summary.first_step,
+        summary.first_step + summary.steps,
+        summary.seconds,
+        summary.pairs_per_second,
+        summary.final_loss,
+        summary
+            .validation_loss
+            .map(|v| format!(", validation loss {v:.5}"))
+            .unwrap_or_default()
+    );
+    println!("run directory: {}", run_dir.display());
+    Ok(())
+}
+
+/// A TOML basic string literal, so paths survive `--set` parsing.
+fn toml_string(s: &str) -> String {
+    toml::Value::String(s.to_string()).to_string()
+}
+
+fn infer_command(args: &InferArgs) -> Result<()> {
+    check_output_dir(&args.out)?;
+    let backend: Backend = args.backend.parse()?;
+    let run = Run::open(&args.run, backend)
+        .with_context(|| format!("opening run {}", args.run.display()))?;
+    let cr = if let Some(path) = &args.image {
+        let image = commonrep_data::image_io::load_rgb(path)?;
+        run.image_cr(&image)?
+    } else if let Some(drive) = &args.kitti_raw {
+        let seq = Sequence::kitti_raw(drive, args.camera)
+            .with_context(|| format!("loading KITTI raw drive {}", drive.display()))?;
+        let d = &run.config.data;
+        let view = NetworkView::new(&seq.camera, false, d.width, d.height)?;
+        let clouds = seq.load_clouds(args.frame)?;
+        let range = DepthRange::new(d.min_depth, d.max_depth)?;
+        let projection = project_scans(&view.camera, &seq.scans(&clouds), &range)?;
+        run.depth_cr(&projection.depth)?
+    } else {
+        bail!("give --image FILE or --kitti-raw DRIVE_DIR --frame N");
+    };
+    commonrep_data::image_io::save_gray(&args.out, &cr)?;
+    println!("wrote {} ({}x{})", args.out.display(), cr.width, cr.height);
+    Ok(())
+}
+
+fn bench_command(args: &BenchArgs) -> Result<()> {
+    let config = load_config(&args.config, &args.overrides)?;
+    let backend: Backend = args.backend.parse()?;
+    let result = commonrep_train::bench::bench(&config, backend, args.steps)?;
+    println!("{}", result.to_json());
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match &cli.command {
         Command::Info { data } => info(data),
         Command::Project(args) => project(args),
         Command::Synth(args) => synth(args),
+        Command::Train(args) => train_command(args),
+        Command::Infer(args) => infer_command(args),
+        Command::Bench(args) => bench_command(args),
     }
 }

@@ -8,3 +8,4 @@ mod manifest;
 mod odometry;
 mod opencv_reference;
 mod synth;
+mod training;

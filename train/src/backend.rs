@@ -19,7 +19,9 @@ impl std::str::FromStr for Backend {
             "flex" => Ok(Backend::Flex),
             "ndarray" => Ok(Backend::Ndarray),
             "wgpu" => Ok(Backend::Wgpu),
-            _ => Err(TrainError::Config(format!("backend `{s}` is not flex, ndarray or wgpu"))),
+            _ => Err(TrainError::Config(format!(
+                "backend `{s}` is not flex, ndarray or wgpu"
+            ))),
         }
     }
 }

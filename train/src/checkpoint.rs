@@ -34,20 +34,34 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
 }
 
 fn record_error(path: &Path, e: burn::store::RecordError) -> TrainError {
-    TrainError::Checkpoint { path: path.to_path_buf(), message: format!("cannot load: {e}") }
+    TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        message: format!("cannot load: {e}"),
+    }
 }
 
-pub fn save(run_dir: &Path, net: &Network, optim: &ModuleOptimizer, state: &CheckpointState) -> Result<()> {
+pub fn save(
+    run_dir: &Path,
+    net: &Network,
+    optim: &ModuleOptimizer,
+    state: &CheckpointState,
+) -> Result<()> {
     let new = run_dir.join(NEW);
     if new.exists() {
         std::fs::remove_dir_all(&new).map_err(io(&new))?;
     }
     std::fs::create_dir_all(&new).map_err(io(&new))?;
     let model = new.join(MODEL_FILE);
-    let bytes = net.to_bytes().map_err(|e| TrainError::Checkpoint { path: model.clone(), message: e.to_string() })?;
+    let bytes = net.to_bytes().map_err(|e| TrainError::Checkpoint {
+        path: model.clone(),
+        message: e.to_string(),
+    })?;
     write_atomic(&model, &bytes)?;
     let optimizer = new.join(OPTIMIZER_FILE);
-    let bytes = optim.into_bytes().map_err(|e| TrainError::Checkpoint { path: optimizer.clone(), message: e.to_string() })?;
+    let bytes = optim.into_bytes().map_err(|e| TrainError::Checkpoint {
+        path: optimizer.clone(),
+        message: e.to_string(),
+    })?;
     write_atomic(&optimizer, &bytes)?;
     let text = toml::to_string_pretty(state).expect("state serialises");
     write_atomic(&new.join(STATE_FILE), text.as_bytes())?;
@@ -76,12 +90,19 @@ pub fn find(run_dir: &Path) -> Option<PathBuf> {
 pub fn read_state(dir: &Path) -> Result<CheckpointState> {
     let path = dir.join(STATE_FILE);
     let text = std::fs::read_to_string(&path).map_err(io(&path))?;
-    toml::from_str(&text).map_err(|e| TrainError::Checkpoint { path, message: e.to_string() })
+    toml::from_str(&text).map_err(|e| TrainError::Checkpoint {
+        path,
+        message: e.to_string(),
+    })
 }
 
 /// Loads the weights into `template` (built from `model`), refusing a checkpoint of another
 /// architecture with an error that says what differs.
-pub fn load_network(dir: &Path, model: &ModelConfig, template: Network) -> Result<(Network, CheckpointState)> {
+pub fn load_network(
+    dir: &Path,
+    model: &ModelConfig,
+    template: Network,
+) -> Result<(Network, CheckpointState)> {
     let state = read_state(dir)?;
     if &state.model != model {
         return Err(TrainError::Checkpoint {
@@ -95,12 +116,16 @@ pub fn load_network(dir: &Path, model: &ModelConfig, template: Network) -> Resul
     }
     let path = dir.join(MODEL_FILE);
     let bytes = std::fs::read(&path).map_err(io(&path))?;
-    let net = template.load_bytes(bytes).map_err(|e| record_error(&path, e))?;
+    let net = template
+        .load_bytes(bytes)
+        .map_err(|e| record_error(&path, e))?;
     Ok((net, state))
 }
 
 pub fn load_optimizer(dir: &Path, template: ModuleOptimizer) -> Result<ModuleOptimizer> {
     let path = dir.join(OPTIMIZER_FILE);
     let bytes = std::fs::read(&path).map_err(io(&path))?;
-    template.from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes)).map_err(|e| record_error(&path, e))
+    template
+        .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+        .map_err(|e| record_error(&path, e))
 }

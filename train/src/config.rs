@@ -87,7 +87,13 @@ pub struct SamplerConfig {
 
 impl Default for SamplerConfig {
     fn default() -> Self {
-        SamplerConfig { p_similar: 0.5, similar_window: [1, 3], dissimilar_gap: 20, validation_dissimilar_gap: None, chebyshev_downsample: 8 }
+        SamplerConfig {
+            p_similar: 0.5,
+            similar_window: [1, 3],
+            dissimilar_gap: 20,
+            validation_dissimilar_gap: None,
+            chebyshev_downsample: 8,
+        }
     }
 }
 
@@ -101,7 +107,11 @@ pub struct CannyConfig {
 
 impl Default for CannyConfig {
     fn default() -> Self {
-        CannyConfig { low: 50.0, high: 150.0, blur_sigma: 0.0 }
+        CannyConfig {
+            low: 50.0,
+            high: 150.0,
+            blur_sigma: 0.0,
+        }
     }
 }
 
@@ -204,14 +214,19 @@ pub fn apply_override(root: &mut toml::Table, spec: &str) -> Result<()> {
         .and_then(|mut t| t.remove("v"))
         .unwrap_or_else(|| toml::Value::String(value.to_string()));
     let keys: Vec<&str> = path.trim().split('.').collect();
-    let (last, parents) = keys.split_last().ok_or_else(|| TrainError::Config(format!("--set `{spec}`: empty key")))?;
+    let (last, parents) = keys
+        .split_last()
+        .ok_or_else(|| TrainError::Config(format!("--set `{spec}`: empty key")))?;
     let mut table = root;
     for (i, k) in parents.iter().enumerate() {
         let entry = table
             .entry(k.to_string())
             .or_insert_with(|| toml::Value::Table(toml::Table::new()));
         table = entry.as_table_mut().ok_or_else(|| {
-            TrainError::Config(format!("--set `{spec}`: `{}` is not a table", keys[..=i].join(".")))
+            TrainError::Config(format!(
+                "--set `{spec}`: `{}` is not a table",
+                keys[..=i].join(".")
+            ))
         })?;
     }
     table.insert(last.to_string(), parsed);
@@ -224,7 +239,12 @@ impl SamplerConfig {
         commonrep_data::sampler::PairSamplerConfig {
             p_similar: self.p_similar,
             similar_window: (self.similar_window[0], self.similar_window[1]),
-            dissimilar_gap: if validation { self.validation_dissimilar_gap.unwrap_or(self.dissimilar_gap) } else { self.dissimilar_gap },
+            dissimilar_gap: if validation {
+                self.validation_dissimilar_gap
+                    .unwrap_or(self.dissimilar_gap)
+            } else {
+                self.dissimilar_gap
+            },
         }
     }
 }
@@ -234,13 +254,17 @@ impl TrainConfig {
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
         Self::from_toml_str(&text, overrides).map_err(|e| match e {
-            TrainError::Config(m) => TrainError::ConfigFile { path: path.to_path_buf(), message: m },
+            TrainError::Config(m) => TrainError::ConfigFile {
+                path: path.to_path_buf(),
+                message: m,
+            },
             other => other,
         })
     }
 
     pub fn from_toml_str(text: &str, overrides: &[String]) -> Result<Self> {
-        let mut table: toml::Table = toml::from_str(text).map_err(|e| TrainError::Config(e.to_string()))?;
+        let mut table: toml::Table =
+            toml::from_str(text).map_err(|e| TrainError::Config(e.to_string()))?;
         for o in overrides {
             apply_override(&mut table, o)?;
         }
@@ -259,53 +283,109 @@ impl TrainConfig {
         let bad = |key: &str, why: String| Err(TrainError::Config(format!("`{key}`: {why}")));
         let m = &self.model;
         if !["double_siamese", "common_edges"].contains(&m.architecture.as_str()) {
-            return bad("model.architecture", format!("`{}` is not `double_siamese` or `common_edges`", m.architecture));
+            return bad(
+                "model.architecture",
+                format!(
+                    "`{}` is not `double_siamese` or `common_edges`",
+                    m.architecture
+                ),
+            );
         }
         if m.channels.is_empty() || m.channels.len() > 6 || m.channels.contains(&0) {
-            return bad("model.channels", "needs 1 to 6 positive channel counts".into());
+            return bad(
+                "model.channels",
+                "needs 1 to 6 positive channel counts".into(),
+            );
         }
         if m.kernel_size % 2 == 0 || m.kernel_size == 0 {
-            return bad("model.kernel_size", format!("{} is not an odd positive size", m.kernel_size));
+            return bad(
+                "model.kernel_size",
+                format!("{} is not an odd positive size", m.kernel_size),
+            );
         }
         let multiple = 1u32 << m.channels.len();
-        for (key, v) in [("data.width", self.data.width), ("data.height", self.data.height)] {
+        for (key, v) in [
+            ("data.width", self.data.width),
+            ("data.height", self.data.height),
+        ] {
             if v == 0 || v % multiple != 0 {
-                return bad(key, format!("{v} is not a positive multiple of 2^levels = {multiple}"));
+                return bad(
+                    key,
+                    format!("{v} is not a positive multiple of 2^levels = {multiple}"),
+                );
             }
         }
         if !["l1_mean", "l1_sum", "l2_mean"].contains(&self.loss.norm.as_str()) {
-            return bad("loss.norm", format!("`{}` is not `l1_mean`, `l1_sum` or `l2_mean`", self.loss.norm));
+            return bad(
+                "loss.norm",
+                format!(
+                    "`{}` is not `l1_mean`, `l1_sum` or `l2_mean`",
+                    self.loss.norm
+                ),
+            );
         }
-        if self.data.depth_encoding.parse::<commonrep_data::preprocess::DepthEncoding>().is_err() {
-            return bad("data.depth_encoding", format!("`{}` is not `linear` or `inverse`", self.data.depth_encoding));
+        if self
+            .data
+            .depth_encoding
+            .parse::<commonrep_data::preprocess::DepthEncoding>()
+            .is_err()
+        {
+            return bad(
+                "data.depth_encoding",
+                format!(
+                    "`{}` is not `linear` or `inverse`",
+                    self.data.depth_encoding
+                ),
+            );
         }
         if commonrep_data::DepthRange::new(self.data.min_depth, self.data.max_depth).is_err() {
             return bad("data.min_depth", "needs 0 < min_depth < max_depth".into());
         }
-        for (key, r) in [("data.train_frames", &self.data.train_frames), ("data.validation_frames", &self.data.validation_frames)] {
+        for (key, r) in [
+            ("data.train_frames", &self.data.train_frames),
+            ("data.validation_frames", &self.data.validation_frames),
+        ] {
             if r.parse::<commonrep_data::FrameRange>().is_err() {
                 return bad(key, format!("`{r}` is not a frame range START..END"));
             }
         }
         let s = &self.data.sampler;
         if !(0.0..=1.0).contains(&s.p_similar) {
-            return bad("data.sampler.p_similar", format!("{} is not in [0, 1]", s.p_similar));
+            return bad(
+                "data.sampler.p_similar",
+                format!("{} is not in [0, 1]", s.p_similar),
+            );
         }
         if s.similar_window[0] == 0 || s.similar_window[1] < s.similar_window[0] {
-            return bad("data.sampler.similar_window", format!("{:?} is not [lo, hi] with 1 <= lo <= hi", s.similar_window));
+            return bad(
+                "data.sampler.similar_window",
+                format!("{:?} is not [lo, hi] with 1 <= lo <= hi", s.similar_window),
+            );
         }
         if s.chebyshev_downsample == 0 {
-            return bad("data.sampler.chebyshev_downsample", "must be at least 1".into());
+            return bad(
+                "data.sampler.chebyshev_downsample",
+                "must be at least 1".into(),
+            );
         }
         let o = &self.optimizer;
         if !(o.learning_rate > 0.0 && o.learning_rate.is_finite()) {
-            return bad("optimizer.learning_rate", format!("{} is not a positive number", o.learning_rate));
+            return bad(
+                "optimizer.learning_rate",
+                format!("{} is not a positive number", o.learning_rate),
+            );
         }
         if !["constant", "cosine"].contains(&o.schedule.as_str()) {
-            return bad("optimizer.schedule", format!("`{}` is not `constant` or `cosine`", o.schedule));
+            return bad(
+                "optimizer.schedule",
+                format!("`{}` is not `constant` or `cosine`", o.schedule),
+            );
         }
         if !(0.0..=1.0).contains(&o.final_lr_fraction) {
-            return bad("optimizer.final_lr_fraction", format!("{} is not in [0, 1]", o.final_lr_fraction));
+            return bad(
+                "optimizer.final_lr_fraction",
+                format!("{} is not in [0, 1]", o.final_lr_fraction),
+            );
         }
         let t = &self.training;
         for (key, v) in [
@@ -329,7 +409,10 @@ impl TrainConfig {
             "cosine" => {
                 let progress = step as f64 / self.training.steps.max(1) as f64;
                 let floor = o.learning_rate * o.final_lr_fraction;
-                floor + (o.learning_rate - floor) * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos())
+                floor
+                    + (o.learning_rate - floor)
+                        * 0.5
+                        * (1.0 + (std::f64::consts::PI * progress).cos())
             }
             _ => o.learning_rate,
         }

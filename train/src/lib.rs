@@ -6,10 +6,12 @@
 //! Learner's data loaders and checkpointer keep state of their own that we would have to mirror.
 
 pub mod backend;
+pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod error;
+pub mod inference;
 pub mod network;
 pub mod plot;
 pub mod training;

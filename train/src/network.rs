@@ -6,7 +6,8 @@ use burn::prelude::*;
 use burn::store::RecordError;
 
 use commonrep_model::{
-    common_edges_loss, double_siamese_loss, CommonEdges, CommonEdgesConfig, DoubleSiamese, DoubleSiameseConfig, GeneratorConfig, Norm,
+    common_edges_loss, double_siamese_loss, CommonEdges, CommonEdgesConfig, DoubleSiamese,
+    DoubleSiameseConfig, GeneratorConfig, Norm,
 };
 
 use crate::config::ModelConfig;
@@ -80,7 +81,8 @@ impl Network {
 
     /// Loads weights saved by `to_bytes`; an architecture mismatch is an error, not a panic.
     pub fn load_bytes(self, bytes: Vec<u8>) -> Result<Network, RecordError> {
-        let record = burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))?;
+        let record =
+            burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))?;
         Ok(match self {
             Network::DoubleSiamese(m) => Network::DoubleSiamese(m.try_load_record(record)?),
             Network::CommonEdges(m) => Network::CommonEdges(m.try_load_record(record)?),
@@ -104,7 +106,14 @@ impl Network {
     }
 
     /// The loss of a batch, as a graph (for `backward`) and as numbers.
-    fn loss(&self, batch: &Batch, h: usize, w: usize, norm: Norm, device: &Device) -> (Tensor<1>, LossTerms) {
+    fn loss(
+        &self,
+        batch: &Batch,
+        h: usize,
+        w: usize,
+        norm: Norm,
+        device: &Device,
+    ) -> (Tensor<1>, LossTerms) {
         match (self, batch) {
             (Network::DoubleSiamese(m), Batch::Pairs(b)) => {
                 let n = b.size;
@@ -123,27 +132,62 @@ impl Network {
                     ("depth_pair", value(l.depth_pair)),
                 ];
                 let total = l.total;
-                (total.clone(), LossTerms { total: value(total), terms })
+                (
+                    total.clone(),
+                    LossTerms {
+                        total: value(total),
+                        terms,
+                    },
+                )
             }
             (Network::CommonEdges(m), Batch::Edges(b)) => {
                 let n = b.size;
-                let (k1, k2) = m.forward(images(&b.image, n, h, w, device), images(&b.depth, n, h, w, device));
+                let (k1, k2) = m.forward(
+                    images(&b.image, n, h, w, device),
+                    images(&b.depth, n, h, w, device),
+                );
                 let l = common_edges_loss(k1, k2, images(&b.edges, n, h, w, device), norm);
-                let terms = vec![("cross", value(l.cross)), ("image_edge", value(l.image_edge)), ("depth_edge", value(l.depth_edge))];
+                let terms = vec![
+                    ("cross", value(l.cross)),
+                    ("image_edge", value(l.image_edge)),
+                    ("depth_edge", value(l.depth_edge)),
+                ];
                 let total = l.total;
-                (total.clone(), LossTerms { total: value(total), terms })
+                (
+                    total.clone(),
+                    LossTerms {
+                        total: value(total),
+                        terms,
+                    },
+                )
             }
             _ => unreachable!("the batch kind follows the architecture"),
         }
     }
 
     /// The loss without training (validation); `self` should come from `valid()`.
-    pub fn evaluate(&self, batch: &Batch, h: usize, w: usize, norm: Norm, device: &Device) -> LossTerms {
+    pub fn evaluate(
+        &self,
+        batch: &Batch,
+        h: usize,
+        w: usize,
+        norm: Norm,
+        device: &Device,
+    ) -> LossTerms {
         self.loss(batch, h, w, norm, device).1
     }
 
     /// One optimiser step on a batch.
-    pub fn step(self, batch: &Batch, h: usize, w: usize, norm: Norm, lr: f64, optim: &mut ModuleOptimizer, device: &Device) -> (Network, LossTerms) {
+    pub fn step(
+        self,
+        batch: &Batch,
+        h: usize,
+        w: usize,
+        norm: Norm,
+        lr: f64,
+        optim: &mut ModuleOptimizer,
+        device: &Device,
+    ) -> (Network, LossTerms) {
         let (loss, terms) = self.loss(batch, h, w, norm, device);
         let grads = loss.backward();
         let net = match self {

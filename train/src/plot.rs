@@ -28,11 +28,29 @@ fn line(img: &mut RgbImage, (x0, y0): (f32, f32), (x1, y1): (f32, f32), colour: 
 /// `train` and `validation` are (step, loss) series.
 pub fn loss_curve(train: &[(usize, f32)], validation: &[(usize, f32)]) -> RgbImage {
     let mut img = RgbImage::from_pixel(WIDTH, HEIGHT, Rgb([255, 255, 255]));
-    let max_step = train.iter().chain(validation).map(|p| p.0).max().unwrap_or(1).max(1) as f32;
-    let max_loss = train.iter().chain(validation).map(|p| p.1).filter(|v| v.is_finite()).fold(0f32, f32::max).max(1e-6) * 1.05;
+    let max_step = train
+        .iter()
+        .chain(validation)
+        .map(|p| p.0)
+        .max()
+        .unwrap_or(1)
+        .max(1) as f32;
+    let max_loss = train
+        .iter()
+        .chain(validation)
+        .map(|p| p.1)
+        .filter(|v| v.is_finite())
+        .fold(0f32, f32::max)
+        .max(1e-6)
+        * 1.05;
     let (x0, y0) = (MARGIN as f32, (HEIGHT - MARGIN) as f32);
     let (x1, y1) = ((WIDTH - MARGIN) as f32, MARGIN as f32);
-    let to_px = |(s, l): (usize, f32)| (x0 + (x1 - x0) * s as f32 / max_step, y0 - (y0 - y1) * l / max_loss);
+    let to_px = |(s, l): (usize, f32)| {
+        (
+            x0 + (x1 - x0) * s as f32 / max_step,
+            y0 - (y0 - y1) * l / max_loss,
+        )
+    };
     line(&mut img, (x0, y0), (x1, y0), AXIS);
     line(&mut img, (x0, y0), (x0, y1), AXIS);
     for k in 0..=10 {

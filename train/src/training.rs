@@ -16,7 +16,9 @@ use commonrep_model::Norm;
 use crate::backend::Backend;
 use crate::checkpoint::{self, CheckpointState};
 use crate::config::TrainConfig;
-use crate::data::{edge_batch, open_source, pair_batch, prepare, PreparedFrame, TRAIN_STREAM, VALIDATION_STREAM};
+use crate::data::{
+    edge_batch, open_source, pair_batch, prepare, PreparedFrame, TRAIN_STREAM, VALIDATION_STREAM,
+};
 use crate::error::{Result, TrainError};
 use crate::network::{term_names, Batch, LossTerms, Network};
 use crate::plot::loss_curve;
@@ -75,13 +77,27 @@ pub fn prepare_data(config: &TrainConfig) -> Result<Prepared> {
 }
 
 /// The batch of `step` from `frames` for the config's architecture.
-pub fn batch(config: &TrainConfig, frames: &[PreparedFrame], step: u64, stream: u64, size: usize) -> Result<Batch> {
+pub fn batch(
+    config: &TrainConfig,
+    frames: &[PreparedFrame],
+    step: u64,
+    stream: u64,
+    size: usize,
+) -> Result<Batch> {
     let s = &config.data.sampler;
     Ok(if config.model.architecture == "common_edges" {
         Batch::Edges(edge_batch(frames, size, config.training.seed, step, stream))
     } else {
         let sampler = s.pair_sampler(stream == VALIDATION_STREAM);
-        Batch::Pairs(pair_batch(frames, &sampler, s.chebyshev_downsample, size, config.training.seed, step, stream)?)
+        Batch::Pairs(pair_batch(
+            frames,
+            &sampler,
+            s.chebyshev_downsample,
+            size,
+            config.training.seed,
+            step,
+            stream,
+        )?)
     })
 }
 
@@ -90,13 +106,24 @@ fn norm(config: &TrainConfig) -> Norm {
 }
 
 /// Mean validation loss over the configured number of fixed batches.
-pub fn validate(config: &TrainConfig, net: &Network, frames: &[PreparedFrame], device: &Device) -> Result<f32> {
+pub fn validate(
+    config: &TrainConfig,
+    net: &Network,
+    frames: &[PreparedFrame],
+    device: &Device,
+) -> Result<f32> {
     let valid = net.valid();
     let device = device.clone().without_autodiff();
     let (h, w) = (config.data.height as usize, config.data.width as usize);
     let mut sum = 0.0;
     for k in 0..config.training.validation_batches {
-        let b = batch(config, frames, k as u64, VALIDATION_STREAM, config.training.batch_size)?;
+        let b = batch(
+            config,
+            frames,
+            k as u64,
+            VALIDATION_STREAM,
+            config.training.batch_size,
+        )?;
         sum += valid.evaluate(&b, h, w, norm(config), &device).total;
     }
     Ok(sum / config.training.validation_batches as f32)
@@ -140,11 +167,17 @@ fn read_curves(path: &Path) -> (Vec<(usize, f32)>, Vec<(usize, f32)>) {
     for line in text.lines().skip(1) {
         let cols: Vec<&str> = line.split(',').collect();
         let n = cols.len();
-        let Some(step) = cols.first().and_then(|s| s.parse().ok()) else { continue };
+        let Some(step) = cols.first().and_then(|s| s.parse().ok()) else {
+            continue;
+        };
         if let Some(l) = cols.get(3).and_then(|s| s.parse().ok()) {
             train.push((step, l));
         }
-        if let Some(v) = n.checked_sub(2).and_then(|i| cols.get(i)).and_then(|s| s.parse().ok()) {
+        if let Some(v) = n
+            .checked_sub(2)
+            .and_then(|i| cols.get(i))
+            .and_then(|s| s.parse().ok())
+        {
             validation.push((step, v));
         }
     }
@@ -154,7 +187,11 @@ fn read_curves(path: &Path) -> (Vec<(usize, f32)>, Vec<(usize, f32)>) {
 fn progress_line(step: usize, steps: usize, loss: f32, elapsed: f64, done_here: usize) -> String {
     const BAR: usize = 30;
     let filled = BAR * step / steps.max(1);
-    let eta = if done_here > 0 { elapsed / done_here as f64 * (steps - step) as f64 } else { 0.0 };
+    let eta = if done_here > 0 {
+        elapsed / done_here as f64 * (steps - step) as f64
+    } else {
+        0.0
+    };
     format!(
         "[{}{}] {step}/{steps} loss {loss:.4} eta {:.0}m{:02.0}s",
         "=".repeat(filled),
@@ -208,8 +245,14 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
         .append(true)
         .open(run_dir.join(LOG_FILE))
         .map_err(|e| TrainError::io(run_dir.join(LOG_FILE), e))?;
-    let mut files = RunFiles { metrics: metrics.clone(), log };
-    let mut metrics_out = std::fs::OpenOptions::new().append(true).open(&files.metrics).map_err(|e| TrainError::io(&metrics, e))?;
+    let mut files = RunFiles {
+        metrics: metrics.clone(),
+        log,
+    };
+    let mut metrics_out = std::fs::OpenOptions::new()
+        .append(true)
+        .open(&files.metrics)
+        .map_err(|e| TrainError::io(&metrics, e))?;
 
     let steps = config.training.steps;
     let abort_after: Option<usize> = std::env::var(ABORT_ENV).ok().and_then(|v| v.parse().ok());
@@ -225,7 +268,10 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
         prepared.validation.len()
     ))?;
     let start = Instant::now();
-    let mut last = LossTerms { total: f32::NAN, terms: Vec::new() };
+    let mut last = LossTerms {
+        total: f32::NAN,
+        terms: Vec::new(),
+    };
     let mut last_validation = None;
     let plain_every = (steps / 20).max(1);
     for step in first_step..steps {
@@ -256,25 +302,52 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
         let line = format!(
             "step {done}/{steps} loss {:.5} ({}){} lr {lr:.2e} {pairs_per_s:.1} pairs/s",
             terms.total,
-            terms.terms.iter().map(|(n, v)| format!("{n} {v:.4}")).collect::<Vec<_>>().join(", "),
-            validation.map(|v| format!(" validation {v:.5}")).unwrap_or_default()
+            terms
+                .terms
+                .iter()
+                .map(|(n, v)| format!("{n} {v:.4}"))
+                .collect::<Vec<_>>()
+                .join(", "),
+            validation
+                .map(|v| format!(" validation {v:.5}"))
+                .unwrap_or_default()
         );
         files.log(&line)?;
         if terminal {
             let elapsed = start.elapsed().as_secs_f64();
-            eprint!("\r{}", progress_line(done, steps, terms.total, elapsed, done - first_step));
-        } else if options.progress && (done % plain_every == 0 || validation.is_some() || done == steps) {
+            eprint!(
+                "\r{}",
+                progress_line(done, steps, terms.total, elapsed, done - first_step)
+            );
+        } else if options.progress
+            && (done % plain_every == 0 || validation.is_some() || done == steps)
+        {
             eprintln!("{line}");
         }
         last = terms;
         if done % config.training.checkpoint_interval == 0 || done == steps {
-            metrics_out.flush().map_err(|e| TrainError::io(&metrics, e))?;
-            checkpoint::save(run_dir, &net, &optim, &CheckpointState { step: done, model: config.model.clone() })?;
+            metrics_out
+                .flush()
+                .map_err(|e| TrainError::io(&metrics, e))?;
+            checkpoint::save(
+                run_dir,
+                &net,
+                &optim,
+                &CheckpointState {
+                    step: done,
+                    model: config.model.clone(),
+                },
+            )?;
             let (train_curve, val_curve) = read_curves(&metrics);
-            save_rgb(&run_dir.join(CURVE_FILE), &loss_curve(&train_curve, &val_curve))?;
+            save_rgb(
+                &run_dir.join(CURVE_FILE),
+                &loss_curve(&train_curve, &val_curve),
+            )?;
         }
         if abort_after == Some(done) {
-            metrics_out.flush().map_err(|e| TrainError::io(&metrics, e))?;
+            metrics_out
+                .flush()
+                .map_err(|e| TrainError::io(&metrics, e))?;
             std::process::abort();
         }
     }

@@ -1,0 +1,338 @@
+//! Training end to end on a tiny synthetic set: configs, loss reduction, metrics, checkpoints,
+//! resume after a kill, architecture mismatch, inference, bench, backend parity.
+
+use std::path::{Path, PathBuf};
+
+use commonrep_train::checkpoint::{self, MODEL_FILE};
+
+use commonrep_train::inference::Run;
+use commonrep_train::{Backend, TrainConfig};
+
+use crate::helpers::*;
+
+/// A tiny Double Siamese config over 24 synthetic frames at 64x32, data cached in `dir`.
+fn tiny_config(dir: &Path, architecture: &str, steps: usize) -> PathBuf {
+    let text = format!(
+        r#"
+[data]
+width = 64
+height = 32
+train_frames = "0..18"
+validation_frames = "18..24"
+[data.source]
+kind = "synthetic"
+frames = 24
+seed = 1
+image_size = "128x48"
+cache_dir = "{cache}"
+[data.sampler]
+p_similar = 0.5
+similar_window = [1, 3]
+dissimilar_gap = 8
+validation_dissimilar_gap = 3
+chebyshev_downsample = 8
+[model]
+architecture = "{architecture}"
+channels = [4, 8]
+[loss]
+norm = "l1_mean"
+[optimizer]
+learning_rate = 0.01
+[training]
+batch_size = 4
+steps = {steps}
+validation_interval = 5
+validation_batches = 2
+checkpoint_interval = 4
+seed = 7
+output_dir = "{out}"
+"#,
+        cache = dir.join("cache").display(),
+        out = dir.join("run").display()
+    );
+    let path = dir.join(format!("{architecture}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn train_cli(config: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    let mut args = vec![
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    commonrep(&args)
+}
+
+fn metrics(run: &Path) -> Vec<Vec<String>> {
+    std::fs::read_to_string(run.join("metrics.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect()
+}
+
+#[test]
+fn config_errors_name_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = tiny_config(dir.path(), "double_siamese", 3);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(
+        &bad,
+        text.replace("norm = \"l1_mean\"", "norm = \"l1_mean\"\nsmoothing = 2"),
+    )
+    .unwrap();
+    let e = TrainConfig::load(&bad, &[]).unwrap_err().to_string();
+    assert!(e.contains("bad.toml") && e.contains("smoothing"), "{e}");
+    let e = TrainConfig::load(&path, &["model.channels=[4, 0]".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("model.channels"), "{e}");
+    let e = TrainConfig::load(&path, &["data.width=62".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("data.width") && e.contains("multiple"), "{e}");
+    let e = TrainConfig::load(&path, &["model.architecture=\"gan\"".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("model.architecture"), "{e}");
+    let c = TrainConfig::load(
+        &path,
+        &[
+            "training.steps=11".into(),
+            "optimizer.schedule=cosine".into(),
+        ],
+    )
+    .unwrap();
+    assert_eq!(
+        (c.training.steps, c.optimizer.schedule.as_str()),
+        (11, "cosine")
+    );
+    let o = commonrep(&["train", "--config", bad.to_str().unwrap()]);
+    assert_fails_with(&o, &["bad.toml", "smoothing"]);
+}
+
+#[test]
+fn training_reduces_the_loss_and_logs_validation() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir.path(), "double_siamese", 30);
+    let run = dir.path().join("run");
+    let o = train_cli(&config, &run, &[]);
+    assert_ok(&o);
+    let rows = metrics(&run);
+    assert_eq!(rows[0].join(","), "step,epoch,learning_rate,loss,cross_1,cross_2,image_pair,depth_pair,validation_loss,pairs_per_s");
+    assert_eq!(rows.len(), 31);
+    // The validation loss (fixed batches) of the initial weights against the trained ones.
+    let cfg = TrainConfig::load(&run.join("config.toml"), &[]).unwrap();
+    let data = commonrep_train::training::prepare_data(&cfg).unwrap();
+    let device = Backend::Flex.device().autodiff();
+    device.seed(cfg.training.seed);
+    let initial = commonrep_train::Network::init(&cfg.model, &device);
+    let before =
+        commonrep_train::training::validate(&cfg, &initial, &data.validation, &device).unwrap();
+    let trained = Run::open(&run, Backend::Flex).unwrap();
+    let after = commonrep_train::training::validate(
+        &cfg,
+        &trained.network,
+        &data.validation,
+        &trained.device,
+    )
+    .unwrap();
+    eprintln!("validation loss {before} -> {after}");
+    assert!(
+        after < 0.9 * before,
+        "validation loss went from {before} to {after}"
+    );
+    let validations: Vec<f64> = rows[1..]
+        .iter()
+        .filter(|r| !r[8].is_empty())
+        .map(|r| r[8].parse().unwrap())
+        .collect();
+    assert_eq!(validations.len(), 6, "validation every 5 steps");
+    for f in [
+        "config.toml",
+        "train.log",
+        "loss.png",
+        "checkpoint/model.bpk",
+        "checkpoint/optimizer.bpk",
+        "checkpoint/state.toml",
+    ] {
+        assert!(run.join(f).is_file(), "{f} missing");
+    }
+    // A second run into the same folder without --resume is refused.
+    let o = train_cli(&config, &run, &[]);
+    assert_fails_with(&o, &["already holds a run"]);
+}
+
+#[test]
+fn common_edges_trains_and_infers() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir.path(), "common_edges", 4);
+    let run = dir.path().join("run");
+    assert_ok(&train_cli(&config, &run, &[]));
+    assert_eq!(
+        metrics(&run)[0][4..7].join(","),
+        "cross,image_edge,depth_edge"
+    );
+    let drive = dir
+        .path()
+        .join("cache/synth-24f-seed1-128x48/synth_drive_0000");
+    let out = dir.path().join("cr.png");
+    let o = commonrep(&[
+        "infer",
+        "--run",
+        run.to_str().unwrap(),
+        "--image",
+        drive.join("image_02/data/0000000003.png").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_ok(&o);
+    assert_eq!(image::open(&out).unwrap().to_luma8().dimensions(), (64, 32));
+    let o = commonrep(&[
+        "infer",
+        "--run",
+        run.to_str().unwrap(),
+        "--kitti-raw",
+        drive.to_str().unwrap(),
+        "--frame",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_ok(&o);
+    let o = commonrep(&[
+        "infer",
+        "--run",
+        dir.path().to_str().unwrap(),
+        "--image",
+        "x.png",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_fails_with(&o, &["config.toml"]);
+}
+
+#[test]
+fn resume_after_kill_equals_an_uninterrupted_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir.path(), "double_siamese", 10);
+    let straight = dir.path().join("straight");
+    assert_ok(&train_cli(&config, &straight, &[]));
+    // Killed (abort, no clean-up) after step 6: the checkpoint holds step 4, rows 5-6 are
+    // logged but belong to work the resumed run redoes.
+    let killed = dir.path().join("killed");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_commonrep"))
+        .args([
+            "train",
+            "--config",
+            config.to_str().unwrap(),
+            "--out",
+            killed.to_str().unwrap(),
+        ])
+        .env(commonrep_train::training::ABORT_ENV, "6")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert_eq!(
+        checkpoint::read_state(&killed.join("checkpoint"))
+            .unwrap()
+            .step,
+        4
+    );
+    let o = train_cli(&killed.join("config.toml"), &killed, &["--resume"]);
+    assert_ok(&o);
+    assert!(stdout(&o).contains("trained steps 4..10"), "{}", stdout(&o));
+    // Same weights: the CRs of both runs agree bit for bit (the files differ only in parameter
+    // ids, which are random per process).
+    let (a, b) = (
+        Run::open(&straight, Backend::Flex).unwrap(),
+        Run::open(&killed, Backend::Flex).unwrap(),
+    );
+    let image = image::RgbImage::from_fn(64, 32, |x, y| {
+        image::Rgb([(x * 4) as u8, (y * 8) as u8, 90])
+    });
+    assert_eq!(
+        a.image_cr(&image).unwrap().data,
+        b.image_cr(&image).unwrap().data,
+        "image generators differ"
+    );
+    let depth =
+        commonrep_data::ImageF32::from_vec(64, 32, (0..64 * 32).map(|i| (i % 50) as f32).collect())
+            .unwrap();
+    assert_eq!(
+        a.depth_cr(&depth).unwrap().data,
+        b.depth_cr(&depth).unwrap().data,
+        "depth generators differ"
+    );
+    let (ma, mb) = (metrics(&straight), metrics(&killed));
+    assert_eq!(ma.len(), mb.len());
+    for (ra, rb) in ma.iter().zip(&mb).skip(1) {
+        assert_eq!(ra[..9], rb[..9], "metrics rows differ"); // all but the throughput
+    }
+}
+
+#[test]
+fn checkpoint_round_trip_and_architecture_mismatch() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir.path(), "double_siamese", 4);
+    let run = dir.path().join("run");
+    assert_ok(&train_cli(&config, &run, &[]));
+    let opened = Run::open(&run, Backend::Flex).unwrap();
+    let bytes = opened.network.to_bytes().unwrap();
+    assert!(
+        bytes == std::fs::read(run.join("checkpoint").join(MODEL_FILE)).unwrap(),
+        "weights changed on a load/save round trip"
+    );
+    // A config asking for another architecture refuses the checkpoint and says why.
+    let text = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    std::fs::write(
+        run.join("config.toml"),
+        text.replace(
+            "channels = [\n    4,\n    8,\n]",
+            "channels = [\n    4,\n    16,\n]",
+        ),
+    )
+    .unwrap();
+    let e = Run::open(&run, Backend::Flex)
+        .err()
+        .expect("mismatch refused")
+        .to_string();
+    assert!(
+        e.contains("state.toml") && e.contains("[4, 8]") && e.contains("[4, 16]"),
+        "{e}"
+    );
+    let out = dir.path().join("cr.png");
+    let o = commonrep(&[
+        "infer",
+        "--run",
+        run.to_str().unwrap(),
+        "--image",
+        "nope.png",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_fails_with(&o, &["[4, 16]"]);
+    assert!(!out.exists());
+}
+
+#[test]
+fn bench_prints_one_json_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir.path(), "double_siamese", 4);
+    let o = commonrep(&[
+        "bench",
+        "--config",
+        config.to_str().unwrap(),
+        "--steps",
+        "2",
+    ]);
+    assert_ok(&o);
+    let line = stdout(&o);
+    assert!(line.starts_with("{\"backend\": \"flex\", \"width\": 64, \"height\": 32, \"channels\": [4, 8], \"batch\": 4, \"train_pairs_per_s\": "), "{line}");
+    assert!(line.contains("\"infer_ms_per_image\": "));
+}

@@ -1,0 +1,120 @@
+//! `commonrep bench`: training-step and inference throughput of a config's network on a
+//! backend, on random inputs of the config's size (the timing does not depend on content).
+
+use std::time::Instant;
+
+use burn::prelude::*;
+use burn::tensor::Distribution;
+
+use crate::backend::Backend;
+use crate::config::TrainConfig;
+use crate::data::{EdgeBatch, PairBatch};
+use crate::error::Result;
+use crate::network::{Batch, Network};
+use crate::training::optimizer;
+
+#[derive(Debug, Clone)]
+pub struct BenchResult {
+    pub backend: Backend,
+    pub width: u32,
+    pub height: u32,
+    pub channels: Vec<usize>,
+    pub batch: usize,
+    pub train_pairs_per_s: f64,
+    pub infer_ms_per_image: f64,
+}
+
+impl BenchResult {
+    pub fn to_json(&self) -> String {
+        format!(
+            "{{\"backend\": \"{}\", \"width\": {}, \"height\": {}, \"channels\": {:?}, \"batch\": {}, \"train_pairs_per_s\": {:.2}, \"infer_ms_per_image\": {:.3}}}",
+            self.backend, self.width, self.height, self.channels, self.batch, self.train_pairs_per_s, self.infer_ms_per_image
+        )
+    }
+}
+
+const WARMUP: usize = 2;
+
+fn random(n: usize, seed: u64) -> Vec<f32> {
+    let mut r = commonrep_data::sampler::SplitMix64::new(seed);
+    (0..n).map(|_| r.next_f64() as f32).collect()
+}
+
+/// A random batch of the config's kind and size.
+pub fn random_batch(config: &TrainConfig) -> Batch {
+    let (b, h, w) = (
+        config.training.batch_size,
+        config.data.height as usize,
+        config.data.width as usize,
+    );
+    let n = b * h * w;
+    if config.model.architecture == "common_edges" {
+        Batch::Edges(EdgeBatch {
+            image: random(n, 1),
+            depth: random(n, 2),
+            edges: random(n, 3),
+            size: b,
+        })
+    } else {
+        Batch::Pairs(PairBatch {
+            image_1: random(n, 1),
+            image_2: random(n, 2),
+            depth_1: random(n, 3),
+            depth_2: random(n, 4),
+            delta: random(b, 5),
+            size: b,
+        })
+    }
+}
+
+pub fn bench(config: &TrainConfig, backend: Backend, steps: usize) -> Result<BenchResult> {
+    let device = backend.device().autodiff();
+    device.seed(config.training.seed);
+    let (h, w) = (config.data.height as usize, config.data.width as usize);
+    let norm = config.loss.norm.parse().expect("validated config");
+    let mut net = Network::init(&config.model, &device);
+    let mut optim = optimizer(config);
+    let batch = random_batch(config);
+    let mut timed = 0.0;
+    for i in 0..WARMUP + steps.max(1) {
+        let t = Instant::now();
+        let (next, terms) = net.step(
+            &batch,
+            h,
+            w,
+            norm,
+            config.optimizer.learning_rate,
+            &mut optim,
+            &device,
+        );
+        net = next;
+        // The loss read-back synchronises the device, so the time covers the whole step.
+        let _ = terms.total;
+        if i >= WARMUP {
+            timed += t.elapsed().as_secs_f64();
+        }
+    }
+    let train_pairs_per_s = (steps.max(1) * config.training.batch_size) as f64 / timed;
+    let valid = net.valid();
+    let inner = device.without_autodiff();
+    let (image, _) = valid.generators();
+    let x = Tensor::<4>::random([1, 1, h, w], Distribution::Uniform(0.0, 1.0), &inner);
+    let mut infer = 0.0;
+    for i in 0..WARMUP + steps.max(1) {
+        let t = Instant::now();
+        let out = image.forward(x.clone());
+        let _ = out.into_data();
+        if i >= WARMUP {
+            infer += t.elapsed().as_secs_f64();
+        }
+    }
+    Ok(BenchResult {
+        backend,
+        width: config.data.width,
+        height: config.data.height,
+        channels: config.model.channels.clone(),
+        batch: config.training.batch_size,
+        train_pairs_per_s,
+        infer_ms_per_image: 1000.0 * infer / steps.max(1) as f64,
+    })
+}

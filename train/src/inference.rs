@@ -1,0 +1,88 @@
+//! A trained run opened for inference: its config and weights on a chosen backend, and the CR
+//! of an image or of a depth map.
+
+use std::path::Path;
+
+use burn::prelude::*;
+use image::RgbImage;
+
+use commonrep_data::image_io::rgb_to_gray;
+use commonrep_data::preprocess::{encode_depth, DepthEncoding};
+use commonrep_data::raster::fit_gray;
+use commonrep_data::{DepthMap, DepthRange, FitToSize, ImageF32};
+
+use crate::backend::Backend;
+use crate::checkpoint;
+use crate::config::TrainConfig;
+use crate::error::{Result, TrainError};
+use crate::network::Network;
+use crate::training::CONFIG_FILE;
+
+pub struct Run {
+    pub config: TrainConfig,
+    pub network: Network,
+    pub device: Device,
+}
+
+impl Run {
+    /// Opens a run directory: `config.toml` and the checkpoint's weights.
+    pub fn open(run_dir: &Path, backend: Backend) -> Result<Run> {
+        let config = TrainConfig::load(&run_dir.join(CONFIG_FILE), &[])?;
+        let dir = checkpoint::find(run_dir).ok_or_else(|| TrainError::Checkpoint {
+            path: run_dir.to_path_buf(),
+            message: "no checkpoint (model weights) in this run directory".into(),
+        })?;
+        let device = backend.device();
+        let template = Network::init(&config.model, &device);
+        let (network, _) = checkpoint::load_network(&dir, &config.model, template)?;
+        Ok(Run {
+            config,
+            network: network.valid(),
+            device,
+        })
+    }
+
+    fn size(&self) -> (u32, u32) {
+        (self.config.data.width, self.config.data.height)
+    }
+
+    fn run(&self, input: &ImageF32, image_side: bool) -> Result<ImageF32> {
+        let (w, h) = self.size();
+        if (input.width, input.height) != (w, h) {
+            return Err(TrainError::Model(format!(
+                "input is {}x{}, the network was trained at {w}x{h}",
+                input.width, input.height
+            )));
+        }
+        let x = Tensor::<4>::from_data(
+            TensorData::new(input.data.clone(), [1, 1, h as usize, w as usize]),
+            &self.device,
+        );
+        let (image, depth) = self.network.generators();
+        let cr = if image_side {
+            image.forward(x)
+        } else {
+            depth.forward(x)
+        };
+        let data = cr
+            .try_into_vec_as::<f32>()
+            .map_err(|e| TrainError::Model(format!("{e:?}")))?;
+        Ok(ImageF32::from_vec(w, h, data)?)
+    }
+
+    /// The CR of a camera image of any size (grey, fitted to the network size).
+    pub fn image_cr(&self, image: &RgbImage) -> Result<ImageF32> {
+        let (w, h) = self.size();
+        let fit = FitToSize::new(image.width(), image.height(), w, h)?;
+        let grey = fit_gray(&ImageF32::from_gray8(&rgb_to_gray(image)), &fit)?;
+        self.run(&grey, true)
+    }
+
+    /// The CR of a metric depth map already rendered at the network size.
+    pub fn depth_cr(&self, depth: &DepthMap) -> Result<ImageF32> {
+        let d = &self.config.data;
+        let range = DepthRange::new(d.min_depth, d.max_depth)?;
+        let encoding: DepthEncoding = d.depth_encoding.parse()?;
+        self.run(&encode_depth(depth, encoding, &range), false)
+    }
+}
