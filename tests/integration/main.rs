@@ -1,6 +1,7 @@
 //! The one integration-test binary (ripgrep style): every end-to-end and reference test, with
 //! shared helpers in `helpers`.
 
+mod backends;
 mod bad_input;
 mod helpers;
 mod kitti_sample;
