@@ -33,26 +33,37 @@ test: deps
 	rm -f $$log; exit $$status
 
 bench: deps
-	$(CARGO) bench -p commonrep-data
+	$(CARGO) bench --workspace
+
+# The binary is run from the target folder instead of through `cargo run`: a bin-only build
+# resolves dependency features differently from the test build and would compile Burn twice.
+BIN = $${CARGO_TARGET_DIR:-target}/debug/commonrep
 
 demo: deps
-	$(CARGO) build --bin commonrep
+	$(CARGO) build --workspace --all-targets
 	@mkdir -p $(DEMO_OUT)
-	@rm -rf $(DEMO_OUT)/synth
+	@rm -rf $(DEMO_OUT)/synth $(DEMO_OUT)/run
 	@echo "== commonrep synth: a synthetic street, 40 frames at 496x144"
-	$(CARGO) run -q --bin commonrep -- synth --out $(DEMO_OUT)/synth --frames 40 --seed 0
+	$(BIN) synth --out $(DEMO_OUT)/synth --frames 40 --seed 0
 	@echo "== commonrep project on synthetic frame 10"
-	$(CARGO) run -q --bin commonrep -- project --kitti-raw $(DEMO_OUT)/synth/synth_drive_0000 --frame 10 \
+	$(BIN) project --kitti-raw $(DEMO_OUT)/synth/synth_drive_0000 --frame 10 \
 	  --size 496x144 --out $(DEMO_OUT)/synth_depth.png --overlay $(DEMO_OUT)/synth_overlay.png
+	@echo "== commonrep train configs/quickstart.toml (generates its own synthetic frames into out/cache)"
+	$(BIN) train --config configs/quickstart.toml --out $(DEMO_OUT)/run
+	@echo "== commonrep infer: the CR of a synthetic image and of its projected scan"
+	$(BIN) infer --run $(DEMO_OUT)/run --image $(DEMO_OUT)/synth/synth_drive_0000/image_02/data/0000000010.png \
+	  --out $(DEMO_OUT)/cr_image.png
+	$(BIN) infer --run $(DEMO_OUT)/run --kitti-raw $(DEMO_OUT)/synth/synth_drive_0000 --frame 10 \
+	  --out $(DEMO_OUT)/cr_depth.png
 	@if [ -d "$(KITTI_SAMPLE)" ]; then \
 	  set -e; \
 	  echo "== commonrep info on the shared KITTI sample"; \
-	  $(CARGO) run -q --bin commonrep -- info --kitti-raw $(KITTI_SAMPLE); \
+	  $(BIN) info --kitti-raw $(KITTI_SAMPLE); \
 	  echo "== commonrep project, KITTI frame 0 at 496x144"; \
-	  $(CARGO) run -q --bin commonrep -- project --kitti-raw $(KITTI_SAMPLE) --frame 0 --size 496x144 \
+	  $(BIN) project --kitti-raw $(KITTI_SAMPLE) --frame 0 --size 496x144 \
 	    --out $(DEMO_OUT)/kitti_depth.png --overlay $(DEMO_OUT)/kitti_overlay.png --colour $(DEMO_OUT)/kitti_depth_colour.png; \
 	else \
 	  echo "the shared KITTI sample ($(KITTI_SAMPLE)) is not here: skipped"; \
 	fi
-	@echo "== outputs in $(DEMO_OUT)/"
-	@echo "== not built yet: training (train), evaluation and its report (eval), localisation (localize)"
+	@echo "== outputs in $(DEMO_OUT)/ (training run: $(DEMO_OUT)/run, loss curve $(DEMO_OUT)/run/loss.png)"
+	@echo "== not built yet: evaluation and its report (eval), localisation (localize)"
