@@ -9,6 +9,7 @@ use commonrep_data::camera::parse_size;
 use commonrep_data::image_io::{colorize_depth, overlay_depth, save_depth_png16, save_rgb};
 use commonrep_data::synth::{generate, SynthConfig};
 use commonrep_data::{project_scans, Camera, DepthRange, NetworkView, Sequence};
+use commonrep_eval::pipeline::{evaluate_run, EvalOptions};
 use commonrep_train::inference::Run;
 use commonrep_train::{train, Backend, TrainConfig, TrainOptions};
 
@@ -40,6 +41,28 @@ enum Command {
     Infer(InferArgs),
     /// Training-step and inference throughput of a config's network, as one JSON line.
     Bench(BenchArgs),
+    /// Evaluate a trained run: ORB/SIFT matching across modalities, report and figures.
+    Eval(EvalArgs),
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    #[arg(long)]
+    run: PathBuf,
+    /// Test frames START..END (default: the run's validation split).
+    #[arg(long)]
+    frames: Option<String>,
+    /// Pairs to evaluate (default 100); `all` for every pair.
+    #[arg(long, default_value = "100")]
+    pairs: String,
+    /// Frame gap k of the t vs t+k rows.
+    #[arg(long, default_value_t = 1)]
+    gap: usize,
+    #[arg(long, default_value = "flex")]
+    backend: String,
+    /// Report folder (must not exist, or be empty).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -378,6 +401,13 @@ fn train_command(args: &TrainArgs) -> Result<()> {
             .map(|v| format!(", validation loss {v:.5}"))
             .unwrap_or_default()
     );
+    println!(
+        "data: {} frames prepared in {:.1} s ({:.1} frames/s); {:.2} ms per batch from memory",
+        summary.frames_prepared,
+        summary.prepare_seconds,
+        summary.frames_prepared as f64 / summary.prepare_seconds.max(1e-9),
+        summary.batch_ms
+    );
     println!("run directory: {}", run_dir.display());
     Ok(())
 }
@@ -420,6 +450,39 @@ fn bench_command(args: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
+fn eval_command(args: &EvalArgs) -> Result<()> {
+    let pairs = match args.pairs.as_str() {
+        "all" => None,
+        n => Some(
+            n.parse::<usize>()
+                .with_context(|| format!("--pairs `{n}` is not a number or `all`"))?,
+        ),
+    };
+    let options = EvalOptions {
+        pairs,
+        gap: args.gap,
+        backend: args.backend.parse()?,
+        frames: args.frames.as_deref().map(str::parse).transpose()?,
+        ..EvalOptions::default()
+    };
+    let start = std::time::Instant::now();
+    let report = evaluate_run(&args.run, &options, &args.out).with_context(|| {
+        format!(
+            "evaluating {} into {}",
+            args.run.display(),
+            args.out.display()
+        )
+    })?;
+    println!("{}", report.markdown);
+    println!(
+        "evaluated {} pairs in {:.1} s; report: {}",
+        report.pairs,
+        start.elapsed().as_secs_f64(),
+        args.out.join("report.md").display()
+    );
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match &cli.command {
@@ -429,5 +492,6 @@ fn main() -> Result<()> {
         Command::Train(args) => train_command(args),
         Command::Infer(args) => infer_command(args),
         Command::Bench(args) => bench_command(args),
+        Command::Eval(args) => eval_command(args),
     }
 }

@@ -15,7 +15,7 @@ use crate::raster::{DepthMap, ImageF32};
 pub const DEPTH_PNG_SCALE: f32 = 256.0;
 
 /// The folder `path` lives in (`.` for a bare name).
-pub(crate) fn parent_dir(path: &Path) -> PathBuf {
+pub fn parent_dir(path: &Path) -> PathBuf {
     match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
@@ -23,7 +23,7 @@ pub(crate) fn parent_dir(path: &Path) -> PathBuf {
 }
 
 /// A hidden name next to `path` for writing before a rename: `.NAME.TAG-PID`.
-pub(crate) fn sibling_temp_path(path: &Path, tag: &str) -> Result<PathBuf> {
+pub fn sibling_temp_path(path: &Path, tag: &str) -> Result<PathBuf> {
     let name = path
         .file_name()
         .ok_or_else(|| DataError::invalid(path, "not a file or folder path"))?;

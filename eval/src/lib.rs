@@ -1,9 +1,14 @@
-//! commonrep-eval: evaluation through OpenCV (ORB/SIFT matching, RANSAC, PnP).
-//!
-//! Status: only the bridge between the pipeline's images and OpenCV matrices exists so far; the
-//! matching rows, metrics, reports and localisation of DESIGN sections 6-7 are not built yet.
+//! commonrep-eval: evaluation through OpenCV (DESIGN section 6): ORB/SIFT matching, RANSAC,
+//! descriptor distances, reprojection and ground-truth errors, reports and figures.
+//! Localisation (DESIGN section 7) is not built yet.
+
+use std::path::PathBuf;
 
 pub mod cv;
+pub mod evaluate;
+pub mod matching;
+pub mod pipeline;
+pub mod report;
 
 /// Errors of the eval crate.
 #[derive(Debug, thiserror::Error)]
@@ -12,6 +17,18 @@ pub enum EvalError {
     OpenCv(#[from] opencv::Error),
     #[error("{0}")]
     Mat(String),
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{0}")]
+    Input(String),
+    #[error(transparent)]
+    Train(#[from] commonrep_train::TrainError),
+    #[error(transparent)]
+    Data(#[from] commonrep_data::DataError),
 }
 
 pub type Result<T, E = EvalError> = std::result::Result<T, E>;

@@ -156,3 +156,60 @@ pub fn write_odometry_fixture(root: &Path, frames: usize) -> PathBuf {
     std::fs::write(root.join("poses/07.txt"), poses).unwrap();
     seq
 }
+
+/// A tiny Double Siamese config over 24 synthetic frames at 64x32, data cached in `dir`.
+pub fn tiny_config(dir: &Path, architecture: &str, steps: usize) -> PathBuf {
+    let text = format!(
+        r#"
+[data]
+width = 64
+height = 32
+train_frames = "0..18"
+validation_frames = "18..24"
+[data.source]
+kind = "synthetic"
+frames = 24
+seed = 1
+image_size = "128x48"
+cache_dir = "{cache}"
+[data.sampler]
+p_similar = 0.5
+similar_window = [1, 3]
+dissimilar_gap = 8
+validation_dissimilar_gap = 3
+chebyshev_downsample = 8
+[model]
+architecture = "{architecture}"
+channels = [4, 8]
+[loss]
+norm = "l1_mean"
+[optimizer]
+learning_rate = 0.01
+[training]
+batch_size = 4
+steps = {steps}
+validation_interval = 5
+validation_batches = 2
+checkpoint_interval = 4
+seed = 7
+output_dir = "{out}"
+"#,
+        cache = dir.join("cache").display(),
+        out = dir.join("run").display()
+    );
+    let path = dir.join(format!("{architecture}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+pub fn train_cli(config: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+    let mut args = vec![
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    commonrep(&args)
+}

@@ -3,6 +3,7 @@
 
 mod backends;
 mod bad_input;
+mod evaluation;
 mod helpers;
 mod kitti_sample;
 mod manifest;

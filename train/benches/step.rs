@@ -11,7 +11,9 @@ use commonrep_train::training::optimizer;
 use commonrep_train::{Backend, Network, TrainConfig};
 
 fn config(name: &str) -> TrainConfig {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs").join(name);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../configs")
+        .join(name);
     TrainConfig::load(&path, &[]).expect("config loads")
 }
 
@@ -21,7 +23,13 @@ fn bench(c: &mut Criterion) {
     for name in ["quickstart.toml", "double_siamese_paper.toml"] {
         let cfg = config(name);
         let (h, w) = (cfg.data.height as usize, cfg.data.width as usize);
-        let label = format!("{}_{}x{}_batch{}", name.trim_end_matches(".toml"), w, h, cfg.training.batch_size);
+        let label = format!(
+            "{}_{}x{}_batch{}",
+            name.trim_end_matches(".toml"),
+            w,
+            h,
+            cfg.training.batch_size
+        );
         let device = Backend::Flex.device().autodiff();
         device.seed(0);
         let mut net = Some(Network::init(&cfg.model, &device));
@@ -31,7 +39,10 @@ fn bench(c: &mut Criterion) {
         group.throughput(Throughput::Elements(cfg.training.batch_size as u64));
         group.bench_function(format!("train_step/{label}"), |b| {
             b.iter(|| {
-                let (next, terms) = net.take().expect("network").step(&batch, h, w, norm, 1e-3, &mut optim, &device);
+                let (next, terms) = net
+                    .take()
+                    .expect("network")
+                    .step(&batch, h, w, norm, 1e-3, &mut optim, &device);
                 net = Some(next);
                 terms.total
             })

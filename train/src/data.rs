@@ -23,8 +23,12 @@ use crate::error::{Result, TrainError};
 #[derive(Debug, Clone)]
 pub struct PreparedFrame {
     pub image: ImageF32,
+    /// The network's depth input (encoded).
     pub depth: ImageF32,
     pub edges: ImageF32,
+    /// Metric depth (camera z) at the network size, for lifting keypoints in evaluation.
+    pub metric_depth: commonrep_data::DepthMap,
+    pub world_from_camera: Option<nalgebra::Isometry3<f64>>,
 }
 
 /// Opens the configured data source (generating synthetic data into its cache when missing).
@@ -81,6 +85,17 @@ pub fn undistort(source: &DataSource) -> bool {
     )
 }
 
+/// The camera of the network's view of `seq`.
+pub fn network_camera(seq: &Sequence, config: &DataConfig) -> Result<commonrep_data::Camera> {
+    Ok(NetworkView::new(
+        &seq.camera,
+        undistort(&config.source),
+        config.width,
+        config.height,
+    )?
+    .camera)
+}
+
 /// Prepares the frames of `range` at the configured network size, in parallel.
 pub fn prepare(
     seq: &Sequence,
@@ -113,6 +128,8 @@ pub fn prepare(
                 image,
                 depth,
                 edges,
+                metric_depth: projection.depth,
+                world_from_camera: split.frames[i].world_from_camera,
             })
         })
         .collect()

@@ -46,7 +46,8 @@ impl Run {
         (self.config.data.width, self.config.data.height)
     }
 
-    fn run(&self, input: &ImageF32, image_side: bool) -> Result<ImageF32> {
+    /// The CR of a network-size input: a grey image (`image_side`) or an encoded depth map.
+    pub fn generate(&self, input: &ImageF32, image_side: bool) -> Result<ImageF32> {
         let (w, h) = self.size();
         if (input.width, input.height) != (w, h) {
             return Err(TrainError::Model(format!(
@@ -75,7 +76,7 @@ impl Run {
         let (w, h) = self.size();
         let fit = FitToSize::new(image.width(), image.height(), w, h)?;
         let grey = fit_gray(&ImageF32::from_gray8(&rgb_to_gray(image)), &fit)?;
-        self.run(&grey, true)
+        self.generate(&grey, true)
     }
 
     /// The CR of a metric depth map already rendered at the network size.
@@ -83,6 +84,6 @@ impl Run {
         let d = &self.config.data;
         let range = DepthRange::new(d.min_depth, d.max_depth)?;
         let encoding: DepthEncoding = d.depth_encoding.parse()?;
-        self.run(&encode_depth(depth, encoding, &range), false)
+        self.generate(&encode_depth(depth, encoding, &range), false)
     }
 }

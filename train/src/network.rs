@@ -53,8 +53,25 @@ fn images(data: &[f32], n: usize, h: usize, w: usize, device: &Device) -> Tensor
     Tensor::<4>::from_data(TensorData::new(data.to_vec(), [n, 1, h, w]), device)
 }
 
-fn value(t: Tensor<1>) -> f32 {
-    t.into_scalar::<f32>()
+/// Reads the total and the terms back in one transfer (one device sync per step, which
+/// matters on wgpu), keeping the total as a graph for `backward`.
+fn read_terms(
+    architecture: &str,
+    total: Tensor<1>,
+    terms: Vec<Tensor<1>>,
+) -> (Tensor<1>, LossTerms) {
+    let all = Tensor::cat(terms.into_iter().chain([total.clone()]).collect(), 0);
+    let values = all.try_into_vec_as::<f32>().unwrap_or_default();
+    let names = term_names(architecture);
+    let total_value = values.get(names.len()).copied().unwrap_or(f32::NAN);
+    let terms = names.iter().copied().zip(values).collect();
+    (
+        total,
+        LossTerms {
+            total: total_value,
+            terms,
+        },
+    )
 }
 
 impl Network {
@@ -125,19 +142,10 @@ impl Network {
                 );
                 let delta = Tensor::<1>::from_data(TensorData::new(b.delta.clone(), [n]), device);
                 let l = double_siamese_loss(out.k11, out.k12, out.k21, out.k22, delta, norm);
-                let terms = vec![
-                    ("cross_1", value(l.cross_1)),
-                    ("cross_2", value(l.cross_2)),
-                    ("image_pair", value(l.image_pair)),
-                    ("depth_pair", value(l.depth_pair)),
-                ];
-                let total = l.total;
-                (
-                    total.clone(),
-                    LossTerms {
-                        total: value(total),
-                        terms,
-                    },
+                read_terms(
+                    "double_siamese",
+                    l.total,
+                    vec![l.cross_1, l.cross_2, l.image_pair, l.depth_pair],
                 )
             }
             (Network::CommonEdges(m), Batch::Edges(b)) => {
@@ -147,18 +155,10 @@ impl Network {
                     images(&b.depth, n, h, w, device),
                 );
                 let l = common_edges_loss(k1, k2, images(&b.edges, n, h, w, device), norm);
-                let terms = vec![
-                    ("cross", value(l.cross)),
-                    ("image_edge", value(l.image_edge)),
-                    ("depth_edge", value(l.depth_edge)),
-                ];
-                let total = l.total;
-                (
-                    total.clone(),
-                    LossTerms {
-                        total: value(total),
-                        terms,
-                    },
+                read_terms(
+                    "common_edges",
+                    l.total,
+                    vec![l.cross, l.image_edge, l.depth_edge],
                 )
             }
             _ => unreachable!("the batch kind follows the architecture"),

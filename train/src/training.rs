@@ -48,6 +48,12 @@ pub struct TrainSummary {
     pub validation_loss: Option<f32>,
     pub seconds: f64,
     pub pairs_per_second: f64,
+    /// Loading and preparing every frame (images, projections, edges), seconds.
+    pub prepare_seconds: f64,
+    pub frames_prepared: usize,
+    /// Assembling one batch from the prepared frames, milliseconds (the loader's share of a
+    /// step: it must stay far below the step time).
+    pub batch_ms: f64,
 }
 
 /// The Adam optimiser of a config. Epsilon 1e-8 as PyTorch's (Burn's default is 1e-5).
@@ -219,7 +225,10 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
             message: "the output folder already holds a run; pass --resume to continue it or choose another --out".into(),
         });
     }
+    let prepare_start = Instant::now();
     let prepared = prepare_data(config)?;
+    let prepare_seconds = prepare_start.elapsed().as_secs_f64();
+    let frames_prepared = prepared.train.len() + prepared.validation.len();
     std::fs::create_dir_all(run_dir).map_err(|e| TrainError::io(run_dir, e))?;
     write_atomic(&config_path, config.to_toml().as_bytes())?;
 
@@ -274,9 +283,11 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
     };
     let mut last_validation = None;
     let plain_every = (steps / 20).max(1);
+    let mut batch_seconds = 0.0;
     for step in first_step..steps {
         let t0 = Instant::now();
         let b = batch(config, &prepared.train, step as u64, TRAIN_STREAM, bs)?;
+        batch_seconds += t0.elapsed().as_secs_f64();
         let lr = config.learning_rate(step);
         let (next, terms) = net.step(&b, h, w, norm(config), lr, &mut optim, &device);
         net = next;
@@ -356,7 +367,10 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
     }
     let seconds = start.elapsed().as_secs_f64();
     let run_steps = steps.saturating_sub(first_step);
-    files.log(&format!("done in {seconds:.1} s"))?;
+    let batch_ms = 1000.0 * batch_seconds / run_steps.max(1) as f64;
+    files.log(&format!(
+        "done in {seconds:.1} s; data: {frames_prepared} frames prepared in {prepare_seconds:.1} s, {batch_ms:.2} ms per batch"
+    ))?;
     Ok(TrainSummary {
         run_dir: run_dir.to_path_buf(),
         first_step,
@@ -365,5 +379,8 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
         validation_loss: last_validation,
         seconds,
         pairs_per_second: (run_steps * bs) as f64 / seconds.max(1e-9),
+        prepare_seconds,
+        frames_prepared,
+        batch_ms,
     })
 }

@@ -1,0 +1,214 @@
+//! The evaluation of DESIGN section 6: pairs of test frames, every row with ORB and SIFT,
+//! matches, RANSAC, descriptor distances, reprojection and ground-truth errors.
+
+use image::GrayImage;
+use nalgebra::{Isometry3, Point2};
+
+use commonrep_data::preprocess::{canny_edges, CannyParams};
+use commonrep_data::{Camera, DepthMap, ImageF32};
+
+use crate::matching::{detect, match_features, ransac, Detector, Geometry, Match};
+use crate::Result;
+
+/// Ground-truth errors under this many pixels count as correct matches.
+pub const CORRECT_PX: f64 = 3.0;
+/// A keypoint whose own depth pixel is empty takes the nearest filled one within this radius.
+pub const DEPTH_SEARCH_PX: i64 = 2;
+
+/// The rows of the report, in order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Row {
+    /// grey(t) vs grey(t+k): the paper's reference row.
+    ImageVsImage,
+    /// CR of image(t) vs CR of depth(t+k): the paper's row.
+    CrVsCr,
+    /// CR of image(t) vs CR of depth(t): the localisation case, pixel-aligned.
+    CrVsCrSameFrame,
+    /// grey(t) vs the raw depth image(t), no learning.
+    GreyVsDepth,
+    /// Canny(image t) vs Canny(depth t), no learning.
+    EdgesVsDepthEdges,
+}
+
+impl Row {
+    pub const ALL: [Row; 5] = [
+        Row::ImageVsImage,
+        Row::CrVsCr,
+        Row::CrVsCrSameFrame,
+        Row::GreyVsDepth,
+        Row::EdgesVsDepthEdges,
+    ];
+
+    pub fn label(&self) -> &'static str {
+        match self {
+            Row::ImageVsImage => "image vs. image (t, t+k)",
+            Row::CrVsCr => "image CR vs. depth map CR (t, t+k)",
+            Row::CrVsCrSameFrame => "image CR vs. depth map CR (t, t)",
+            Row::GreyVsDepth => "baseline: grey image vs. raw depth (t, t)",
+            Row::EdgesVsDepthEdges => "baseline: Canny(image) vs. depth edges (t, t)",
+        }
+    }
+
+    pub fn key(&self) -> &'static str {
+        match self {
+            Row::ImageVsImage => "image_vs_image",
+            Row::CrVsCr => "cr_vs_cr",
+            Row::CrVsCrSameFrame => "cr_vs_cr_same_frame",
+            Row::GreyVsDepth => "grey_vs_depth",
+            Row::EdgesVsDepthEdges => "edges_vs_depth_edges",
+        }
+    }
+
+    /// Whether the two sides come from different frames.
+    pub fn across_frames(&self) -> bool {
+        matches!(self, Row::ImageVsImage | Row::CrVsCr)
+    }
+}
+
+/// One frame as the evaluation needs it, all at the network size.
+#[derive(Debug, Clone)]
+pub struct EvalFrame {
+    pub index: usize,
+    pub grey: ImageF32,
+    /// The depth input of the network (encoded, [0, 1]).
+    pub depth_input: ImageF32,
+    /// Metric depth (camera z), for lifting keypoints.
+    pub depth: DepthMap,
+    pub cr_image: ImageF32,
+    pub cr_depth: ImageF32,
+    pub world_from_camera: Option<Isometry3<f64>>,
+}
+
+/// The metrics of one row and detector on one pair.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PairResult {
+    pub first: usize,
+    pub second: usize,
+    pub row: Row,
+    pub detector: Detector,
+    pub keypoints: (usize, usize),
+    pub matches: usize,
+    pub inliers: usize,
+    pub mean_descriptor_distance: Option<f64>,
+    pub reprojection_error: Option<f64>,
+    /// Ground-truth error of every match where it is known, pixels.
+    pub gt_errors: Vec<f64>,
+}
+
+impl PairResult {
+    pub fn correct(&self) -> usize {
+        self.gt_errors.iter().filter(|&&e| e < CORRECT_PX).count()
+    }
+}
+
+pub fn to_u8(image: &ImageF32) -> GrayImage {
+    image.to_gray8()
+}
+
+/// The two images a row compares.
+fn sides(row: Row, t: &EvalFrame, tk: &EvalFrame, canny: &CannyParams) -> (GrayImage, GrayImage) {
+    match row {
+        Row::ImageVsImage => (to_u8(&t.grey), to_u8(&tk.grey)),
+        Row::CrVsCr => (to_u8(&t.cr_image), to_u8(&tk.cr_depth)),
+        Row::CrVsCrSameFrame => (to_u8(&t.cr_image), to_u8(&t.cr_depth)),
+        Row::GreyVsDepth => (to_u8(&t.grey), to_u8(&t.depth_input)),
+        Row::EdgesVsDepthEdges => (
+            to_u8(&canny_edges(&t.grey, canny)),
+            to_u8(&canny_edges(&t.depth_input, canny)),
+        ),
+    }
+}
+
+/// Depth at a keypoint: its own pixel, else the nearest filled one within `DEPTH_SEARCH_PX`.
+pub fn depth_at(depth: &DepthMap, x: f32, y: f32) -> Option<f32> {
+    let (cx, cy) = (x.round() as i64, y.round() as i64);
+    let mut best: Option<(i64, f32)> = None;
+    for dy in -DEPTH_SEARCH_PX..=DEPTH_SEARCH_PX {
+        for dx in -DEPTH_SEARCH_PX..=DEPTH_SEARCH_PX {
+            let (px, py) = (cx + dx, cy + dy);
+            if px < 0 || py < 0 || px >= depth.width as i64 || py >= depth.height as i64 {
+                continue;
+            }
+            let d = depth.get(px as u32, py as u32);
+            let r = dx * dx + dy * dy;
+            if d > 0.0 && best.is_none_or(|(br, _)| r < br) {
+                best = Some((r, d));
+            }
+        }
+    }
+    best.map(|(_, d)| d)
+}
+
+/// Ground-truth error of each match: same frame, the pixel distance; across frames with poses,
+/// the second keypoint lifted with its depth, moved into the first frame and projected.
+pub fn gt_errors(
+    row: Row,
+    matches: &[Match],
+    t: &EvalFrame,
+    tk: &EvalFrame,
+    camera: &Camera,
+) -> Vec<f64> {
+    if !row.across_frames() {
+        return matches
+            .iter()
+            .map(|m| {
+                (((m.first.0 - m.second.0) as f64).powi(2)
+                    + ((m.first.1 - m.second.1) as f64).powi(2))
+                .sqrt()
+            })
+            .collect();
+    }
+    let (Some(a), Some(b)) = (t.world_from_camera, tk.world_from_camera) else {
+        return Vec::new();
+    };
+    let first_from_second = a.inverse() * b;
+    matches
+        .iter()
+        .filter_map(|m| {
+            let z = depth_at(&tk.depth, m.second.0, m.second.1)?;
+            let p = camera
+                .unproject(&Point2::new(m.second.0 as f64, m.second.1 as f64), z as f64)
+                .ok()?;
+            let uv = camera.project(&(first_from_second * p)).ok()?;
+            Some(((uv.x - m.first.0 as f64).powi(2) + (uv.y - m.first.1 as f64).powi(2)).sqrt())
+        })
+        .collect()
+}
+
+/// Evaluates one row with one detector on a pair.
+pub fn evaluate_pair(
+    row: Row,
+    detector: Detector,
+    t: &EvalFrame,
+    tk: &EvalFrame,
+    camera: &Camera,
+    canny: &CannyParams,
+) -> Result<PairResult> {
+    let (a, b) = sides(row, t, tk, canny);
+    let (fa, fb) = (detect(detector, &a)?, detect(detector, &b)?);
+    let (_, matches) = match_features(detector, &fa, &fb)?;
+    let geometry = if row.across_frames() {
+        Geometry::Fundamental
+    } else {
+        Geometry::Homography
+    };
+    let r = ransac(&matches, geometry)?;
+    let mean_descriptor_distance = (!matches.is_empty())
+        .then(|| matches.iter().map(|m| m.distance as f64).sum::<f64>() / matches.len() as f64);
+    Ok(PairResult {
+        first: t.index,
+        second: if row.across_frames() {
+            tk.index
+        } else {
+            t.index
+        },
+        row,
+        detector,
+        keypoints: (fa.len(), fb.len()),
+        matches: matches.len(),
+        inliers: r.inliers.iter().filter(|&&i| i).count(),
+        mean_descriptor_distance,
+        reprojection_error: r.reprojection_error,
+        gt_errors: gt_errors(row, &matches, t, tk, camera),
+    })
+}

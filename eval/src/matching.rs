@@ -1,0 +1,210 @@
+//! Feature matching through OpenCV (DESIGN section 6): ORB (500 features) or SIFT (defaults),
+//! brute-force matching with cross-check (Hamming / L2), and RANSAC with a 3 px threshold under a
+//! homography or a fundamental matrix.
+
+use image::GrayImage;
+use opencv::calib3d;
+use opencv::core::{DMatch, KeyPoint, Mat, Point2f, Vector, NORM_HAMMING, NORM_L2};
+use opencv::features2d::{BFMatcher, ORB, SIFT};
+use opencv::prelude::*;
+
+use crate::cv::gray_to_mat;
+use crate::Result;
+
+/// RANSAC inlier threshold in pixels.
+pub const RANSAC_THRESHOLD_PX: f64 = 3.0;
+const FUNDAMENTAL_CONFIDENCE: f64 = 0.99;
+const FUNDAMENTAL_MAX_ITERS: i32 = 2000;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Detector {
+    Orb,
+    Sift,
+}
+
+impl Detector {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Detector::Orb => "ORB",
+            Detector::Sift => "SIFT",
+        }
+    }
+}
+
+/// Keypoints and their descriptors in one image.
+pub struct Features {
+    pub keypoints: Vector<KeyPoint>,
+    pub descriptors: Mat,
+}
+
+impl Features {
+    pub fn len(&self) -> usize {
+        self.keypoints.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.keypoints.is_empty()
+    }
+}
+
+pub fn detect(detector: Detector, image: &GrayImage) -> Result<Features> {
+    let mat = gray_to_mat(image)?;
+    let mut keypoints = Vector::<KeyPoint>::new();
+    let mut descriptors = Mat::default();
+    match detector {
+        Detector::Orb => ORB::create_def()?.detect_and_compute_def(
+            &mat,
+            &Mat::default(),
+            &mut keypoints,
+            &mut descriptors,
+        )?,
+        Detector::Sift => SIFT::create_def()?.detect_and_compute_def(
+            &mat,
+            &Mat::default(),
+            &mut keypoints,
+            &mut descriptors,
+        )?,
+    }
+    Ok(Features {
+        keypoints,
+        descriptors,
+    })
+}
+
+/// One cross-checked match: keypoint positions in the first and second image, and the
+/// descriptor distance.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Match {
+    pub first: (f32, f32),
+    pub second: (f32, f32),
+    pub distance: f32,
+}
+
+/// Brute-force matching with cross-check; `first` is the query image.
+pub fn match_features(
+    detector: Detector,
+    first: &Features,
+    second: &Features,
+) -> Result<(Vector<DMatch>, Vec<Match>)> {
+    if first.is_empty() || second.is_empty() {
+        return Ok((Vector::new(), Vec::new()));
+    }
+    let norm = match detector {
+        Detector::Orb => NORM_HAMMING,
+        Detector::Sift => NORM_L2,
+    };
+    let matcher = BFMatcher::create(norm, true)?;
+    let mut dmatches = Vector::<DMatch>::new();
+    matcher.train_match_def(&first.descriptors, &second.descriptors, &mut dmatches)?;
+    let mut matches = Vec::with_capacity(dmatches.len());
+    for m in dmatches.iter() {
+        let a = first.keypoints.get(m.query_idx as usize)?.pt();
+        let b = second.keypoints.get(m.train_idx as usize)?.pt();
+        matches.push(Match {
+            first: (a.x, a.y),
+            second: (b.x, b.y),
+            distance: m.distance,
+        });
+    }
+    Ok((dmatches, matches))
+}
+
+/// The geometric model RANSAC fits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Geometry {
+    /// The same view (or a planar / rotation-only change).
+    Homography,
+    /// Two views with real motion between them.
+    Fundamental,
+}
+
+/// What RANSAC kept.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RansacResult {
+    pub inliers: Vec<bool>,
+    /// Mean reprojection error over the inliers under the fitted model (the paper's column):
+    /// transfer error for a homography, distance to the epipolar line for a fundamental matrix.
+    pub reprojection_error: Option<f64>,
+}
+
+fn points(matches: &[Match], first: bool) -> Vector<Point2f> {
+    matches
+        .iter()
+        .map(|m| {
+            let (x, y) = if first { m.first } else { m.second };
+            Point2f::new(x, y)
+        })
+        .collect()
+}
+
+/// Fits the model with RANSAC; too few matches (4 for a homography, 8 for a fundamental
+/// matrix) or a degenerate fit give no inliers.
+pub fn ransac(matches: &[Match], geometry: Geometry) -> Result<RansacResult> {
+    let needed = match geometry {
+        Geometry::Homography => 4,
+        Geometry::Fundamental => 8,
+    };
+    let none = RansacResult {
+        inliers: vec![false; matches.len()],
+        reprojection_error: None,
+    };
+    if matches.len() < needed {
+        return Ok(none);
+    }
+    let (a, b) = (points(matches, true), points(matches, false));
+    let mut mask = Mat::default();
+    let model = match geometry {
+        Geometry::Homography => {
+            calib3d::find_homography(&a, &b, &mut mask, calib3d::RANSAC, RANSAC_THRESHOLD_PX)?
+        }
+        Geometry::Fundamental => calib3d::find_fundamental_mat(
+            &a,
+            &b,
+            calib3d::FM_RANSAC,
+            RANSAC_THRESHOLD_PX,
+            FUNDAMENTAL_CONFIDENCE,
+            FUNDAMENTAL_MAX_ITERS,
+            &mut mask,
+        )?,
+    };
+    if model.rows() != 3 || model.cols() != 3 || mask.empty() {
+        return Ok(none);
+    }
+    let mut m = [[0f64; 3]; 3];
+    for (r, row) in m.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = *model.at_2d::<f64>(r as i32, c as i32)?;
+        }
+    }
+    let flags = mask.data_bytes()?;
+    let inliers: Vec<bool> = flags.iter().map(|&f| f != 0).collect();
+    let mut sum = 0.0;
+    let mut n = 0usize;
+    for (mt, &inlier) in matches.iter().zip(&inliers) {
+        if !inlier {
+            continue;
+        }
+        let (x, y) = (mt.first.0 as f64, mt.first.1 as f64);
+        let (u, v) = (mt.second.0 as f64, mt.second.1 as f64);
+        let l = [
+            m[0][0] * x + m[0][1] * y + m[0][2],
+            m[1][0] * x + m[1][1] * y + m[1][2],
+            m[2][0] * x + m[2][1] * y + m[2][2],
+        ];
+        let e = match geometry {
+            Geometry::Homography => ((l[0] / l[2] - u).powi(2) + (l[1] / l[2] - v).powi(2)).sqrt(),
+            // l = F x is the epipolar line of x in the second image.
+            Geometry::Fundamental => {
+                (l[0] * u + l[1] * v + l[2]).abs() / (l[0] * l[0] + l[1] * l[1]).sqrt()
+            }
+        };
+        if e.is_finite() {
+            sum += e;
+            n += 1;
+        }
+    }
+    Ok(RansacResult {
+        inliers,
+        reprojection_error: (n > 0).then(|| sum / n as f64),
+    })
+}

@@ -1,0 +1,262 @@
+//! `commonrep eval`: a trained run on the test frames, every row with both detectors, written
+//! as a report folder that appears whole or not at all.
+
+use std::path::{Path, PathBuf};
+
+use image::{Rgb, RgbImage};
+use opencv::prelude::*;
+
+use commonrep_data::image_io::{colorize_depth, save_rgb, write_atomic};
+use commonrep_data::preprocess::CannyParams;
+use commonrep_data::FrameRange;
+use commonrep_train::data::{network_camera, open_source, prepare};
+use commonrep_train::inference::Run;
+use commonrep_train::Backend;
+
+use crate::evaluate::{evaluate_pair, EvalFrame, PairResult, Row};
+use crate::matching::{detect, match_features, Detector};
+use crate::report::{json_rows, markdown_table, pairs_csv, summarise, RowSummary};
+use crate::{EvalError, Result};
+
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// Pairs to evaluate (the first N of the split); `None`: all.
+    pub pairs: Option<usize>,
+    /// Frame gap k of the t vs t+k rows.
+    pub gap: usize,
+    pub backend: Backend,
+    /// The test frames; default: the run's validation split.
+    pub frames: Option<FrameRange>,
+    /// CR panels to draw.
+    pub panels: usize,
+}
+
+impl Default for EvalOptions {
+    fn default() -> Self {
+        EvalOptions {
+            pairs: Some(100),
+            gap: 1,
+            backend: Backend::Flex,
+            frames: None,
+            panels: 3,
+        }
+    }
+}
+
+pub struct EvalReport {
+    pub rows: Vec<RowSummary>,
+    pub results: Vec<PairResult>,
+    pub pairs: usize,
+    pub markdown: String,
+}
+
+fn io(path: &Path) -> impl Fn(std::io::Error) -> EvalError + '_ {
+    move |e| EvalError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    }
+}
+
+fn grey_rgb(image: &commonrep_data::ImageF32) -> RgbImage {
+    let g = image.to_gray8();
+    RgbImage::from_fn(g.width(), g.height(), |x, y| {
+        let v = g.get_pixel(x, y)[0];
+        Rgb([v, v, v])
+    })
+}
+
+/// Input image, colour-mapped depth, CR from the image, CR from the depth (paper fig. 6).
+fn panel(frame: &EvalFrame, max_depth: f32) -> RgbImage {
+    let (w, h) = (frame.grey.width, frame.grey.height);
+    let mut out = RgbImage::new(2 * w + 4, 2 * h + 4);
+    for p in out.pixels_mut() {
+        *p = Rgb([255, 255, 255]);
+    }
+    let tiles = [
+        grey_rgb(&frame.grey),
+        colorize_depth(&frame.depth, max_depth),
+        grey_rgb(&frame.cr_image),
+        grey_rgb(&frame.cr_depth),
+    ];
+    for (i, tile) in tiles.iter().enumerate() {
+        let (ox, oy) = ((i as u32 % 2) * (w + 4), (i as u32 / 2) * (h + 4));
+        image::imageops::replace(&mut out, tile, ox as i64, oy as i64);
+    }
+    out
+}
+
+/// The matches of a row on a pair drawn side by side (paper fig. 7).
+fn match_drawing(
+    detector: Detector,
+    a: &image::GrayImage,
+    b: &image::GrayImage,
+) -> Result<RgbImage> {
+    let (fa, fb) = (detect(detector, a)?, detect(detector, b)?);
+    let (dmatches, _) = match_features(detector, &fa, &fb)?;
+    let mut out = opencv::core::Mat::default();
+    let (ma, mb) = (crate::cv::gray_to_mat(a)?, crate::cv::gray_to_mat(b)?);
+    opencv::features2d::draw_matches_def(
+        &ma,
+        &fa.keypoints,
+        &mb,
+        &fb.keypoints,
+        &dmatches,
+        &mut out,
+    )?;
+    let (w, h) = (out.cols() as u32, out.rows() as u32);
+    // OpenCV draws in BGR.
+    let bytes = out.data_bytes()?;
+    let rgb: Vec<u8> = bytes
+        .chunks_exact(3)
+        .flat_map(|p| [p[2], p[1], p[0]])
+        .collect();
+    RgbImage::from_raw(w, h, rgb)
+        .ok_or_else(|| EvalError::Mat("match drawing has an unexpected layout".into()))
+}
+
+fn commit() -> String {
+    std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// Evaluates `run_dir` and writes the report into `out` (which must not exist or be empty).
+pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result<EvalReport> {
+    if out.exists() && std::fs::read_dir(out).map_err(io(out))?.next().is_some() {
+        return Err(EvalError::Input(format!(
+            "{}: report folder is not empty; give a new or empty folder",
+            out.display()
+        )));
+    }
+    if options.gap == 0 {
+        return Err(EvalError::Input("--gap must be at least 1".into()));
+    }
+    let run = Run::open(run_dir, options.backend)?;
+    let data = &run.config.data;
+    let range = match options.frames {
+        Some(r) => r,
+        None => data.validation_frames.parse()?,
+    };
+    let seq = open_source(&data.source)?;
+    let camera = network_camera(&seq, data)?;
+    let prepared = prepare(&seq, data, range)?;
+    let available = prepared.len().saturating_sub(options.gap);
+    let pairs = options.pairs.unwrap_or(available);
+    if pairs == 0 || pairs > available {
+        return Err(EvalError::Input(format!(
+            "{} test frames ({range}) give {available} pairs at gap {}, {} asked",
+            prepared.len(),
+            options.gap,
+            pairs
+        )));
+    }
+    let mut frames = Vec::with_capacity(prepared.len());
+    for (i, p) in prepared.into_iter().enumerate() {
+        frames.push(EvalFrame {
+            index: range.start + i,
+            cr_image: run.generate(&p.image, true)?,
+            cr_depth: run.generate(&p.depth, false)?,
+            grey: p.image,
+            depth_input: p.depth,
+            depth: p.metric_depth,
+            world_from_camera: p.world_from_camera,
+        });
+    }
+    let canny = CannyParams {
+        low: data.canny.low,
+        high: data.canny.high,
+        blur_sigma: data.canny.blur_sigma,
+    };
+    let mut results = Vec::new();
+    for t in 0..pairs {
+        let (a, b) = (&frames[t], &frames[t + options.gap]);
+        for detector in [Detector::Orb, Detector::Sift] {
+            for row in Row::ALL {
+                results.push(evaluate_pair(row, detector, a, b, &camera, &canny)?);
+            }
+        }
+    }
+    let rows = summarise(&results);
+    let table = markdown_table(&rows);
+    let m = &run.config.model;
+    let markdown = format!(
+        "# commonrep evaluation\n\nRun `{}` ({} network, channels {:?}, {}x{}), {pairs} pairs of frames t and t+{} from {} frames {range}, on {}.\n\n{table}\n\
+         Distances are mean descriptor distances of the cross-checked matches divided by the image-vs-image row's (paper table 1). \
+         Reprojection error: mean over RANSAC inliers under the fitted model (homography for t vs t, fundamental matrix for t vs t+k), 3 px threshold. \
+         Ground-truth error: pixel distance for t vs t; for t vs t+k the depth-side keypoint lifted with its depth, moved with the relative pose and projected (only where poses are known). \
+         Correct: ground-truth error under 3 px.\n\nCommit {}.\n",
+        run_dir.display(),
+        m.architecture,
+        m.channels,
+        data.width,
+        data.height,
+        options.gap,
+        seq.name,
+        options.backend,
+        commit()
+    );
+    let json = serde_json::json!({
+        "run": run_dir.display().to_string(),
+        "commit": commit(),
+        "config": run.config.to_toml(),
+        "frames": range.to_string(),
+        "pairs": pairs,
+        "gap": options.gap,
+        "backend": options.backend.to_string(),
+        "rows": json_rows(&rows),
+    });
+    // Everything goes into a sibling temp folder renamed into place at the end.
+    let tmp = commonrep_data::image_io::sibling_temp_path(out, "partial")?;
+    let written = (|| -> Result<()> {
+        std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+        write_atomic(&tmp.join("report.md"), markdown.as_bytes())?;
+        write_atomic(
+            &tmp.join("report.json"),
+            serde_json::to_string_pretty(&json)
+                .unwrap_or_default()
+                .as_bytes(),
+        )?;
+        write_atomic(&tmp.join("pairs.csv"), pairs_csv(&results).as_bytes())?;
+        for (i, f) in frames.iter().take(options.panels).enumerate() {
+            save_rgb(
+                &tmp.join(format!("cr_panel_{i}.png")),
+                &panel(f, data.max_depth),
+            )?;
+        }
+        let (a, b) = (&frames[0], &frames[options.gap]);
+        for detector in [Detector::Orb, Detector::Sift] {
+            let img = match_drawing(detector, &a.cr_image.to_gray8(), &b.cr_depth.to_gray8())?;
+            save_rgb(
+                &tmp.join(format!("matches_{}.png", detector.name().to_lowercase())),
+                &img,
+            )?;
+        }
+        let curve = run_dir.join(commonrep_train::training::CURVE_FILE);
+        if curve.is_file() {
+            std::fs::copy(&curve, tmp.join("loss.png")).map_err(io(&curve))?;
+        }
+        Ok(())
+    })();
+    if let Err(e) = written {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return Err(e);
+    }
+    if out.exists() {
+        std::fs::remove_dir(out).map_err(io(out))?;
+    }
+    std::fs::rename(&tmp, out).map_err(io(out))?;
+    Ok(EvalReport {
+        rows,
+        results,
+        pairs,
+        markdown,
+    })
+}
+
+pub fn report_path(out: &Path) -> PathBuf {
+    out.join("report.md")
+}

@@ -1,0 +1,265 @@
+//! Evaluation: metrics on constructed cases, ground truth through poses on a synthetic pair,
+//! the descriptor-distance normalisation, the report files, and bad input.
+
+use image::GrayImage;
+
+use commonrep_data::synth::{drive_name, generate, SynthConfig};
+use commonrep_data::{project_scans, DepthRange, Sequence};
+use commonrep_eval::evaluate::{gt_errors, EvalFrame, PairResult, Row};
+use commonrep_eval::matching::{detect, match_features, ransac, Detector, Geometry};
+use commonrep_eval::report::summarise;
+
+use crate::helpers::*;
+
+/// A textured synthetic frame (grey) and its sequence.
+fn synthetic(dir: &std::path::Path, frames: usize) -> Sequence {
+    let out = dir.join("s");
+    generate(
+        &out,
+        &SynthConfig {
+            frames,
+            seed: 2,
+            ..SynthConfig::default()
+        },
+    )
+    .unwrap();
+    Sequence::kitti_raw(&out.join(drive_name(0)), 2).unwrap()
+}
+
+fn grey(seq: &Sequence, f: usize) -> GrayImage {
+    commonrep_data::image_io::rgb_to_gray(&seq.load_image(f).unwrap())
+}
+
+#[test]
+fn an_image_against_itself_and_against_a_shift() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = synthetic(dir.path(), 1);
+    let img = grey(&seq, 0);
+    for detector in [Detector::Orb, Detector::Sift] {
+        let f = detect(detector, &img).unwrap();
+        assert!(f.len() > 100, "{}: {} keypoints", detector.name(), f.len());
+        let (_, matches) = match_features(detector, &f, &f).unwrap();
+        assert!(
+            matches.len() * 100 >= f.len() * 95,
+            "{}: {} of {} matched",
+            detector.name(),
+            matches.len(),
+            f.len()
+        );
+        assert!(matches
+            .iter()
+            .all(|m| m.first == m.second && m.distance == 0.0));
+        let r = ransac(&matches, Geometry::Homography).unwrap();
+        assert!(r.inliers.iter().all(|&i| i));
+        assert!(r.reprojection_error.unwrap() < 1e-3);
+        // Shifted by (7, 3) pixels: before RANSAC the typical error is the shift itself, after a
+        // homography it is (nearly) zero.
+        let shifted = GrayImage::from_fn(img.width(), img.height(), |x, y| {
+            if x >= 7 && y >= 3 {
+                *img.get_pixel(x - 7, y - 3)
+            } else {
+                image::Luma([0])
+            }
+        });
+        let g = detect(detector, &shifted).unwrap();
+        let (_, matches) = match_features(detector, &f, &g).unwrap();
+        let mut d: Vec<f64> = matches
+            .iter()
+            .map(|m| {
+                (((m.second.0 - m.first.0) as f64).powi(2)
+                    + ((m.second.1 - m.first.1) as f64).powi(2))
+                .sqrt()
+            })
+            .collect();
+        d.sort_by(f64::total_cmp);
+        let median = d[d.len() / 2];
+        assert!(
+            (median - 58f64.sqrt()).abs() < 0.5,
+            "{}: median raw error {median}",
+            detector.name()
+        );
+        let r = ransac(&matches, Geometry::Homography).unwrap();
+        assert!(
+            r.reprojection_error.unwrap() < 0.6,
+            "{}: {:?}",
+            detector.name(),
+            r.reprojection_error
+        );
+    }
+}
+
+fn eval_frame(seq: &Sequence, f: usize) -> EvalFrame {
+    let (camera, _) = seq
+        .camera
+        .fit_to_size(seq.camera.width(), seq.camera.height())
+        .unwrap();
+    let clouds = seq.load_clouds(f).unwrap();
+    let depth = project_scans(&camera, &seq.scans(&clouds), &DepthRange::default())
+        .unwrap()
+        .depth;
+    let g = commonrep_data::ImageF32::from_gray8(&grey(seq, f));
+    EvalFrame {
+        index: f,
+        cr_image: g.clone(),
+        cr_depth: g.clone(),
+        depth_input: g.clone(),
+        grey: g,
+        depth,
+        world_from_camera: seq.frames[f].world_from_camera,
+    }
+}
+
+#[test]
+fn ground_truth_through_poses_on_a_synthetic_pair() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = synthetic(dir.path(), 2);
+    let (t, tk) = (eval_frame(&seq, 0), eval_frame(&seq, 1));
+    for detector in [Detector::Orb, Detector::Sift] {
+        let (fa, fb) = (
+            detect(detector, &t.grey.to_gray8()).unwrap(),
+            detect(detector, &tk.grey.to_gray8()).unwrap(),
+        );
+        let (_, matches) = match_features(detector, &fa, &fb).unwrap();
+        let errors = gt_errors(Row::ImageVsImage, &matches, &t, &tk, &seq.camera);
+        assert!(
+            errors.len() > 20,
+            "{}: only {} matches with depth",
+            detector.name(),
+            errors.len()
+        );
+        let correct = errors.iter().filter(|&&e| e < 3.0).count();
+        // Image-to-image matching between consecutive frames is mostly right; with a wrong
+        // relative pose (or wrong lifting) almost nothing would be under 3 px.
+        assert!(
+            correct * 2 > errors.len(),
+            "{}: {correct} of {} correct",
+            detector.name(),
+            errors.len()
+        );
+        // A pose 2 degrees of yaw and 0.3 m off the true one.
+        let mut wrong = tk.clone();
+        let off = nalgebra::Isometry3::new(
+            nalgebra::Vector3::new(0.3, 0.0, 0.0),
+            nalgebra::Vector3::new(0.0, 2f64.to_radians(), 0.0),
+        );
+        wrong.world_from_camera = tk.world_from_camera.map(|p| p * off);
+        let errors = gt_errors(Row::ImageVsImage, &matches, &t, &wrong, &seq.camera);
+        let correct_wrong = errors.iter().filter(|&&e| e < 3.0).count();
+        assert!(
+            correct_wrong * 4 < correct,
+            "{}: a wrong pose still gives {correct_wrong} correct against {correct}",
+            detector.name()
+        );
+    }
+    // Same frame: the pixel distance.
+    let m = commonrep_eval::matching::Match {
+        first: (10.0, 10.0),
+        second: (13.0, 14.0),
+        distance: 1.0,
+    };
+    assert_eq!(
+        gt_errors(Row::CrVsCrSameFrame, &[m], &t, &t, &seq.camera),
+        vec![5.0]
+    );
+}
+
+fn result(row: Row, distance: f64, errors: Vec<f64>) -> PairResult {
+    PairResult {
+        first: 0,
+        second: 1,
+        row,
+        detector: Detector::Orb,
+        keypoints: (10, 10),
+        matches: 4,
+        inliers: 2,
+        mean_descriptor_distance: Some(distance),
+        reprojection_error: Some(1.0),
+        gt_errors: errors,
+    }
+}
+
+#[test]
+fn descriptor_distance_is_normalised_by_the_image_row() {
+    let rows = summarise(&[
+        result(Row::ImageVsImage, 20.0, vec![]),
+        result(Row::ImageVsImage, 40.0, vec![]),
+        result(Row::CrVsCr, 45.0, vec![1.0, 5.0]),
+    ]);
+    assert_eq!(rows[0].descriptor_distance_normalised, Some(1.0));
+    assert_eq!(rows[1].descriptor_distance_normalised, Some(1.5));
+    assert_eq!(rows[1].correct_per_pair, Some(1.0));
+    assert_eq!(rows[1].gt_share_correct, Some(0.5));
+    assert_eq!(
+        rows[0].correct_per_pair, None,
+        "no ground truth is not zero correct"
+    );
+}
+
+#[test]
+fn end_to_end_report_and_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir.path(), "double_siamese", 3);
+    let run = dir.path().join("run");
+    assert_ok(&train_cli(&config, &run, &[]));
+    let out = dir.path().join("report");
+    let o = commonrep(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--pairs",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_ok(&o);
+    for f in [
+        "report.md",
+        "report.json",
+        "pairs.csv",
+        "cr_panel_0.png",
+        "matches_orb.png",
+        "matches_sift.png",
+        "loss.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 10, "5 rows x 2 detectors");
+    for d in ["ORB", "SIFT"] {
+        assert_eq!(rows.iter().filter(|r| r["detector"] == d).count(), 5);
+    }
+    assert_eq!(
+        std::fs::read_to_string(out.join("pairs.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        1 + 3 * 10
+    );
+    // More pairs than the 6 validation frames give: a clear error, no report folder.
+    let out2 = dir.path().join("report2");
+    let o = commonrep(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--pairs",
+        "9",
+        "--out",
+        out2.to_str().unwrap(),
+    ]);
+    assert_fails_with(&o, &["give 5 pairs", "9 asked"]);
+    assert!(!out2.exists());
+    // No weights.
+    std::fs::remove_dir_all(run.join("checkpoint")).unwrap();
+    let o = commonrep(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        out2.to_str().unwrap(),
+    ]);
+    assert_fails_with(&o, &["no checkpoint"]);
+    assert!(!out2.exists());
+    assert!(files_in(dir.path()).iter().all(|f| !f.contains("partial")));
+}
