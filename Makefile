@@ -42,7 +42,7 @@ BIN = $${CARGO_TARGET_DIR:-target}/debug/commonrep
 demo: deps
 	$(CARGO) build --workspace --all-targets
 	@mkdir -p $(DEMO_OUT)
-	@rm -rf $(DEMO_OUT)/synth $(DEMO_OUT)/run
+	@rm -rf $(DEMO_OUT)/synth $(DEMO_OUT)/run $(DEMO_OUT)/report
 	@echo "== commonrep synth: a synthetic street, 40 frames at 496x144"
 	$(BIN) synth --out $(DEMO_OUT)/synth --frames 40 --seed 0
 	@echo "== commonrep project on synthetic frame 10"
@@ -55,6 +55,8 @@ demo: deps
 	  --out $(DEMO_OUT)/cr_image.png
 	$(BIN) infer --run $(DEMO_OUT)/run --kitti-raw $(DEMO_OUT)/synth/synth_drive_0000 --frame 10 \
 	  --out $(DEMO_OUT)/cr_depth.png
+	@echo "== commonrep eval: every row with ORB and SIFT on the validation frames"
+	$(BIN) eval --run $(DEMO_OUT)/run --pairs all --out $(DEMO_OUT)/report
 	@if [ -d "$(KITTI_SAMPLE)" ]; then \
 	  set -e; \
 	  echo "== commonrep info on the shared KITTI sample"; \
@@ -65,5 +67,5 @@ demo: deps
 	else \
 	  echo "the shared KITTI sample ($(KITTI_SAMPLE)) is not here: skipped"; \
 	fi
-	@echo "== outputs in $(DEMO_OUT)/ (training run: $(DEMO_OUT)/run, loss curve $(DEMO_OUT)/run/loss.png)"
-	@echo "== not built yet: evaluation and its report (eval), localisation (localize)"
+	@echo "== outputs in $(DEMO_OUT)/: training run in run/, report in report/report.md"
+	@echo "== not built yet: localisation (localize)"
