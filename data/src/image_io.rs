@@ -34,6 +34,46 @@ pub fn sibling_temp_path(path: &Path, tag: &str) -> Result<PathBuf> {
     )))
 }
 
+/// Fails unless `out` is absent or an empty folder, so generated data sets and reports never
+/// mix with other files.
+pub fn check_new_folder(out: &Path) -> Result<()> {
+    if out.exists() {
+        let mut entries = std::fs::read_dir(out).map_err(|e| DataError::io(out, e))?;
+        if entries.next().is_some() {
+            return Err(DataError::invalid(
+                out,
+                "output folder is not empty; give a new or empty folder",
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Builds the folder `out` as a whole: `fill` writes into a hidden sibling folder, which
+/// replaces the (absent or empty) `out` when it succeeds and is removed when it fails, so a
+/// failure leaves nothing behind.
+pub fn write_folder_atomic<T, E: From<DataError>>(
+    out: &Path,
+    fill: impl FnOnce(&Path) -> std::result::Result<T, E>,
+) -> std::result::Result<T, E> {
+    let tmp = sibling_temp_path(out, "partial")?;
+    let filled = std::fs::create_dir_all(&tmp)
+        .map_err(|e| E::from(DataError::io(&tmp, e)))
+        .and_then(|()| fill(&tmp));
+    let value = match filled {
+        Ok(v) => v,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e);
+        }
+    };
+    if out.exists() {
+        std::fs::remove_dir(out).map_err(|e| DataError::io(out, e))?;
+    }
+    std::fs::rename(&tmp, out).map_err(|e| DataError::io(out, e))?;
+    Ok(value)
+}
+
 /// Writes `bytes` to `path` through a temp file in the same folder and a rename, so readers
 /// never see a partial file and a failure leaves any previous file untouched.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {

@@ -1,12 +1,14 @@
 //! `commonrep eval`: a trained run on the test frames, every row with both detectors, written
 //! as a report folder that appears whole or not at all.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use image::{Rgb, RgbImage};
 use opencv::prelude::*;
 
-use commonrep_data::image_io::{colorize_depth, save_rgb, write_atomic};
+use commonrep_data::image_io::{
+    check_new_folder, colorize_depth, save_rgb, write_atomic, write_folder_atomic,
+};
 use commonrep_data::preprocess::CannyParams;
 use commonrep_data::FrameRange;
 use commonrep_train::data::{network_camera, open_source, prepare};
@@ -126,12 +128,7 @@ fn commit() -> String {
 
 /// Evaluates `run_dir` and writes the report into `out` (which must not exist or be empty).
 pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result<EvalReport> {
-    if out.exists() && std::fs::read_dir(out).map_err(io(out))?.next().is_some() {
-        return Err(EvalError::Input(format!(
-            "{}: report folder is not empty; give a new or empty folder",
-            out.display()
-        )));
-    }
+    check_new_folder(out)?;
     if options.gap == 0 {
         return Err(EvalError::Input("--gap must be at least 1".into()));
     }
@@ -181,6 +178,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         }
     }
     let rows = summarise(&results);
+    let commit = commit();
     let table = markdown_table(&rows);
     let m = &run.config.model;
     let markdown = format!(
@@ -197,11 +195,11 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         options.gap,
         seq.name,
         options.backend,
-        commit()
+        commit
     );
     let json = serde_json::json!({
         "run": run_dir.display().to_string(),
-        "commit": commit(),
+        "commit": commit,
         "config": run.config.to_toml(),
         "frames": range.to_string(),
         "pairs": pairs,
@@ -209,10 +207,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         "backend": options.backend.to_string(),
         "rows": json_rows(&rows),
     });
-    // Everything goes into a sibling temp folder renamed into place at the end.
-    let tmp = commonrep_data::image_io::sibling_temp_path(out, "partial")?;
-    let written = (|| -> Result<()> {
-        std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+    write_folder_atomic(out, |tmp| -> Result<()> {
         write_atomic(&tmp.join("report.md"), markdown.as_bytes())?;
         write_atomic(
             &tmp.join("report.json"),
@@ -240,23 +235,11 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             std::fs::copy(&curve, tmp.join("loss.png")).map_err(io(&curve))?;
         }
         Ok(())
-    })();
-    if let Err(e) = written {
-        let _ = std::fs::remove_dir_all(&tmp);
-        return Err(e);
-    }
-    if out.exists() {
-        std::fs::remove_dir(out).map_err(io(out))?;
-    }
-    std::fs::rename(&tmp, out).map_err(io(out))?;
+    })?;
     Ok(EvalReport {
         rows,
         results,
         pairs,
         markdown,
     })
-}
-
-pub fn report_path(out: &Path) -> PathBuf {
-    out.join("report.md")
 }

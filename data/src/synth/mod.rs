@@ -14,7 +14,9 @@ use rayon::prelude::*;
 use crate::calib::format_pose;
 use crate::camera::{Camera, Fisheye, Pinhole};
 use crate::error::{DataError, Result};
-use crate::image_io::{parent_dir, rgb_png_bytes, sibling_temp_path, write_atomic};
+use crate::image_io::{
+    check_new_folder, parent_dir, rgb_png_bytes, write_atomic, write_folder_atomic,
+};
 use crate::sampler::SplitMix64;
 use render::{lidar_from_camera, render_camera, scan_lidar, vehicle_from_lidar, Trajectory};
 use scene::{Scene, STREET_MARGIN_AHEAD, STREET_MARGIN_BEHIND};
@@ -292,15 +294,7 @@ fn write_frame(drive: &Drive, drive_dir: &Path, frame: usize, salt: u64) -> Resu
 /// nothing behind.
 pub fn generate(out: &Path, config: &SynthConfig) -> Result<SynthSummary> {
     config.validate()?;
-    if out.exists() {
-        let mut entries = std::fs::read_dir(out).map_err(io(out))?;
-        if entries.next().is_some() {
-            return Err(DataError::invalid(
-                out,
-                "output folder is not empty; give a new or empty folder",
-            ));
-        }
-    }
+    check_new_folder(out)?;
     let parent = parent_dir(out);
     if !parent.is_dir() {
         return Err(DataError::invalid(
@@ -308,29 +302,15 @@ pub fn generate(out: &Path, config: &SynthConfig) -> Result<SynthSummary> {
             format!("parent folder {} does not exist", parent.display()),
         ));
     }
-    let tmp = sibling_temp_path(out, "partial")?;
-    let result = write_all(&tmp, config);
-    match result {
-        Ok(mut summary) => {
-            if out.exists() {
-                std::fs::remove_dir(out).map_err(io(out))?;
-            }
-            std::fs::rename(&tmp, out).map_err(io(out))?;
-            summary.root = out.to_path_buf();
-            summary.drives = (0..config.drives)
-                .map(|k| out.join(drive_name(k)))
-                .collect();
-            Ok(summary)
-        }
-        Err(e) => {
-            let _ = std::fs::remove_dir_all(&tmp);
-            Err(e)
-        }
-    }
+    let mut summary = write_folder_atomic(out, |tmp| write_all(tmp, config))?;
+    summary.root = out.to_path_buf();
+    summary.drives = (0..config.drives)
+        .map(|k| out.join(drive_name(k)))
+        .collect();
+    Ok(summary)
 }
 
 fn write_all(root: &Path, config: &SynthConfig) -> Result<SynthSummary> {
-    std::fs::create_dir_all(root).map_err(io(root))?;
     let mut total_points = 0usize;
     for k in 0..config.drives {
         let drive = Drive::new(config, k);
