@@ -9,7 +9,12 @@ use commonrep_data::camera::parse_size;
 use commonrep_data::image_io::{colorize_depth, overlay_depth, save_depth_png16, save_rgb};
 use commonrep_data::synth::{generate, SynthConfig};
 use commonrep_data::{project_scans, Camera, DepthRange, NetworkView, Sequence};
+use commonrep_eval::localization::{
+    localize_run, LocalizeOptions, DEFAULT_MAX_ROTATION_DEG, DEFAULT_MAX_TRANSLATION_M,
+};
+use commonrep_eval::matching::Detector;
 use commonrep_eval::pipeline::{evaluate_run, EvalOptions};
+use commonrep_train::config::DataSource as RunSource;
 use commonrep_train::inference::Run;
 use commonrep_train::{train, Backend, TrainConfig, TrainOptions};
 
@@ -43,6 +48,95 @@ enum Command {
     Bench(BenchArgs),
     /// Evaluate a trained run: ORB/SIFT matching across modalities, report and figures.
     Eval(EvalArgs),
+    /// Localise cameras in their LiDAR maps from perturbed priors: CR matching, PnP, report.
+    Localize(LocalizeArgs),
+}
+
+/// Another data set than the run's own (optional; at most one source).
+#[derive(Args)]
+#[group(required = false, multiple = false)]
+struct DataOverride {
+    /// A KITTI raw drive folder instead of the run's data.
+    #[arg(long, value_name = "DRIVE_DIR")]
+    kitti_raw: Option<PathBuf>,
+    /// A KITTI odometry sequence folder instead of the run's data.
+    #[arg(long, value_name = "SEQ_DIR")]
+    kitti_odometry: Option<PathBuf>,
+    /// A dataset manifest instead of the run's data.
+    #[arg(long, value_name = "FILE")]
+    manifest: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct DataOverrideArgs {
+    #[command(flatten)]
+    source: DataOverride,
+    /// Camera index of the override (KITTI default 2, manifest default 0).
+    #[arg(long, requires = "DataOverride")]
+    camera: Option<usize>,
+    /// Undistort a manifest's fisheye camera into a virtual pinhole.
+    #[arg(long, requires = "manifest")]
+    undistort: bool,
+}
+
+impl DataOverrideArgs {
+    fn source(&self) -> Option<RunSource> {
+        let s = &self.source;
+        if let Some(drive) = &s.kitti_raw {
+            Some(RunSource::KittiRaw {
+                drive: drive.clone(),
+                camera: self.camera.unwrap_or(2),
+            })
+        } else if let Some(sequence) = &s.kitti_odometry {
+            Some(RunSource::KittiOdometry {
+                sequence: sequence.clone(),
+                camera: self.camera.unwrap_or(2),
+            })
+        } else {
+            s.manifest.as_ref().map(|path| RunSource::Manifest {
+                path: path.clone(),
+                camera: self.camera.unwrap_or(0),
+                undistort: self.undistort,
+            })
+        }
+    }
+}
+
+#[derive(Args)]
+struct LocalizeArgs {
+    #[arg(long)]
+    run: PathBuf,
+    #[command(flatten)]
+    data: DataOverrideArgs,
+    /// Test frames START..END (default: the run's validation split).
+    #[arg(long)]
+    range: Option<String>,
+    /// Localise the first N test frames (default: all).
+    #[arg(long)]
+    frames: Option<usize>,
+    /// Prior translation error limit per axis, metres.
+    #[arg(long, default_value_t = DEFAULT_MAX_TRANSLATION_M)]
+    max_translation: f64,
+    /// Prior rotation error limit per axis (roll, pitch, yaw), degrees.
+    #[arg(long, default_value_t = DEFAULT_MAX_ROTATION_DEG)]
+    max_rotation: f64,
+    /// Rounds of render, match and PnP from the current estimate.
+    #[arg(long, default_value_t = 3)]
+    iterations: usize,
+    /// orb or sift.
+    #[arg(long, default_value = "orb")]
+    detector: String,
+    /// Seed of the prior perturbations.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Map mode: merge the scans of N frames on each side with the ground-truth poses.
+    #[arg(long, default_value_t = 0)]
+    map_radius: usize,
+    #[arg(long, default_value = "flex")]
+    backend: String,
+    /// Report folder (must not exist, or be empty).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -58,6 +152,8 @@ struct EvalArgs {
     /// Frame gap k of the t vs t+k rows.
     #[arg(long, default_value_t = 1)]
     gap: usize,
+    #[command(flatten)]
+    data: DataOverrideArgs,
     #[arg(long, default_value = "flex")]
     backend: String,
     /// Report folder (must not exist, or be empty).
@@ -463,6 +559,7 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
         gap: args.gap,
         backend: args.backend.parse()?,
         frames: args.frames.as_deref().map(str::parse).transpose()?,
+        data: args.data.source(),
         ..EvalOptions::default()
     };
     let start = std::time::Instant::now();
@@ -483,6 +580,42 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
+fn localize_command(args: &LocalizeArgs) -> Result<()> {
+    let detector = match args.detector.as_str() {
+        "orb" => Detector::Orb,
+        "sift" => Detector::Sift,
+        other => bail!("--detector `{other}`: expected orb or sift"),
+    };
+    let options = LocalizeOptions {
+        range: args.range.as_deref().map(str::parse).transpose()?,
+        frames: args.frames,
+        data: args.data.source(),
+        max_translation: args.max_translation,
+        max_rotation_deg: args.max_rotation,
+        iterations: args.iterations,
+        detector,
+        seed: args.seed,
+        map_radius: args.map_radius,
+        backend: args.backend.parse()?,
+    };
+    let start = std::time::Instant::now();
+    let report = localize_run(&args.run, &options, &args.out).with_context(|| {
+        format!(
+            "localising with {} into {}",
+            args.run.display(),
+            args.out.display()
+        )
+    })?;
+    println!("{}", report.markdown);
+    println!(
+        "localised {} frames in {:.1} s; report: {}",
+        report.frames.len(),
+        start.elapsed().as_secs_f64(),
+        args.out.join("report.md").display()
+    );
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match &cli.command {
@@ -493,5 +626,6 @@ fn main() -> Result<()> {
         Command::Infer(args) => infer_command(args),
         Command::Bench(args) => bench_command(args),
         Command::Eval(args) => eval_command(args),
+        Command::Localize(args) => localize_command(args),
     }
 }

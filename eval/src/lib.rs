@@ -1,11 +1,13 @@
 //! commonrep-eval: evaluation through OpenCV (DESIGN section 6): ORB/SIFT matching, RANSAC,
 //! descriptor distances, reprojection and ground-truth errors, reports and figures.
-//! Localisation (DESIGN section 7) is not built yet.
+//! Localisation in a LiDAR map (DESIGN section 7): PnP on CR matches from a perturbed prior.
 
 use std::path::PathBuf;
 
 pub mod cv;
 pub mod evaluate;
+pub mod localization;
+pub mod localize;
 pub mod matching;
 pub mod pipeline;
 pub mod report;

@@ -31,6 +31,8 @@ pub struct EvalOptions {
     pub frames: Option<FrameRange>,
     /// CR panels to draw.
     pub panels: usize,
+    /// Another data source than the run's (same camera model and size expected).
+    pub data: Option<commonrep_train::config::DataSource>,
 }
 
 impl Default for EvalOptions {
@@ -41,6 +43,7 @@ impl Default for EvalOptions {
             backend: Backend::Flex,
             frames: None,
             panels: 3,
+            data: None,
         }
     }
 }
@@ -116,7 +119,8 @@ fn match_drawing(
         .ok_or_else(|| EvalError::Mat("match drawing has an unexpected layout".into()))
 }
 
-fn commit() -> String {
+/// The commit of the working tree, for reports ("unknown" outside a git checkout).
+pub fn commit() -> String {
     std::process::Command::new("git")
         .args(["rev-parse", "HEAD"])
         .output()
@@ -133,7 +137,11 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         return Err(EvalError::Input("--gap must be at least 1".into()));
     }
     let run = Run::open(run_dir, options.backend)?;
-    let data = &run.config.data;
+    let mut data = run.config.data.clone();
+    if let Some(source) = &options.data {
+        data.source = source.clone();
+    }
+    let data = &data;
     let range = match options.frames {
         Some(r) => r,
         None => data.validation_frames.parse()?,
@@ -201,6 +209,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         "run": run_dir.display().to_string(),
         "commit": commit,
         "config": run.config.to_toml(),
+        "data": seq.source.display().to_string(),
         "frames": range.to_string(),
         "pairs": pairs,
         "gap": options.gap,

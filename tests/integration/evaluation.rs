@@ -263,3 +263,34 @@ fn end_to_end_report_and_bad_input() {
     assert!(!out2.exists());
     assert!(files_in(dir.path()).iter().all(|f| !f.contains("partial")));
 }
+
+#[test]
+fn a_common_edges_run_evaluates_with_every_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir.path(), "common_edges", 3);
+    let run = dir.path().join("run");
+    assert_ok(&train_cli(&config, &run, &[]));
+    let out = dir.path().join("report");
+    let o = commonrep(&[
+        "eval",
+        "--run",
+        run.to_str().unwrap(),
+        "--pairs",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_ok(&o);
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert!(json["config"]
+        .as_str()
+        .unwrap()
+        .contains("architecture = \"common_edges\""));
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 10, "5 rows x 2 detectors");
+    assert!(rows.iter().all(|r| r["pairs"] == 2), "{rows:?}");
+    assert!(std::fs::read_to_string(out.join("report.md"))
+        .unwrap()
+        .contains("common_edges network"));
+}

@@ -6,6 +6,7 @@ mod bad_input;
 mod evaluation;
 mod helpers;
 mod kitti_sample;
+mod localization;
 mod manifest;
 mod odometry;
 mod opencv_reference;

@@ -11,7 +11,8 @@ const TRAIN: Rgb<u8> = Rgb([40, 90, 200]);
 const VALIDATION: Rgb<u8> = Rgb([240, 130, 20]);
 const AXIS: Rgb<u8> = Rgb([60, 60, 60]);
 
-fn line(img: &mut RgbImage, (x0, y0): (f32, f32), (x1, y1): (f32, f32), colour: Rgb<u8>) {
+/// A line about two pixels wide, clipped to the image.
+pub fn line(img: &mut RgbImage, (x0, y0): (f32, f32), (x1, y1): (f32, f32), colour: Rgb<u8>) {
     let steps = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as usize).max(1);
     for i in 0..=steps {
         let t = i as f32 / steps as f32;

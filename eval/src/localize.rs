@@ -1,0 +1,614 @@
+//! Camera localisation in a LiDAR map (DESIGN section 7): from a perturbed prior of
+//! `camera_from_map`, render the map's depth at the prior, match the camera side against the
+//! rendered side, lift the rendered side's keypoints to their 3-D map points through the
+//! projection's index map, solve PnP with RANSAC and refine, and iterate by re-rendering at
+//! the estimate.
+//!
+//! The map frame is the frame's first LiDAR: a single scan is used as it is, and in map mode the
+//! neighbouring scans are moved into it with the ground-truth poses.
+
+use image::GrayImage;
+use nalgebra::{Isometry3, Point2, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use opencv::calib3d;
+use opencv::core::{Mat, Point2f, Point3f, TermCriteria, Vector, CV_64F};
+use opencv::prelude::*;
+
+use commonrep_data::preprocess::{canny_edges, encode_depth, CannyParams, DepthEncoding};
+use commonrep_data::sampler::SplitMix64;
+use commonrep_data::{project_scans, Camera, DepthRange, ImageF32, LidarScan, PointCloud};
+use commonrep_data::{Projection, Sequence};
+
+use crate::evaluate::DEPTH_SEARCH_PX;
+use crate::matching::{detect, match_features, Detector, Features};
+use crate::{EvalError, Result};
+
+/// Fewer correspondences than this are a failure before PnP is tried (PnP's minimal set is 4;
+/// RANSAC needs a margin to tell a pose from noise).
+pub const MIN_CORRESPONDENCES: usize = 6;
+/// PnP RANSAC inlier threshold, pixels at the network size (the matching's RANSAC threshold).
+pub const PNP_REPROJECTION_PX: f32 = 3.0;
+const PNP_RANSAC_ITERATIONS: i32 = 1000;
+const PNP_CONFIDENCE: f64 = 0.999;
+const REFINE_MAX_ITERATIONS: i32 = 50;
+const REFINE_EPSILON: f64 = 1e-10;
+/// A frame counts as localised within these (CMRNet's thresholds of interest).
+pub const WITHIN_TRANSLATION_M: f64 = 0.5;
+pub const WITHIN_ROTATION_DEG: f64 = 2.0;
+/// The ground-truth correspondence check samples the rendered depth every this many pixels.
+const GROUND_TRUTH_STRIDE: u32 = 3;
+
+/// How the correspondences between the camera image and the rendered map are found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Method {
+    /// CR of the image against the CR of the rendered depth (the method).
+    Cr,
+    /// Grey image against the raw rendered depth, no learning.
+    GreyVsDepth,
+    /// Canny of the image against Canny of the rendered depth, no learning.
+    EdgesVsDepthEdges,
+    /// Every sampled rendered pixel lifted and projected with the true pose: what PnP and the
+    /// geometry achieve with perfect matches (a check of the pipeline, not a method).
+    GroundTruth,
+}
+
+impl Method {
+    pub const ALL: [Method; 4] = [
+        Method::Cr,
+        Method::GreyVsDepth,
+        Method::EdgesVsDepthEdges,
+        Method::GroundTruth,
+    ];
+
+    pub fn key(&self) -> &'static str {
+        match self {
+            Method::Cr => "cr",
+            Method::GreyVsDepth => "grey_vs_depth",
+            Method::EdgesVsDepthEdges => "edges_vs_depth_edges",
+            Method::GroundTruth => "ground_truth_correspondences",
+        }
+    }
+
+    pub fn label(&self) -> &'static str {
+        match self {
+            Method::Cr => "image CR vs. rendered depth CR",
+            Method::GreyVsDepth => "baseline: grey image vs. rendered raw depth",
+            Method::EdgesVsDepthEdges => "baseline: Canny(image) vs. rendered depth edges",
+            Method::GroundTruth => "check: ground-truth correspondences",
+        }
+    }
+}
+
+/// Translation and rotation error of a pose estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseError {
+    /// Distance between the estimated and the true camera centre, metres.
+    pub translation_m: f64,
+    /// Angle of the rotation between the estimated and the true camera, degrees.
+    pub rotation_deg: f64,
+}
+
+impl PoseError {
+    pub fn within(&self) -> bool {
+        self.translation_m < WITHIN_TRANSLATION_M && self.rotation_deg < WITHIN_ROTATION_DEG
+    }
+}
+
+/// The error of `camera_from_map_estimate` against the truth.
+pub fn pose_error(
+    camera_from_map_true: &Isometry3<f64>,
+    camera_from_map_estimate: &Isometry3<f64>,
+) -> PoseError {
+    // true_camera_from_estimated_camera: its translation is the estimated centre seen from the
+    // true camera.
+    let e = camera_from_map_true * camera_from_map_estimate.inverse();
+    PoseError {
+        translation_m: e.translation.vector.norm(),
+        rotation_deg: e.rotation.angle().to_degrees(),
+    }
+}
+
+/// Draws a perturbation `true_camera_from_prior_camera`: a translation uniform in
+/// `[-max_translation, max_translation]` m per camera axis and a rotation with roll, pitch and
+/// yaw uniform in `[-max_rotation_deg, max_rotation_deg]` (DESIGN section 7).
+pub fn draw_perturbation(
+    rng: &mut SplitMix64,
+    max_translation: f64,
+    max_rotation_deg: f64,
+) -> Isometry3<f64> {
+    let mut axis = |limit: f64| rng.uniform(-limit, limit);
+    let t = Vector3::new(
+        axis(max_translation),
+        axis(max_translation),
+        axis(max_translation),
+    );
+    let r = max_rotation_deg.to_radians();
+    let (roll, pitch, yaw) = (axis(r), axis(r), axis(r));
+    Isometry3::from_parts(
+        Translation3::from(t),
+        UnitQuaternion::from_euler_angles(roll, pitch, yaw),
+    )
+}
+
+/// The prior `camera_from_map` of a perturbation drawn by [`draw_perturbation`].
+pub fn perturbed_prior(
+    camera_from_map_true: &Isometry3<f64>,
+    true_camera_from_prior_camera: &Isometry3<f64>,
+) -> Isometry3<f64> {
+    true_camera_from_prior_camera.inverse() * camera_from_map_true
+}
+
+/// The 3-D map around one frame and the true pose of the frame's camera in it.
+#[derive(Debug, Clone)]
+pub struct LocalMap {
+    /// Points in the map frame (the frame's first LiDAR).
+    pub cloud: PointCloud,
+    pub camera_from_map: Isometry3<f64>,
+    /// Scans merged into the map.
+    pub scans: usize,
+}
+
+/// The map of frame `frame` of `seq`: its own scans (`radius` 0), or the scans of the frames
+/// within `radius` of it moved into its map frame with the ground-truth poses.
+pub fn build_map(seq: &Sequence, frame: usize, radius: usize) -> Result<LocalMap> {
+    let first = seq
+        .lidars
+        .first()
+        .ok_or_else(|| EvalError::Input(format!("{}: the data set has no LiDAR", seq.name)))?;
+    let camera_from_map = first.camera_from_lidar;
+    let map_from_camera = camera_from_map.inverse();
+    let frames = if radius == 0 {
+        frame..frame + 1
+    } else {
+        frame.saturating_sub(radius)..(frame + radius + 1).min(seq.frames.len())
+    };
+    let pose = |j: usize| {
+        seq.frames[j].world_from_camera.ok_or_else(|| {
+            EvalError::Input(format!(
+                "{}: map mode needs poses, and frame {j} has none",
+                seq.source.display()
+            ))
+        })
+    };
+    let world_from_camera = if radius == 0 {
+        Isometry3::identity()
+    } else {
+        pose(frame)?
+    };
+    let mut points = Vec::new();
+    let mut scans = 0;
+    for j in frames {
+        // camera_i_from_camera_j: identity for the frame itself.
+        let camera_from_other = if j == frame {
+            Isometry3::identity()
+        } else {
+            world_from_camera.inverse() * pose(j)?
+        };
+        for (cloud, mount) in seq.load_clouds(j)?.iter().zip(&seq.lidars) {
+            let map_from_lidar = map_from_camera * camera_from_other * mount.camera_from_lidar;
+            points.extend(cloud.points.iter().map(|p| {
+                let q = map_from_lidar * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                [q.x as f32, q.y as f32, q.z as f32, p[3]]
+            }));
+            scans += 1;
+        }
+    }
+    Ok(LocalMap {
+        cloud: PointCloud { points },
+        camera_from_map,
+        scans,
+    })
+}
+
+/// The map's depth and index map seen from `camera_from_map`.
+pub fn render(
+    camera: &Camera,
+    map: &LocalMap,
+    camera_from_map: &Isometry3<f64>,
+    range: &DepthRange,
+) -> Result<Projection> {
+    let scan = LidarScan {
+        cloud: &map.cloud,
+        camera_from_lidar: *camera_from_map,
+    };
+    Ok(project_scans(camera, &[scan], range)?)
+}
+
+/// The map point behind a keypoint of a rendered view: the point that filled the keypoint's
+/// pixel, else the nearest filled pixel's within `DEPTH_SEARCH_PX` (first found on ties).
+pub fn lift(projection: &Projection, map: &LocalMap, x: f32, y: f32) -> Option<Point3<f64>> {
+    let (w, h) = (
+        projection.depth.width as i64,
+        projection.depth.height as i64,
+    );
+    let (cx, cy) = (x.round() as i64, y.round() as i64);
+    let mut best: Option<(i64, usize)> = None;
+    for dy in -DEPTH_SEARCH_PX..=DEPTH_SEARCH_PX {
+        for dx in -DEPTH_SEARCH_PX..=DEPTH_SEARCH_PX {
+            let (px, py) = (cx + dx, cy + dy);
+            if px < 0 || py < 0 || px >= w || py >= h {
+                continue;
+            }
+            let r = dx * dx + dy * dy;
+            if best.is_some_and(|(br, _)| r >= br) {
+                continue;
+            }
+            if let Some(p) = projection.point_at(px as u32, py as u32) {
+                best = Some((r, p.point));
+            }
+        }
+    }
+    best.map(|(_, i)| {
+        let p = map.cloud.points[i];
+        Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+    })
+}
+
+/// A camera-image pixel and the map point it shows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Correspondence {
+    pub image: Point2<f64>,
+    pub map: Point3<f64>,
+}
+
+/// Ground-truth correspondences: rendered pixels on a grid, lifted like keypoints, paired with
+/// their projection under the true pose.
+pub fn ground_truth_correspondences(
+    camera: &Camera,
+    projection: &Projection,
+    map: &LocalMap,
+) -> Vec<Correspondence> {
+    let mut out = Vec::new();
+    let (w, h) = (projection.depth.width, projection.depth.height);
+    for y in (0..h).step_by(GROUND_TRUTH_STRIDE as usize) {
+        for x in (0..w).step_by(GROUND_TRUTH_STRIDE as usize) {
+            let Some(p) = lift(projection, map, x as f32, y as f32) else {
+                continue;
+            };
+            let Ok(uv) = camera.project(&(map.camera_from_map * p)) else {
+                continue;
+            };
+            if camera.pixel(&uv).is_ok() {
+                out.push(Correspondence { image: uv, map: p });
+            }
+        }
+    }
+    out
+}
+
+/// Matches from the camera-side image (query) to the rendered side, each lifted to its map
+/// point; matches whose rendered keypoint has no point nearby are dropped. Returns the number
+/// of matches and the correspondences.
+pub fn matched_correspondences(
+    detector: Detector,
+    image_features: &Features,
+    rendered: &GrayImage,
+    projection: &Projection,
+    map: &LocalMap,
+) -> Result<(usize, Vec<Correspondence>)> {
+    let rendered_features = detect(detector, rendered)?;
+    let (_, matches) = match_features(detector, image_features, &rendered_features)?;
+    let correspondences = matches
+        .iter()
+        .filter_map(|m| {
+            let p = lift(projection, map, m.second.0, m.second.1)?;
+            Some(Correspondence {
+                image: Point2::new(m.first.0 as f64, m.first.1 as f64),
+                map: p,
+            })
+        })
+        .collect();
+    Ok((matches.len(), correspondences))
+}
+
+/// A PnP solution and how many correspondences agreed with it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PnpSolution {
+    pub camera_from_map: Isometry3<f64>,
+    pub inliers: usize,
+}
+
+fn mat_vec3(v: &Vector3<f64>) -> Result<Mat> {
+    Ok(Mat::from_slice(&[v.x, v.y, v.z])?.try_clone()?)
+}
+
+fn vec3_mat(m: &Mat) -> Result<Vector3<f64>> {
+    if m.total() != 3 || m.typ() != CV_64F {
+        return Err(EvalError::Mat(format!(
+            "PnP returned a vector of {} elements, type {}",
+            m.total(),
+            m.typ()
+        )));
+    }
+    let d = m.data_typed::<f64>()?;
+    Ok(Vector3::new(d[0], d[1], d[2]))
+}
+
+/// PnP with RANSAC (OpenCV `solvePnPRansac`, starting from `guess`), then Levenberg-Marquardt
+/// refinement on the inliers. `None` when there are fewer than [`MIN_CORRESPONDENCES`], RANSAC
+/// finds no pose, fewer inliers than that agree, or the pose puts an inlier behind the camera.
+///
+/// Image points go through the camera model to the pinhole with the same K, so fisheye network
+/// views work as well as pinhole ones.
+pub fn solve_pnp(
+    camera: &Camera,
+    correspondences: &[Correspondence],
+    guess: &Isometry3<f64>,
+) -> Result<Option<PnpSolution>> {
+    let k = camera.intrinsics();
+    let mut object = Vector::<Point3f>::new();
+    let mut image = Vector::<Point2f>::new();
+    for c in correspondences {
+        let Ok(ray) = camera.unproject(&c.image, 1.0) else {
+            continue;
+        };
+        image.push(Point2f::new(
+            (k.fx * ray.x + k.cx) as f32,
+            (k.fy * ray.y + k.cy) as f32,
+        ));
+        object.push(Point3f::new(c.map.x as f32, c.map.y as f32, c.map.z as f32));
+    }
+    if object.len() < MIN_CORRESPONDENCES {
+        return Ok(None);
+    }
+    let k_mat = Mat::from_slice_2d(&[[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])?;
+    let no_distortion = Mat::default();
+    let mut rvec = mat_vec3(&guess.rotation.scaled_axis())?;
+    let mut tvec = mat_vec3(&guess.translation.vector)?;
+    let mut inliers = Mat::default();
+    let found = calib3d::solve_pnp_ransac(
+        &object,
+        &image,
+        &k_mat,
+        &no_distortion,
+        &mut rvec,
+        &mut tvec,
+        true,
+        PNP_RANSAC_ITERATIONS,
+        PNP_REPROJECTION_PX,
+        PNP_CONFIDENCE,
+        &mut inliers,
+        calib3d::SOLVEPNP_ITERATIVE,
+    )?;
+    let inlier_idx: Vec<usize> = if inliers.empty() {
+        Vec::new()
+    } else {
+        inliers
+            .data_typed::<i32>()?
+            .iter()
+            .map(|&i| i as usize)
+            .collect()
+    };
+    if !found || inlier_idx.len() < MIN_CORRESPONDENCES {
+        return Ok(None);
+    }
+    let obj_in: Vector<Point3f> = inlier_idx
+        .iter()
+        .filter_map(|&i| object.get(i).ok())
+        .collect();
+    let img_in: Vector<Point2f> = inlier_idx
+        .iter()
+        .filter_map(|&i| image.get(i).ok())
+        .collect();
+    calib3d::solve_pnp_refine_lm(
+        &obj_in,
+        &img_in,
+        &k_mat,
+        &no_distortion,
+        &mut rvec,
+        &mut tvec,
+        TermCriteria::new(
+            opencv::core::TermCriteria_COUNT + opencv::core::TermCriteria_EPS,
+            REFINE_MAX_ITERATIONS,
+            REFINE_EPSILON,
+        )?,
+    )?;
+    let (r, t) = (vec3_mat(&rvec)?, vec3_mat(&tvec)?);
+    if !r.iter().chain(t.iter()).all(|v| v.is_finite()) {
+        return Ok(None);
+    }
+    let camera_from_map = Isometry3::from_parts(
+        Translation3::from(t),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::new(r)),
+    );
+    // A pose that puts its own inliers behind the camera is a degenerate fit, not a pose.
+    let in_front = obj_in
+        .iter()
+        .all(|p| (camera_from_map * Point3::new(p.x as f64, p.y as f64, p.z as f64)).z > 0.0);
+    Ok(in_front.then_some(PnpSolution {
+        camera_from_map,
+        inliers: inlier_idx.len(),
+    }))
+}
+
+/// How many correspondences `camera_from_map` projects within [`PNP_REPROJECTION_PX`] of their
+/// image point.
+pub fn supporting(
+    camera: &Camera,
+    correspondences: &[Correspondence],
+    camera_from_map: &Isometry3<f64>,
+) -> usize {
+    let threshold = PNP_REPROJECTION_PX as f64;
+    correspondences
+        .iter()
+        .filter(|c| {
+            camera
+                .project(&(camera_from_map * c.map))
+                .is_ok_and(|uv| (uv - c.image).norm() < threshold)
+        })
+        .count()
+}
+
+/// Why an iteration gave no pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Failure {
+    /// Fewer than [`MIN_CORRESPONDENCES`] matches could be lifted to map points.
+    TooFewMatches,
+    /// RANSAC found no pose that enough correspondences agree with.
+    PnpFailed,
+}
+
+impl Failure {
+    pub fn key(&self) -> &'static str {
+        match self {
+            Failure::TooFewMatches => "too_few_matches",
+            Failure::PnpFailed => "pnp_failed",
+        }
+    }
+}
+
+/// One iteration: match at the current estimate, solve, move the estimate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Iteration {
+    pub matches: usize,
+    pub correspondences: usize,
+    pub inliers: usize,
+    /// Why this iteration gave no pose; the estimate then stays where it was (as it does when
+    /// the new pose explains fewer of all iterations' correspondences than the current one).
+    pub failure: Option<Failure>,
+    /// Whether this iteration's PnP pose became the estimate.
+    pub taken: bool,
+    /// The estimate after this iteration; `None` while no iteration has succeeded.
+    pub estimate: Option<Isometry3<f64>>,
+    pub error: Option<PoseError>,
+}
+
+/// Everything a frame's localisation needs besides the method.
+pub struct LocalizeInput<'a> {
+    pub camera: &'a Camera,
+    /// The camera image at the network size.
+    pub grey: &'a ImageF32,
+    pub map: &'a LocalMap,
+    pub range: DepthRange,
+    pub encoding: DepthEncoding,
+    pub canny: CannyParams,
+    pub detector: Detector,
+    /// The image CR (needed by [`Method::Cr`]).
+    pub cr_image: Option<&'a ImageF32>,
+    /// The depth generator (needed by [`Method::Cr`]): encoded depth in, CR out.
+    pub depth_cr: Option<&'a dyn Fn(&ImageF32) -> Result<ImageF32>>,
+}
+
+/// The localisation of one frame with one method from `prior`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameLocalization {
+    pub method: Method,
+    pub prior_error: PoseError,
+    pub iterations: Vec<Iteration>,
+}
+
+impl FrameLocalization {
+    /// The error after iteration `k` (1-based; 0 is the prior), `None` while not localised.
+    pub fn error_after(&self, k: usize) -> Option<PoseError> {
+        if k == 0 {
+            Some(self.prior_error)
+        } else {
+            self.iterations.get(k - 1).and_then(|i| i.error)
+        }
+    }
+
+    /// The first iteration's failure when no iteration up to `k` succeeded.
+    pub fn failure_after(&self, k: usize) -> Option<Failure> {
+        if k == 0 || self.error_after(k).is_some() {
+            return None;
+        }
+        self.iterations.first().and_then(|i| i.failure)
+    }
+}
+
+fn missing(what: &str) -> EvalError {
+    EvalError::Input(format!("the CR method needs {what}"))
+}
+
+/// Localises one frame: `iterations` rounds of render, match, lift, PnP, each starting from the
+/// previous estimate.
+pub fn localize_frame(
+    input: &LocalizeInput,
+    method: Method,
+    prior: &Isometry3<f64>,
+    iterations: usize,
+) -> Result<FrameLocalization> {
+    let truth = &input.map.camera_from_map;
+    let image_side = match method {
+        Method::Cr => Some(
+            input
+                .cr_image
+                .ok_or_else(|| missing("the image CR"))?
+                .to_gray8(),
+        ),
+        Method::GreyVsDepth => Some(input.grey.to_gray8()),
+        Method::EdgesVsDepthEdges => Some(canny_edges(input.grey, &input.canny).to_gray8()),
+        Method::GroundTruth => None,
+    };
+    let image_features = image_side
+        .as_ref()
+        .map(|img| detect(input.detector, img))
+        .transpose()?;
+    let mut current = *prior;
+    let mut localised = false;
+    let mut evidence: Vec<Correspondence> = Vec::new();
+    let mut out = Vec::with_capacity(iterations);
+    for _ in 0..iterations {
+        let projection = render(input.camera, input.map, &current, &input.range)?;
+        let (matches, correspondences) = match (&image_features, method) {
+            (None, _) | (_, Method::GroundTruth) => {
+                let c = ground_truth_correspondences(input.camera, &projection, input.map);
+                (c.len(), c)
+            }
+            (Some(features), _) => {
+                let encoded = encode_depth(&projection.depth, input.encoding, &input.range);
+                let rendered = match method {
+                    Method::Cr => {
+                        let generate =
+                            input.depth_cr.ok_or_else(|| missing("a depth generator"))?;
+                        generate(&encoded)?
+                    }
+                    Method::EdgesVsDepthEdges => canny_edges(&encoded, &input.canny),
+                    _ => encoded,
+                };
+                matched_correspondences(
+                    input.detector,
+                    features,
+                    &rendered.to_gray8(),
+                    &projection,
+                    input.map,
+                )?
+            }
+        };
+        let mut taken = false;
+        let (failure, inliers) = if correspondences.len() < MIN_CORRESPONDENCES {
+            (Some(Failure::TooFewMatches), 0)
+        } else {
+            match solve_pnp(input.camera, &correspondences, &current)? {
+                Some(s) => {
+                    // A correspondence (image pixel, map point) holds whatever pose it was
+                    // found from, so every iteration's are evidence for every pose: a
+                    // re-estimate that explains fewer of all correspondences so far than the
+                    // estimate it started from is a worse fit and is not taken.
+                    evidence.extend_from_slice(&correspondences);
+                    let support = |pose| supporting(input.camera, &evidence, pose);
+                    if !localised || support(&s.camera_from_map) >= support(&current) {
+                        current = s.camera_from_map;
+                        taken = true;
+                    }
+                    localised = true;
+                    (None, s.inliers)
+                }
+                None => (Some(Failure::PnpFailed), 0),
+            }
+        };
+        out.push(Iteration {
+            matches,
+            correspondences: correspondences.len(),
+            inliers,
+            failure,
+            taken,
+            estimate: localised.then_some(current),
+            error: localised.then(|| pose_error(truth, &current)),
+        });
+    }
+    Ok(FrameLocalization {
+        method,
+        prior_error: pose_error(truth, prior),
+        iterations: out,
+    })
+}

@@ -1,0 +1,352 @@
+//! Localisation: PnP from ground-truth correspondences recovers a known perturbation (which
+//! checks the lifting, the frames and the signs), iteration keeps a converged estimate, frames
+//! without matches are failures, and the command's report and bad input.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+use commonrep_data::preprocess::{encode_depth, CannyParams, DepthEncoding};
+use commonrep_data::sampler::SplitMix64;
+use commonrep_data::synth::{drive_name, generate, SynthConfig};
+use commonrep_data::{Camera, DepthRange, ImageF32, Sequence};
+use commonrep_eval::localization::{frames_csv, summarise, FrameResult};
+use commonrep_eval::localize::{
+    build_map, draw_perturbation, ground_truth_correspondences, lift, localize_frame,
+    perturbed_prior, pose_error, render, solve_pnp, Failure, LocalMap, LocalizeInput, Method,
+};
+use commonrep_eval::matching::Detector;
+
+use crate::helpers::*;
+
+/// A synthetic drive with poses, its camera fitted to 248x72, and the map of frame 1.
+fn scene(dir: &std::path::Path) -> (Sequence, Camera, LocalMap) {
+    let out = dir.join("s");
+    generate(
+        &out,
+        &SynthConfig {
+            frames: 3,
+            seed: 4,
+            ..SynthConfig::default()
+        },
+    )
+    .unwrap();
+    let seq = Sequence::kitti_raw(&out.join(drive_name(0)), 2).unwrap();
+    let (camera, _) = seq.camera.fit_to_size(248, 72).unwrap();
+    let map = build_map(&seq, 1, 0).unwrap();
+    (seq, camera, map)
+}
+
+fn range() -> DepthRange {
+    DepthRange::new(1.0, 80.0).unwrap()
+}
+
+/// 0.6 m right, 0.2 m down, 1.1 m forward in the camera's axes, rotated 4, -3 and 6 degrees.
+fn known_perturbation() -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(0.6, 0.2, 1.1),
+        UnitQuaternion::from_euler_angles(4f64.to_radians(), -3f64.to_radians(), 6f64.to_radians()),
+    )
+}
+
+#[test]
+fn ground_truth_correspondences_recover_a_known_perturbation() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, camera, map) = scene(dir.path());
+    let perturbation = known_perturbation();
+    let prior = perturbed_prior(&map.camera_from_map, &perturbation);
+    // The prior's error is the drawn perturbation: |t| and the rotation's angle.
+    let e = pose_error(&map.camera_from_map, &prior);
+    let t: f64 = Vector3::new(0.6f64, 0.2, 1.1).norm();
+    assert!((e.translation_m - t).abs() < 1e-9, "{e:?}");
+    assert!((e.rotation_deg - perturbation.rotation.angle().to_degrees()).abs() < 1e-9);
+
+    // Lifting: a filled pixel's map point projects back onto that pixel under the render pose,
+    // an empty pixel takes a neighbour within 2 px, and a pixel with none that near has none.
+    let projection = render(&camera, &map, &prior, &range()).unwrap();
+    let (w, h) = (projection.depth.width, projection.depth.height);
+    let filled = (0..h)
+        .flat_map(|y| (0..w).map(move |x| (x, y)))
+        .find(|&(x, y)| projection.depth.get(x, y) > 0.0)
+        .unwrap();
+    let p = lift(&projection, &map, filled.0 as f32, filled.1 as f32).unwrap();
+    let uv = camera.project(&(prior * p)).unwrap();
+    assert!((uv.x - filled.0 as f64).abs() <= 0.5 && (uv.y - filled.1 as f64).abs() <= 0.5);
+    let empty_near = (0..h)
+        .flat_map(|y| (0..w).map(move |x| (x, y)))
+        .find(|&(x, y)| {
+            let at = |dx: i64, dy: i64| {
+                let (px, py) = (x as i64 + dx, y as i64 + dy);
+                px >= 0
+                    && py >= 0
+                    && px < w as i64
+                    && py < h as i64
+                    && projection.depth.get(px as u32, py as u32) > 0.0
+            };
+            // Only the right neighbour is at distance 1, so the nearest is unambiguous.
+            !at(0, 0) && at(1, 0) && !at(-1, 0) && !at(0, -1) && !at(0, 1)
+        })
+        .unwrap();
+    let q = lift(&projection, &map, empty_near.0 as f32, empty_near.1 as f32).unwrap();
+    let uvq = camera.project(&(prior * q)).unwrap();
+    assert!(
+        (uvq.x - (empty_near.0 + 1) as f64).abs() <= 0.5,
+        "{uvq:?} {empty_near:?}"
+    );
+    // Above the horizon of a street scene at the top row, nothing is within 2 px.
+    let sky = (0..w).find(|&x| {
+        (0..3).all(|y| {
+            (x.saturating_sub(2)..(x + 3).min(w)).all(|xx| projection.depth.get(xx, y) == 0.0)
+        })
+    });
+    if let Some(x) = sky {
+        assert!(lift(&projection, &map, x as f32, 0.0).is_none());
+    }
+
+    let correspondences = ground_truth_correspondences(&camera, &projection, &map);
+    assert!(correspondences.len() > 200, "{}", correspondences.len());
+    let solution = solve_pnp(&camera, &correspondences, &prior)
+        .unwrap()
+        .unwrap();
+    let e = pose_error(&map.camera_from_map, &solution.camera_from_map);
+    assert!(e.translation_m < 0.02 && e.rotation_deg < 0.1, "{e:?}");
+    assert!(solution.inliers * 10 >= correspondences.len() * 9);
+    // A sign error in the prior (the inverse perturbation) is visibly wrong, so the test above
+    // can fail.
+    let wrong = perturbation * map.camera_from_map;
+    let e_wrong = pose_error(&map.camera_from_map, &wrong);
+    assert!((e_wrong.rotation_deg - e.rotation_deg).abs() > 1.0);
+}
+
+#[test]
+fn perturbations_stay_within_their_limits() {
+    let mut rng = SplitMix64::new(3);
+    let (mut max_t, mut max_r) = (0f64, 0f64);
+    for _ in 0..500 {
+        let p = draw_perturbation(&mut rng, 2.0, 10.0);
+        let t = p.translation.vector;
+        assert!(t.iter().all(|v| v.abs() <= 2.0));
+        let (roll, pitch, yaw) = p.rotation.euler_angles();
+        for a in [roll, pitch, yaw] {
+            assert!(a.abs().to_degrees() <= 10.0 + 1e-9);
+            max_r = max_r.max(a.abs().to_degrees());
+        }
+        max_t = max_t.max(t.amax());
+    }
+    // Uniform per axis: the limits are approached.
+    assert!(max_t > 1.9 && max_r > 9.5, "{max_t} {max_r}");
+}
+
+fn input<'a>(
+    camera: &'a Camera,
+    grey: &'a ImageF32,
+    map: &'a LocalMap,
+    cr_image: Option<&'a ImageF32>,
+    depth_cr: Option<&'a dyn Fn(&ImageF32) -> commonrep_eval::Result<ImageF32>>,
+) -> LocalizeInput<'a> {
+    LocalizeInput {
+        camera,
+        grey,
+        map,
+        range: range(),
+        encoding: DepthEncoding::Linear,
+        canny: CannyParams {
+            low: 50.0,
+            high: 150.0,
+            blur_sigma: 0.0,
+        },
+        detector: Detector::Orb,
+        cr_image,
+        depth_cr,
+    }
+}
+
+#[test]
+fn iteration_does_not_make_a_converged_estimate_worse() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, camera, map) = scene(dir.path());
+    let grey = ImageF32::new(camera.width(), camera.height());
+    let prior = perturbed_prior(&map.camera_from_map, &known_perturbation());
+    // Ground-truth correspondences: converged after the first iteration and staying there.
+    let inp = input(&camera, &grey, &map, None, None);
+    let r = localize_frame(&inp, Method::GroundTruth, &prior, 4).unwrap();
+    let errors: Vec<_> = (1..=4).map(|k| r.error_after(k).unwrap()).collect();
+    for e in &errors {
+        assert!(e.translation_m < 0.02 && e.rotation_deg < 0.1, "{errors:?}");
+    }
+    let r = localize_frame(&inp, Method::GroundTruth, &map.camera_from_map, 3).unwrap();
+    assert!(r.error_after(3).unwrap().translation_m < 1e-3);
+
+    // Real feature matching, with the camera image replaced by the map's depth seen from the
+    // true pose (one modality, so matches are good): starting at the truth, the estimate must
+    // stay near it over the iterations.
+    let truth_depth = render(&camera, &map, &map.camera_from_map, &range()).unwrap();
+    let same_modality = encode_depth(&truth_depth.depth, DepthEncoding::Linear, &range());
+    let inp = input(&camera, &same_modality, &map, None, None);
+    let r = localize_frame(&inp, Method::GreyVsDepth, &map.camera_from_map, 3).unwrap();
+    for k in 1..=3 {
+        let it = &r.iterations[k - 1];
+        assert!(it.failure.is_none(), "iteration {k}: {it:?}");
+        let e = r.error_after(k).unwrap();
+        assert!(
+            e.translation_m < 0.1 && e.rotation_deg < 0.5,
+            "iteration {k}: {e:?} ({} inliers of {})",
+            it.inliers,
+            it.correspondences
+        );
+    }
+}
+
+#[test]
+fn frames_without_matches_are_failures_not_zero_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, camera, map) = scene(dir.path());
+    let grey = ImageF32::new(camera.width(), camera.height());
+    // A collapsed network: constant CRs have no keypoints at all.
+    let flat = ImageF32::new(camera.width(), camera.height());
+    let constant = |d: &ImageF32| Ok(ImageF32::new(d.width, d.height));
+    let inp = input(&camera, &grey, &map, Some(&flat), Some(&constant));
+    let prior = perturbed_prior(&map.camera_from_map, &known_perturbation());
+    let r = localize_frame(&inp, Method::Cr, &prior, 2).unwrap();
+    assert_eq!(r.iterations[0].failure, Some(Failure::TooFewMatches));
+    assert_eq!(r.error_after(2), None);
+    assert_eq!(r.failure_after(2), Some(Failure::TooFewMatches));
+    let frames = vec![FrameResult {
+        frame: 1,
+        map_points: map.cloud.len(),
+        map_scans: 1,
+        results: vec![r],
+    }];
+    let s = summarise(&frames, 2);
+    let after = s.iter().find(|s| s.stage == 2).unwrap();
+    assert_eq!((after.localised, after.too_few_matches), (0, 1));
+    assert_eq!(after.translation_median, None);
+    assert_eq!(after.share_within, 0.0);
+    let prior_row = s.iter().find(|s| s.stage == 0).unwrap();
+    assert_eq!(prior_row.localised, 1);
+    let csv = frames_csv(&frames);
+    assert!(
+        csv.lines()
+            .any(|l| l.ends_with(",too_few_matches") && l.contains(",cr,2,,,")),
+        "{csv}"
+    );
+}
+
+#[test]
+fn map_mode_merges_neighbouring_scans_into_one_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, camera, single) = scene(dir.path());
+    let merged = build_map(&seq, 1, 1).unwrap();
+    assert_eq!(merged.scans, 3);
+    let clouds: usize = (0..3).map(|f| seq.load_clouds(f).unwrap()[0].len()).sum();
+    assert_eq!(merged.cloud.len(), clouds);
+    // The scans line up: the merged map rendered at the truth fills more pixels, and where the
+    // single scan has depth the merged map's depth agrees (the nearest of several returns).
+    let a = render(&camera, &single, &single.camera_from_map, &range()).unwrap();
+    let b = render(&camera, &merged, &merged.camera_from_map, &range()).unwrap();
+    assert!(b.stats.filled > a.stats.filled);
+    let (mut agree, mut both) = (0, 0);
+    for y in 0..a.depth.height {
+        for x in 0..a.depth.width {
+            let (da, db) = (a.depth.get(x, y), b.depth.get(x, y));
+            if da > 0.0 && db > 0.0 {
+                both += 1;
+                agree += usize::from((da - db).abs() < 0.05 * da + 0.1);
+            }
+        }
+    }
+    assert!(agree * 10 >= both * 9, "{agree} of {both}");
+    // A data set without poses refuses map mode.
+    let fixture = write_kitti_fixture(dir.path(), 3);
+    let no_poses = Sequence::kitti_raw(&fixture, 2).unwrap();
+    let e = build_map(&no_poses, 1, 1).unwrap_err().to_string();
+    assert!(e.contains("needs poses"), "{e}");
+}
+
+#[test]
+fn localize_command_writes_a_report_and_rejects_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir.path(), "common_edges", 3);
+    let run = dir.path().join("run");
+    assert_ok(&train_cli(&config, &run, &[]));
+    let out = dir.path().join("loc");
+    let o = commonrep(&[
+        "localize",
+        "--run",
+        run.to_str().unwrap(),
+        "--frames",
+        "2",
+        "--iterations",
+        "2",
+        "--map-radius",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_ok(&o);
+    for f in [
+        "report.md",
+        "report.json",
+        "frames.csv",
+        "errors.png",
+        "localisation_panel.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let rows = json["summaries"].as_array().unwrap();
+    assert_eq!(rows.len(), 4 * 3, "4 methods x (prior + 2 iterations)");
+    let gt = rows
+        .iter()
+        .find(|r| r["method"] == "ground_truth_correspondences" && r["after_iteration"] == 2)
+        .unwrap();
+    assert_eq!(gt["localised"], 2);
+    assert!(gt["translation_median_m"].as_f64().unwrap() < 0.05, "{gt}");
+    let csv = std::fs::read_to_string(out.join("frames.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 2 * 4 * 3);
+
+    let bad = dir.path().join("bad");
+    for (args, needle) in [
+        (vec!["--iterations", "0"], "at least 1"),
+        (vec!["--frames", "99"], "99 asked"),
+        (vec!["--max-rotation", "200"], "[0, 180)"),
+        (vec!["--detector", "surf"], "orb or sift"),
+    ] {
+        let mut a = vec![
+            "localize",
+            "--run",
+            run.to_str().unwrap(),
+            "--out",
+            bad.to_str().unwrap(),
+        ];
+        a.extend(args);
+        assert_fails_with(&commonrep(&a), &[needle]);
+        assert!(!bad.exists());
+    }
+    // Map mode on data without poses (a data override), and a run without weights.
+    let fixture = write_kitti_fixture(dir.path(), 4);
+    let o = commonrep(&[
+        "localize",
+        "--run",
+        run.to_str().unwrap(),
+        "--kitti-raw",
+        fixture.to_str().unwrap(),
+        "--range",
+        "0..4",
+        "--map-radius",
+        "1",
+        "--out",
+        bad.to_str().unwrap(),
+    ]);
+    assert_fails_with(&o, &["needs poses"]);
+    std::fs::remove_dir_all(run.join("checkpoint")).unwrap();
+    let o = commonrep(&[
+        "localize",
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        bad.to_str().unwrap(),
+    ]);
+    assert_fails_with(&o, &["no checkpoint"]);
+    assert!(!bad.exists());
+    assert!(files_in(dir.path()).iter().all(|f| !f.contains("partial")));
+}
