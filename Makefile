@@ -32,8 +32,10 @@ test: deps
 	awk '/^test result:/ { p += $$4; f += $$6 } END { printf "%d passed, %d failed\n", p, f }' $$log; \
 	rm -f $$log; exit $$status
 
+# The dev profile already optimises every dependency (opt-level 3) and our crates (2), and reuses
+# the test build; the release profile would compile Burn a second time (about 20 minutes here).
 bench: deps
-	$(CARGO) bench --workspace
+	$(CARGO) bench --workspace --profile dev
 
 # The binary is run from the target folder instead of through `cargo run`: a bin-only build
 # resolves dependency features differently from the test build and would compile Burn twice.
@@ -42,7 +44,7 @@ BIN = $${CARGO_TARGET_DIR:-target}/debug/commonrep
 demo: deps
 	$(CARGO) build --workspace --all-targets
 	@mkdir -p $(DEMO_OUT)
-	@rm -rf $(DEMO_OUT)/synth $(DEMO_OUT)/run $(DEMO_OUT)/report
+	@rm -rf $(DEMO_OUT)/synth $(DEMO_OUT)/run $(DEMO_OUT)/report $(DEMO_OUT)/localize
 	@echo "== commonrep synth: a synthetic street, 40 frames at 496x144"
 	$(BIN) synth --out $(DEMO_OUT)/synth --frames 40 --seed 0
 	@echo "== commonrep project on synthetic frame 10"
@@ -57,6 +59,8 @@ demo: deps
 	  --out $(DEMO_OUT)/cr_depth.png
 	@echo "== commonrep eval: every row with ORB and SIFT on the validation frames"
 	$(BIN) eval --run $(DEMO_OUT)/run --pairs all --out $(DEMO_OUT)/report
+	@echo "== commonrep localize: the validation cameras in local maps (3 scans) from priors up to 2 m / 10 deg off"
+	$(BIN) localize --run $(DEMO_OUT)/run --map-radius 1 --out $(DEMO_OUT)/localize
 	@if [ -d "$(KITTI_SAMPLE)" ]; then \
 	  set -e; \
 	  echo "== commonrep info on the shared KITTI sample"; \
@@ -67,5 +71,4 @@ demo: deps
 	else \
 	  echo "the shared KITTI sample ($(KITTI_SAMPLE)) is not here: skipped"; \
 	fi
-	@echo "== outputs in $(DEMO_OUT)/: training run in run/, report in report/report.md"
-	@echo "== not built yet: localisation (localize)"
+	@echo "== outputs in $(DEMO_OUT)/: training run in run/, evaluation in report/report.md, localisation in localize/report.md"

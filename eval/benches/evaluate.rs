@@ -1,0 +1,91 @@
+//! Evaluation throughput: 100 pairs, every row with ORB and SIFT (DESIGN section 6), at the
+//! quickstart network size (160x80) and at the KITTI config's (496x144). Frames come from the
+//! synthetic generator through the training data pipeline; the CRs are stand-ins (the grey
+//! image and the encoded depth) so that no training is needed: their texture gives the
+//! detectors at least as much work as a trained CR's. Data preparation is outside the timing.
+
+use std::path::Path;
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+
+use commonrep_data::preprocess::CannyParams;
+use commonrep_data::FrameRange;
+use commonrep_eval::evaluate::{evaluate_pair, EvalFrame, Row};
+use commonrep_eval::matching::Detector;
+use commonrep_train::data::{network_camera, open_source, prepare};
+use commonrep_train::TrainConfig;
+
+const PAIRS: usize = 100;
+
+fn frames(cache: &Path, width: u32, height: u32) -> (Vec<EvalFrame>, commonrep_data::Camera) {
+    let config_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/quickstart.toml");
+    let overrides = [
+        format!("data.source.frames={}", PAIRS + 1),
+        format!("data.source.cache_dir=\"{}\"", cache.display()),
+        format!("data.width={width}"),
+        format!("data.height={height}"),
+    ];
+    let config = TrainConfig::load(&config_path, &overrides).expect("quickstart config");
+    let seq = open_source(&config.data.source).expect("synthetic data");
+    let camera = network_camera(&seq, &config.data).expect("camera");
+    let range = FrameRange {
+        start: 0,
+        end: Some(PAIRS + 1),
+    };
+    let prepared = prepare(&seq, &config.data, range).expect("prepared frames");
+    let frames = prepared
+        .into_iter()
+        .enumerate()
+        .map(|(index, p)| EvalFrame {
+            index,
+            cr_image: p.image.clone(),
+            cr_depth: p.depth.clone(),
+            grey: p.image,
+            depth_input: p.depth,
+            depth: p.metric_depth,
+            world_from_camera: p.world_from_camera,
+        })
+        .collect();
+    (frames, camera)
+}
+
+fn bench(c: &mut Criterion) {
+    let cache = tempfile::tempdir().expect("temp dir");
+    let canny = CannyParams {
+        low: 50.0,
+        high: 150.0,
+        blur_sigma: 0.0,
+    };
+    let mut group = c.benchmark_group("evaluate");
+    group.sample_size(10);
+    group.throughput(Throughput::Elements(PAIRS as u64));
+    for (w, h) in [(160, 80), (496, 144)] {
+        let (frames, camera) = frames(cache.path(), w, h);
+        group.bench_function(format!("{PAIRS}_pairs_all_rows_orb_sift_{w}x{h}"), |b| {
+            b.iter(|| {
+                let mut results = 0;
+                for t in 0..PAIRS {
+                    for detector in [Detector::Orb, Detector::Sift] {
+                        for row in Row::ALL {
+                            evaluate_pair(
+                                row,
+                                detector,
+                                &frames[t],
+                                &frames[t + 1],
+                                &camera,
+                                &canny,
+                            )
+                            .expect("evaluates");
+                            results += 1;
+                        }
+                    }
+                }
+                results
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
