@@ -8,10 +8,8 @@ use std::path::Path;
 use image::{Rgb, RgbImage};
 use nalgebra::Isometry3;
 
-use commonrep_data::image_io::{
-    check_new_folder, overlay_depth, save_rgb, write_atomic, write_folder_atomic,
-};
-use commonrep_data::preprocess::{CannyParams, DepthEncoding};
+use commonrep_data::image_io::{check_new_folder, overlay_depth, save_rgb, write_folder_atomic};
+use commonrep_data::preprocess::DepthEncoding;
 use commonrep_data::sampler::SplitMix64;
 use commonrep_data::{DepthRange, FrameRange, ImageF32};
 use commonrep_train::config::DataSource;
@@ -25,7 +23,7 @@ use crate::localize::{
     FrameLocalization, LocalizeInput, Method, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
 };
 use crate::matching::Detector;
-use crate::pipeline::commit;
+use crate::pipeline::{commit, grey_rgb};
 use crate::report::{mean, median};
 use crate::{EvalError, Result};
 
@@ -357,14 +355,6 @@ fn error_figure(
     img
 }
 
-fn grey_rgb(image: &ImageF32) -> RgbImage {
-    let g = image.to_gray8();
-    RgbImage::from_fn(g.width(), g.height(), |x, y| {
-        let v = g.get_pixel(x, y)[0];
-        Rgb([v, v, v])
-    })
-}
-
 fn check_options(options: &LocalizeOptions) -> Result<()> {
     let bad = |m: String| Err(EvalError::Input(m));
     if options.iterations == 0 {
@@ -422,11 +412,7 @@ pub fn localize_run(
     let prepared = prepare(&seq, &data, test)?;
     let depth_range = DepthRange::new(data.min_depth, data.max_depth)?;
     let encoding: DepthEncoding = data.depth_encoding.parse()?;
-    let canny = CannyParams {
-        low: data.canny.low,
-        high: data.canny.high,
-        blur_sigma: data.canny.blur_sigma,
-    };
+    let canny = data.canny.params();
     let generate_depth = |d: &ImageF32| -> Result<ImageF32> { Ok(run.generate(d, false)?) };
     let mut rng = SplitMix64::new(options.seed);
     let mut frames = Vec::with_capacity(count);
@@ -546,14 +532,7 @@ pub fn localize_run(
         figure_limit(options.max_rotation_deg),
     );
     write_folder_atomic(out, |tmp| -> Result<()> {
-        write_atomic(&tmp.join("report.md"), markdown.as_bytes())?;
-        write_atomic(
-            &tmp.join("report.json"),
-            serde_json::to_string_pretty(&json)
-                .unwrap_or_default()
-                .as_bytes(),
-        )?;
-        write_atomic(&tmp.join("frames.csv"), frames_csv(&frames).as_bytes())?;
+        crate::report::write_texts(tmp, &markdown, &json, "frames.csv", &frames_csv(&frames))?;
         save_rgb(&tmp.join("errors.png"), &figure)?;
         if let Some(panel) = &figure_frame {
             save_rgb(&tmp.join("localisation_panel.png"), panel)?;

@@ -6,10 +6,7 @@ use std::path::Path;
 use image::{Rgb, RgbImage};
 use opencv::prelude::*;
 
-use commonrep_data::image_io::{
-    check_new_folder, colorize_depth, save_rgb, write_atomic, write_folder_atomic,
-};
-use commonrep_data::preprocess::CannyParams;
+use commonrep_data::image_io::{check_new_folder, colorize_depth, save_rgb, write_folder_atomic};
 use commonrep_data::FrameRange;
 use commonrep_train::data::{network_camera, open_source, prepare};
 use commonrep_train::inference::Run;
@@ -62,7 +59,8 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> EvalError + '_ {
     }
 }
 
-fn grey_rgb(image: &commonrep_data::ImageF32) -> RgbImage {
+/// A [0, 1] grey image as an RGB image, for figures.
+pub fn grey_rgb(image: &commonrep_data::ImageF32) -> RgbImage {
     let g = image.to_gray8();
     RgbImage::from_fn(g.width(), g.height(), |x, y| {
         let v = g.get_pixel(x, y)[0];
@@ -171,11 +169,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             world_from_camera: p.world_from_camera,
         });
     }
-    let canny = CannyParams {
-        low: data.canny.low,
-        high: data.canny.high,
-        blur_sigma: data.canny.blur_sigma,
-    };
+    let canny = data.canny.params();
     let mut results = Vec::new();
     for t in 0..pairs {
         let (a, b) = (&frames[t], &frames[t + options.gap]);
@@ -217,14 +211,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         "rows": json_rows(&rows),
     });
     write_folder_atomic(out, |tmp| -> Result<()> {
-        write_atomic(&tmp.join("report.md"), markdown.as_bytes())?;
-        write_atomic(
-            &tmp.join("report.json"),
-            serde_json::to_string_pretty(&json)
-                .unwrap_or_default()
-                .as_bytes(),
-        )?;
-        write_atomic(&tmp.join("pairs.csv"), pairs_csv(&results).as_bytes())?;
+        crate::report::write_texts(tmp, &markdown, &json, "pairs.csv", &pairs_csv(&results))?;
         for (i, f) in frames.iter().take(options.panels).enumerate() {
             save_rgb(
                 &tmp.join(format!("cr_panel_{i}.png")),

@@ -186,3 +186,20 @@ pub fn pairs_csv(results: &[PairResult]) -> String {
     }
     s
 }
+
+/// Writes a report folder's texts: `report.md`, `report.json` and the per-item CSV.
+pub fn write_texts(
+    dir: &std::path::Path,
+    markdown: &str,
+    json: &serde_json::Value,
+    csv_name: &str,
+    csv: &str,
+) -> crate::Result<()> {
+    use commonrep_data::image_io::write_atomic;
+    write_atomic(&dir.join("report.md"), markdown.as_bytes())?;
+    let json = serde_json::to_string_pretty(json)
+        .map_err(|e| crate::EvalError::Input(format!("report.json: {e}")))?;
+    write_atomic(&dir.join("report.json"), json.as_bytes())?;
+    write_atomic(&dir.join(csv_name), csv.as_bytes())?;
+    Ok(())
+}

@@ -198,19 +198,9 @@ fn descriptor_distance_is_normalised_by_the_image_row() {
 #[test]
 fn end_to_end_report_and_bad_input() {
     let dir = tempfile::tempdir().unwrap();
-    let config = tiny_config(dir.path(), "double_siamese", 3);
-    let run = dir.path().join("run");
-    assert_ok(&train_cli(&config, &run, &[]));
+    let run = tiny_run(dir.path(), "double_siamese", 3);
     let out = dir.path().join("report");
-    let o = commonrep(&[
-        "eval",
-        "--run",
-        run.to_str().unwrap(),
-        "--pairs",
-        "3",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = report_cli("eval", &run, &out, &["--pairs", "3"]);
     assert_ok(&o);
     for f in [
         "report.md",
@@ -223,8 +213,7 @@ fn end_to_end_report_and_bad_input() {
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let json: serde_json::Value = read_json(&out.join("report.json"));
     let rows = json["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 10, "5 rows x 2 detectors");
     for d in ["ORB", "SIFT"] {
@@ -239,26 +228,12 @@ fn end_to_end_report_and_bad_input() {
     );
     // More pairs than the 6 validation frames give: a clear error, no report folder.
     let out2 = dir.path().join("report2");
-    let o = commonrep(&[
-        "eval",
-        "--run",
-        run.to_str().unwrap(),
-        "--pairs",
-        "9",
-        "--out",
-        out2.to_str().unwrap(),
-    ]);
+    let o = report_cli("eval", &run, &out2, &["--pairs", "9"]);
     assert_fails_with(&o, &["give 5 pairs", "9 asked"]);
     assert!(!out2.exists());
     // No weights.
     std::fs::remove_dir_all(run.join("checkpoint")).unwrap();
-    let o = commonrep(&[
-        "eval",
-        "--run",
-        run.to_str().unwrap(),
-        "--out",
-        out2.to_str().unwrap(),
-    ]);
+    let o = report_cli("eval", &run, &out2, &[]);
     assert_fails_with(&o, &["no checkpoint"]);
     assert!(!out2.exists());
     assert!(files_in(dir.path()).iter().all(|f| !f.contains("partial")));
@@ -267,22 +242,11 @@ fn end_to_end_report_and_bad_input() {
 #[test]
 fn a_common_edges_run_evaluates_with_every_row() {
     let dir = tempfile::tempdir().unwrap();
-    let config = tiny_config(dir.path(), "common_edges", 3);
-    let run = dir.path().join("run");
-    assert_ok(&train_cli(&config, &run, &[]));
+    let run = tiny_run(dir.path(), "common_edges", 3);
     let out = dir.path().join("report");
-    let o = commonrep(&[
-        "eval",
-        "--run",
-        run.to_str().unwrap(),
-        "--pairs",
-        "2",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = report_cli("eval", &run, &out, &["--pairs", "2"]);
     assert_ok(&o);
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let json: serde_json::Value = read_json(&out.join("report.json"));
     assert!(json["config"]
         .as_str()
         .unwrap()

@@ -213,3 +213,28 @@ pub fn train_cli(config: &Path, out: &Path, extra: &[&str]) -> std::process::Out
     args.extend_from_slice(extra);
     commonrep(&args)
 }
+
+/// A run of the tiny config trained for `steps` steps into `dir/run`.
+pub fn tiny_run(dir: &Path, architecture: &str, steps: usize) -> PathBuf {
+    let config = tiny_config(dir, architecture, steps);
+    let run = dir.join("run");
+    assert_ok(&train_cli(&config, &run, &[]));
+    run
+}
+
+pub fn read_json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// `commonrep <command> --run RUN --out OUT <extra>` (eval and localize).
+pub fn report_cli(command: &str, run: &Path, out: &Path, extra: &[&str]) -> Output {
+    let mut args = vec![
+        command,
+        "--run",
+        run.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    commonrep(&args)
+}

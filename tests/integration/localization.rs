@@ -264,23 +264,14 @@ fn map_mode_merges_neighbouring_scans_into_one_frame() {
 #[test]
 fn localize_command_writes_a_report_and_rejects_bad_input() {
     let dir = tempfile::tempdir().unwrap();
-    let config = tiny_config(dir.path(), "common_edges", 3);
-    let run = dir.path().join("run");
-    assert_ok(&train_cli(&config, &run, &[]));
+    let run = tiny_run(dir.path(), "common_edges", 3);
     let out = dir.path().join("loc");
-    let o = commonrep(&[
+    let o = report_cli(
         "localize",
-        "--run",
-        run.to_str().unwrap(),
-        "--frames",
-        "2",
-        "--iterations",
-        "2",
-        "--map-radius",
-        "1",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+        &run,
+        &out,
+        &["--frames", "2", "--iterations", "2", "--map-radius", "1"],
+    );
     assert_ok(&o);
     for f in [
         "report.md",
@@ -291,8 +282,7 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let json: serde_json::Value = read_json(&out.join("report.json"));
     let rows = json["summaries"].as_array().unwrap();
     assert_eq!(rows.len(), 4 * 3, "4 methods x (prior + 2 iterations)");
     let gt = rows
@@ -311,41 +301,27 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
         (vec!["--max-rotation", "200"], "[0, 180)"),
         (vec!["--detector", "surf"], "orb or sift"),
     ] {
-        let mut a = vec![
-            "localize",
-            "--run",
-            run.to_str().unwrap(),
-            "--out",
-            bad.to_str().unwrap(),
-        ];
-        a.extend(args);
-        assert_fails_with(&commonrep(&a), &[needle]);
+        assert_fails_with(&report_cli("localize", &run, &bad, &args), &[needle]);
         assert!(!bad.exists());
     }
     // Map mode on data without poses (a data override), and a run without weights.
     let fixture = write_kitti_fixture(dir.path(), 4);
-    let o = commonrep(&[
+    let o = report_cli(
         "localize",
-        "--run",
-        run.to_str().unwrap(),
-        "--kitti-raw",
-        fixture.to_str().unwrap(),
-        "--range",
-        "0..4",
-        "--map-radius",
-        "1",
-        "--out",
-        bad.to_str().unwrap(),
-    ]);
+        &run,
+        &bad,
+        &[
+            "--kitti-raw",
+            fixture.to_str().unwrap(),
+            "--range",
+            "0..4",
+            "--map-radius",
+            "1",
+        ],
+    );
     assert_fails_with(&o, &["needs poses"]);
     std::fs::remove_dir_all(run.join("checkpoint")).unwrap();
-    let o = commonrep(&[
-        "localize",
-        "--run",
-        run.to_str().unwrap(),
-        "--out",
-        bad.to_str().unwrap(),
-    ]);
+    let o = report_cli("localize", &run, &bad, &[]);
     assert_fails_with(&o, &["no checkpoint"]);
     assert!(!bad.exists());
     assert!(files_in(dir.path()).iter().all(|f| !f.contains("partial")));

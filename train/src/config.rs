@@ -105,6 +105,16 @@ pub struct CannyConfig {
     pub blur_sigma: f32,
 }
 
+impl CannyConfig {
+    pub fn params(&self) -> commonrep_data::preprocess::CannyParams {
+        commonrep_data::preprocess::CannyParams {
+            low: self.low,
+            high: self.high,
+            blur_sigma: self.blur_sigma,
+        }
+    }
+}
+
 impl Default for CannyConfig {
     fn default() -> Self {
         CannyConfig {

@@ -9,9 +9,7 @@ use rayon::prelude::*;
 
 use commonrep_data::camera::parse_size;
 use commonrep_data::image_io::rgb_to_gray;
-use commonrep_data::preprocess::{
-    canny_edges, chebyshev_distance, encode_depth, CannyParams, DepthEncoding,
-};
+use commonrep_data::preprocess::{canny_edges, chebyshev_distance, encode_depth, DepthEncoding};
 use commonrep_data::sampler::{PairSampler, PairSamplerConfig, SplitMix64};
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{project_scans, DepthRange, FrameRange, ImageF32, NetworkView, Sequence};
@@ -111,11 +109,7 @@ pub fn prepare(
     )?;
     let depth_range = DepthRange::new(config.min_depth, config.max_depth)?;
     let encoding: DepthEncoding = config.depth_encoding.parse()?;
-    let canny = CannyParams {
-        low: config.canny.low,
-        high: config.canny.high,
-        blur_sigma: config.canny.blur_sigma,
-    };
+    let canny = config.canny.params();
     (0..split.len())
         .into_par_iter()
         .map(|i| {
