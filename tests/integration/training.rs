@@ -278,3 +278,19 @@ fn bench_prints_one_json_line() {
     assert!(line.starts_with("{\"backend\": \"flex\", \"width\": 64, \"height\": 32, \"channels\": [4, 8], \"batch\": 4, \"train_pairs_per_s\": "), "{line}");
     assert!(line.contains("\"infer_ms_per_image\": "));
 }
+
+#[test]
+fn every_shipped_config_loads() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+    let mut loaded = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let config = TrainConfig::load(&path, &[])
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            assert!(config.training.steps > 0, "{}", path.display());
+            loaded += 1;
+        }
+    }
+    assert!(loaded >= 5, "{loaded} configs");
+}
