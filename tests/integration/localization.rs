@@ -117,6 +117,24 @@ fn ground_truth_correspondences_recover_a_known_perturbation() {
 }
 
 #[test]
+fn ground_truth_correspondences_recover_a_perturbation_on_the_kitti_sample() {
+    let Some(drive) = kitti_sample_drive() else {
+        return;
+    };
+    // The real calibration chain (velo -> cam0 -> rect -> cam2) and a real 114k-point scan.
+    let seq = Sequence::kitti_raw(&drive, 2).unwrap();
+    let (camera, _) = seq.camera.fit_to_size(496, 144).unwrap();
+    let map = build_map(&seq, 0, 0).unwrap();
+    let prior = perturbed_prior(&map.camera_from_map, &known_perturbation());
+    let projection = render(&camera, &map, &prior, &range()).unwrap();
+    let correspondences = ground_truth_correspondences(&camera, &projection, &map);
+    assert!(correspondences.len() > 500, "{}", correspondences.len());
+    let solution = solve_pnp(&camera, &correspondences, &prior).unwrap().unwrap();
+    let e = pose_error(&map.camera_from_map, &solution.camera_from_map);
+    assert!(e.translation_m < 0.02 && e.rotation_deg < 0.1, "{e:?}");
+}
+
+#[test]
 fn perturbations_stay_within_their_limits() {
     let mut rng = SplitMix64::new(3);
     let (mut max_t, mut max_r) = (0f64, 0f64);
