@@ -1,8 +1,9 @@
-//! Evaluation throughput: 100 pairs, every row with ORB and SIFT (DESIGN section 6), at the
-//! quickstart network size (160x80) and at the KITTI config's (496x144). Frames come from the
-//! synthetic generator through the training data pipeline; the CRs are stand-ins (the grey
-//! image and the encoded depth) so that no training is needed: their texture gives the
-//! detectors at least as much work as a trained CR's. Data preparation is outside the timing.
+//! Evaluation throughput: 100 pairs, every row with ORB and SIFT (DESIGN section 6), pairs in
+//! parallel as `commonrep eval` runs them, at the quickstart network size (160x80) and at the
+//! KITTI config's (496x144). Frames come from the synthetic generator through the training data
+//! pipeline; the CRs are stand-ins (the grey image and the encoded depth) so that no training is
+//! needed: their texture gives the detectors at least as much work as a trained CR's. Data
+//! preparation is outside the timing.
 
 use std::path::Path;
 
@@ -10,8 +11,7 @@ use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
 use commonrep_data::preprocess::CannyParams;
 use commonrep_data::FrameRange;
-use commonrep_eval::evaluate::{evaluate_pair, EvalFrame, Row};
-use commonrep_eval::matching::Detector;
+use commonrep_eval::evaluate::{evaluate_pairs, EvalFrame};
 use commonrep_train::data::{network_camera, open_source, prepare};
 use commonrep_train::TrainConfig;
 
@@ -63,24 +63,9 @@ fn bench(c: &mut Criterion) {
         let (frames, camera) = frames(cache.path(), w, h);
         group.bench_function(format!("{PAIRS}_pairs_all_rows_orb_sift_{w}x{h}"), |b| {
             b.iter(|| {
-                let mut results = 0;
-                for t in 0..PAIRS {
-                    for detector in [Detector::Orb, Detector::Sift] {
-                        for row in Row::ALL {
-                            evaluate_pair(
-                                row,
-                                detector,
-                                &frames[t],
-                                &frames[t + 1],
-                                &camera,
-                                &canny,
-                            )
-                            .expect("evaluates");
-                            results += 1;
-                        }
-                    }
-                }
-                results
+                evaluate_pairs(&frames, PAIRS, 1, &camera, &canny)
+                    .expect("evaluates")
+                    .len()
             })
         });
     }

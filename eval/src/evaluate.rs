@@ -8,6 +8,8 @@ use commonrep_data::preprocess::{canny_edges, CannyParams};
 use commonrep_data::{Camera, DepthMap, ImageF32};
 
 use crate::matching::{detect, match_features, ransac, Detector, Geometry, Match};
+use rayon::prelude::*;
+
 use crate::Result;
 
 /// Ground-truth errors under this many pixels count as correct matches.
@@ -211,4 +213,29 @@ pub fn evaluate_pair(
         reprojection_error: r.reprojection_error,
         gt_errors: gt_errors(row, &matches, t, tk, camera),
     })
+}
+
+/// Every row with ORB and SIFT on the pairs (t, t + gap) for t below `pairs`, in that order
+/// (pair, detector, row); pairs run in parallel.
+pub fn evaluate_pairs(
+    frames: &[EvalFrame],
+    pairs: usize,
+    gap: usize,
+    camera: &Camera,
+    canny: &CannyParams,
+) -> Result<Vec<PairResult>> {
+    let per_pair: Vec<Vec<PairResult>> = (0..pairs)
+        .into_par_iter()
+        .map(|t| {
+            let (a, b) = (&frames[t], &frames[t + gap]);
+            let mut out = Vec::with_capacity(2 * Row::ALL.len());
+            for detector in [Detector::Orb, Detector::Sift] {
+                for row in Row::ALL {
+                    out.push(evaluate_pair(row, detector, a, b, camera, canny)?);
+                }
+            }
+            Ok(out)
+        })
+        .collect::<Result<_>>()?;
+    Ok(per_pair.into_iter().flatten().collect())
 }

@@ -12,7 +12,7 @@ use commonrep_train::data::{network_camera, open_source, prepare};
 use commonrep_train::inference::Run;
 use commonrep_train::Backend;
 
-use crate::evaluate::{evaluate_pair, EvalFrame, PairResult, Row};
+use crate::evaluate::{evaluate_pairs, EvalFrame, PairResult};
 use crate::matching::{detect, match_features, Detector};
 use crate::report::{json_rows, markdown_table, pairs_csv, summarise, RowSummary};
 use crate::{EvalError, Result};
@@ -170,15 +170,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         });
     }
     let canny = data.canny.params();
-    let mut results = Vec::new();
-    for t in 0..pairs {
-        let (a, b) = (&frames[t], &frames[t + options.gap]);
-        for detector in [Detector::Orb, Detector::Sift] {
-            for row in Row::ALL {
-                results.push(evaluate_pair(row, detector, a, b, &camera, &canny)?);
-            }
-        }
-    }
+    let results = evaluate_pairs(&frames, pairs, options.gap, &camera, &canny)?;
     let rows = summarise(&results);
     let commit = commit();
     let table = markdown_table(&rows);

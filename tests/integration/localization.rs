@@ -129,7 +129,9 @@ fn ground_truth_correspondences_recover_a_perturbation_on_the_kitti_sample() {
     let projection = render(&camera, &map, &prior, &range()).unwrap();
     let correspondences = ground_truth_correspondences(&camera, &projection, &map);
     assert!(correspondences.len() > 500, "{}", correspondences.len());
-    let solution = solve_pnp(&camera, &correspondences, &prior).unwrap().unwrap();
+    let solution = solve_pnp(&camera, &correspondences, &prior)
+        .unwrap()
+        .unwrap();
     let e = pose_error(&map.camera_from_map, &solution.camera_from_map);
     assert!(e.translation_m < 0.02 && e.rotation_deg < 0.1, "{e:?}");
 }

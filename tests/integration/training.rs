@@ -286,8 +286,8 @@ fn every_shipped_config_loads() {
     for entry in std::fs::read_dir(&dir).unwrap() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "toml") {
-            let config = TrainConfig::load(&path, &[])
-                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            let config =
+                TrainConfig::load(&path, &[]).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
             assert!(config.training.steps > 0, "{}", path.display());
             loaded += 1;
         }
