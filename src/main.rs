@@ -54,25 +54,11 @@ enum Command {
 
 /// Another data set than the run's own (optional; at most one source).
 #[derive(Args)]
-#[group(required = false, multiple = false)]
-struct DataOverride {
-    /// A KITTI raw drive folder instead of the run's data.
-    #[arg(long, value_name = "DRIVE_DIR")]
-    kitti_raw: Option<PathBuf>,
-    /// A KITTI odometry sequence folder instead of the run's data.
-    #[arg(long, value_name = "SEQ_DIR")]
-    kitti_odometry: Option<PathBuf>,
-    /// A dataset manifest instead of the run's data.
-    #[arg(long, value_name = "FILE")]
-    manifest: Option<PathBuf>,
-}
-
-#[derive(Args)]
 struct DataOverrideArgs {
     #[command(flatten)]
-    source: DataOverride,
+    source: DataSource,
     /// Camera index of the override (KITTI default 2, manifest default 0).
-    #[arg(long, requires = "DataOverride")]
+    #[arg(long, requires = "DataSource")]
     camera: Option<usize>,
     /// Undistort a manifest's fisheye camera into a virtual pinhole.
     #[arg(long, requires = "manifest")]
@@ -237,9 +223,10 @@ struct SynthArgs {
     scene: String,
 }
 
-/// Where the data comes from; exactly one source.
+/// Where the data comes from: at most one source (commands that need one say so when none is
+/// given; `eval` and `localize` take it as an override of the run's data).
 #[derive(Args)]
-#[group(required = true, multiple = false)]
+#[group(required = false, multiple = false)]
 struct DataSource {
     /// A KITTI raw drive folder (`<date>/<drive>`; calibration files in `<date>/`).
     #[arg(long, value_name = "DRIVE_DIR")]

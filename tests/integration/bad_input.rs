@@ -260,3 +260,19 @@ fn depth_beyond_png_range_leaves_no_file() {
         &["depth.png", "exceeds the 16-bit PNG range"],
     );
 }
+
+#[test]
+fn a_data_command_without_a_source_or_with_two_fails_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    assert_fails_with(&commonrep(&["info"]), &["give one of --kitti-raw"]);
+    let out = dir.path().join("d.png");
+    assert_fails_with(
+        &commonrep(&["project", "--out", out.to_str().unwrap()]),
+        &["give one of --kitti-raw"],
+    );
+    assert!(!out.exists());
+    assert_fails_with(
+        &commonrep(&["info", "--kitti-raw", "a", "--manifest", "b"]),
+        &["cannot be used with"],
+    );
+}
