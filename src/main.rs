@@ -15,6 +15,7 @@ use commonrep_eval::localization::{
 use commonrep_eval::matching::Detector;
 use commonrep_eval::pipeline::{evaluate_run, EvalOptions};
 use commonrep_train::config::DataSource as RunSource;
+use commonrep_train::data::open_source;
 use commonrep_train::inference::Run;
 use commonrep_train::{train, Backend, TrainConfig, TrainOptions};
 
@@ -67,24 +68,7 @@ struct DataOverrideArgs {
 
 impl DataOverrideArgs {
     fn source(&self) -> Option<RunSource> {
-        let s = &self.source;
-        if let Some(drive) = &s.kitti_raw {
-            Some(RunSource::KittiRaw {
-                drive: drive.clone(),
-                camera: self.camera.unwrap_or(2),
-            })
-        } else if let Some(sequence) = &s.kitti_odometry {
-            Some(RunSource::KittiOdometry {
-                sequence: sequence.clone(),
-                camera: self.camera.unwrap_or(2),
-            })
-        } else {
-            s.manifest.as_ref().map(|path| RunSource::Manifest {
-                path: path.clone(),
-                camera: self.camera.unwrap_or(0),
-                undistort: self.undistort,
-            })
-        }
+        self.source.run_source(self.camera, self.undistort)
     }
 }
 
@@ -248,22 +232,40 @@ struct DataArgs {
     camera: Option<usize>,
 }
 
+impl DataSource {
+    /// The chosen source with its camera (KITTI default 2, manifest default 0); `None` when no
+    /// source was given.
+    fn run_source(&self, camera: Option<usize>, undistort: bool) -> Option<RunSource> {
+        if let Some(drive) = &self.kitti_raw {
+            Some(RunSource::KittiRaw {
+                drive: drive.clone(),
+                camera: camera.unwrap_or(2),
+            })
+        } else if let Some(sequence) = &self.kitti_odometry {
+            Some(RunSource::KittiOdometry {
+                sequence: sequence.clone(),
+                camera: camera.unwrap_or(2),
+            })
+        } else {
+            self.manifest.as_ref().map(|path| RunSource::Manifest {
+                path: path.clone(),
+                camera: camera.unwrap_or(0),
+                undistort,
+            })
+        }
+    }
+}
+
 impl DataArgs {
     fn load(&self) -> Result<Sequence> {
-        let s = &self.source;
-        let seq = if let Some(dir) = &s.kitti_raw {
-            Sequence::kitti_raw(dir, self.camera.unwrap_or(2))
-                .with_context(|| format!("loading KITTI raw drive {}", dir.display()))?
-        } else if let Some(dir) = &s.kitti_odometry {
-            Sequence::kitti_odometry(dir, self.camera.unwrap_or(2))
-                .with_context(|| format!("loading KITTI odometry sequence {}", dir.display()))?
-        } else if let Some(file) = &s.manifest {
-            Sequence::manifest(file, self.camera.unwrap_or(0))
-                .with_context(|| format!("loading manifest {}", file.display()))?
-        } else {
+        let Some(source) = self.source.run_source(self.camera, false) else {
             bail!("give one of --kitti-raw, --kitti-odometry, --manifest");
         };
-        Ok(seq)
+        let path = (self.source.kitti_raw.as_deref())
+            .or(self.source.kitti_odometry.as_deref())
+            .or(self.source.manifest.as_deref())
+            .unwrap_or(Path::new(""));
+        open_source(&source).with_context(|| format!("loading the data set {}", path.display()))
     }
 }
 

@@ -7,9 +7,9 @@ use nalgebra::{Isometry3, Point2};
 use commonrep_data::preprocess::{canny_edges, CannyParams};
 use commonrep_data::{Camera, DepthMap, ImageF32};
 
-use crate::matching::{detect, match_features, ransac, Detector, Geometry, Match};
 use rayon::prelude::*;
 
+use crate::matching::{detect, match_features, ransac, Detector, Geometry, Match};
 use crate::Result;
 
 /// Ground-truth errors under this many pixels count as correct matches.
@@ -121,24 +121,39 @@ fn sides(row: Row, t: &EvalFrame, tk: &EvalFrame, canny: &CannyParams) -> (GrayI
     }
 }
 
-/// Depth at a keypoint: its own pixel, else the nearest filled one within `DEPTH_SEARCH_PX`.
-pub fn depth_at(depth: &DepthMap, x: f32, y: f32) -> Option<f32> {
+/// The pixel nearest to (x, y) within `DEPTH_SEARCH_PX` (its own rounded pixel first) for which
+/// `filled` holds; on ties the first in row order. Keypoints on a sparse LiDAR image often sit
+/// between returns, so both ground truth and localisation look around them this way.
+pub fn nearest_filled(
+    width: u32,
+    height: u32,
+    x: f32,
+    y: f32,
+    filled: impl Fn(u32, u32) -> bool,
+) -> Option<(u32, u32)> {
     let (cx, cy) = (x.round() as i64, y.round() as i64);
-    let mut best: Option<(i64, f32)> = None;
+    let mut best: Option<(i64, (u32, u32))> = None;
     for dy in -DEPTH_SEARCH_PX..=DEPTH_SEARCH_PX {
         for dx in -DEPTH_SEARCH_PX..=DEPTH_SEARCH_PX {
             let (px, py) = (cx + dx, cy + dy);
-            if px < 0 || py < 0 || px >= depth.width as i64 || py >= depth.height as i64 {
+            if px < 0 || py < 0 || px >= width as i64 || py >= height as i64 {
                 continue;
             }
-            let d = depth.get(px as u32, py as u32);
             let r = dx * dx + dy * dy;
-            if d > 0.0 && best.is_none_or(|(br, _)| r < br) {
-                best = Some((r, d));
+            if best.is_none_or(|(br, _)| r < br) && filled(px as u32, py as u32) {
+                best = Some((r, (px as u32, py as u32)));
             }
         }
     }
-    best.map(|(_, d)| d)
+    best.map(|(_, p)| p)
+}
+
+/// Depth at a keypoint: its own pixel, else the nearest filled one within `DEPTH_SEARCH_PX`.
+pub fn depth_at(depth: &DepthMap, x: f32, y: f32) -> Option<f32> {
+    nearest_filled(depth.width, depth.height, x, y, |px, py| {
+        depth.get(px, py) > 0.0
+    })
+    .map(|(px, py)| depth.get(px, py))
 }
 
 /// Ground-truth error of each match: same frame, the pixel distance; across frames with poses,

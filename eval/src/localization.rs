@@ -23,7 +23,7 @@ use crate::localize::{
     FrameLocalization, LocalizeInput, Method, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
 };
 use crate::matching::Detector;
-use crate::pipeline::{commit, grey_rgb};
+use crate::pipeline::{commit, grey_rgb, run_data};
 use crate::report::{mean, median};
 use crate::{EvalError, Result};
 
@@ -387,10 +387,7 @@ pub fn localize_run(
     check_new_folder(out)?;
     check_options(options)?;
     let run = Run::open(run_dir, options.backend)?;
-    let mut data = run.config.data.clone();
-    if let Some(source) = &options.data {
-        data.source = source.clone();
-    }
+    let data = run_data(&run, options.data.as_ref());
     let range = match options.range {
         Some(r) => r,
         None => data.validation_frames.parse()?,

@@ -18,7 +18,7 @@ use commonrep_data::sampler::SplitMix64;
 use commonrep_data::{project_scans, Camera, DepthRange, ImageF32, LidarScan, PointCloud};
 use commonrep_data::{Projection, Sequence};
 
-use crate::evaluate::DEPTH_SEARCH_PX;
+use crate::evaluate::nearest_filled;
 use crate::matching::{detect, match_features, Detector, Features};
 use crate::{EvalError, Result};
 
@@ -214,33 +214,12 @@ pub fn render(
 }
 
 /// The map point behind a keypoint of a rendered view: the point that filled the keypoint's
-/// pixel, else the nearest filled pixel's within `DEPTH_SEARCH_PX` (first found on ties).
+/// pixel, else the nearest filled pixel's within 2 px ([`nearest_filled`]).
 pub fn lift(projection: &Projection, map: &LocalMap, x: f32, y: f32) -> Option<Point3<f64>> {
-    let (w, h) = (
-        projection.depth.width as i64,
-        projection.depth.height as i64,
-    );
-    let (cx, cy) = (x.round() as i64, y.round() as i64);
-    let mut best: Option<(i64, usize)> = None;
-    for dy in -DEPTH_SEARCH_PX..=DEPTH_SEARCH_PX {
-        for dx in -DEPTH_SEARCH_PX..=DEPTH_SEARCH_PX {
-            let (px, py) = (cx + dx, cy + dy);
-            if px < 0 || py < 0 || px >= w || py >= h {
-                continue;
-            }
-            let r = dx * dx + dy * dy;
-            if best.is_some_and(|(br, _)| r >= br) {
-                continue;
-            }
-            if let Some(p) = projection.point_at(px as u32, py as u32) {
-                best = Some((r, p.point));
-            }
-        }
-    }
-    best.map(|(_, i)| {
-        let p = map.cloud.points[i];
-        Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)
-    })
+    let (w, h) = (projection.depth.width, projection.depth.height);
+    let (px, py) = nearest_filled(w, h, x, y, |px, py| projection.point_at(px, py).is_some())?;
+    let p = map.cloud.points[projection.point_at(px, py)?.point];
+    Some(Point3::new(p[0] as f64, p[1] as f64, p[2] as f64))
 }
 
 /// A camera-image pixel and the map point it shows.
@@ -549,12 +528,13 @@ pub fn localize_frame(
     let mut out = Vec::with_capacity(iterations);
     for _ in 0..iterations {
         let projection = render(input.camera, input.map, &current, &input.range)?;
-        let (matches, correspondences) = match (&image_features, method) {
-            (None, _) | (_, Method::GroundTruth) => {
+        // Only the ground-truth check has no camera-side features.
+        let (matches, correspondences) = match &image_features {
+            None => {
                 let c = ground_truth_correspondences(input.camera, &projection, input.map);
                 (c.len(), c)
             }
-            (Some(features), _) => {
+            Some(features) => {
                 let encoded = encode_depth(&projection.depth, input.encoding, &input.range);
                 let rendered = match method {
                     Method::Cr => {

@@ -8,6 +8,7 @@ use opencv::prelude::*;
 
 use commonrep_data::image_io::{check_new_folder, colorize_depth, save_rgb, write_folder_atomic};
 use commonrep_data::FrameRange;
+use commonrep_train::config::{DataConfig, DataSource};
 use commonrep_train::data::{network_camera, open_source, prepare};
 use commonrep_train::inference::Run;
 use commonrep_train::Backend;
@@ -29,7 +30,7 @@ pub struct EvalOptions {
     /// CR panels to draw.
     pub panels: usize,
     /// Another data source than the run's (same camera model and size expected).
-    pub data: Option<commonrep_train::config::DataSource>,
+    pub data: Option<DataSource>,
 }
 
 impl Default for EvalOptions {
@@ -128,6 +129,16 @@ pub fn commit() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
+/// The run's data settings, with its source replaced by `source` when one is given (the
+/// network size, depth encoding and Canny settings stay the run's).
+pub fn run_data(run: &Run, source: Option<&DataSource>) -> DataConfig {
+    let mut data = run.config.data.clone();
+    if let Some(source) = source {
+        data.source = source.clone();
+    }
+    data
+}
+
 /// Evaluates `run_dir` and writes the report into `out` (which must not exist or be empty).
 pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result<EvalReport> {
     check_new_folder(out)?;
@@ -135,11 +146,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         return Err(EvalError::Input("--gap must be at least 1".into()));
     }
     let run = Run::open(run_dir, options.backend)?;
-    let mut data = run.config.data.clone();
-    if let Some(source) = &options.data {
-        data.source = source.clone();
-    }
-    let data = &data;
+    let data = &run_data(&run, options.data.as_ref());
     let range = match options.frames {
         Some(r) => r,
         None => data.validation_frames.parse()?,
