@@ -347,6 +347,22 @@ fn info(args: &DataArgs) -> Result<()> {
         seq.len(),
         seq.len()
     );
+    println!("pose source: {}", seq.pose_source);
+    if let (Some(first), Some(last)) = (
+        seq.frames.first().and_then(|f| f.world_from_camera),
+        seq.frames.last().and_then(|f| f.world_from_camera),
+    ) {
+        let path: f64 = seq
+            .frames
+            .windows(2)
+            .filter_map(|w| Some((w[0].world_from_camera?, w[1].world_from_camera?)))
+            .map(|(a, b)| (b.translation.vector - a.translation.vector).norm())
+            .sum();
+        println!(
+            "camera path: {path:.2} m, first to last frame {:.2} m",
+            (last.translation.vector - first.translation.vector).norm()
+        );
+    }
     Ok(())
 }
 
@@ -487,11 +503,15 @@ fn train_command(args: &TrainArgs) -> Result<()> {
             .unwrap_or_default()
     );
     println!(
-        "data: {} frames prepared in {:.1} s ({:.1} frames/s); {:.2} ms per batch from memory",
+        "data: {} frames prepared or found in the cache in {:.1} s ({:.1} frames/s); {:.2} ms per batch read from the cache{}",
         summary.frames_prepared,
         summary.prepare_seconds,
         summary.frames_prepared as f64 / summary.prepare_seconds.max(1e-9),
-        summary.batch_ms
+        summary.batch_ms,
+        summary
+            .peak_resident_mib
+            .map(|m| format!("; peak resident memory {m:.0} MiB"))
+            .unwrap_or_default()
     );
     println!("run directory: {}", run_dir.display());
     Ok(())

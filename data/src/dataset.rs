@@ -13,6 +13,7 @@ use crate::calib::{isometry_from_rt, load_poses, KittiOdometryCalibration, Kitti
 use crate::camera::{Camera, Fisheye, Pinhole};
 use crate::error::{DataError, Result};
 use crate::image_io::load_rgb;
+use crate::oxts::{load_velo_from_imu, OxtsTrack, IMU_TO_VELO_FILE};
 use crate::pointcloud::PointCloud;
 use crate::projection::LidarScan;
 
@@ -43,6 +44,37 @@ pub struct Sequence {
     pub camera: Camera,
     pub lidars: Vec<LidarMount>,
     pub frames: Vec<FrameRecord>,
+    /// Where the frames' `world_from_camera` came from.
+    pub pose_source: PoseSource,
+}
+
+/// Where a sequence's poses came from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PoseSource {
+    None,
+    /// A pose file (KITTI odometry `poses/NN.txt`, or `poses.txt` of a drive written by `synth`).
+    File(PathBuf),
+    /// KITTI raw OXTS GPS/IMU records, converted as the devkit does, through this IMU-to-Velodyne
+    /// calibration.
+    Oxts { dir: PathBuf, imu_to_velo: PathBuf },
+    /// The manifest's `world_from_camera` entries.
+    Manifest,
+}
+
+impl std::fmt::Display for PoseSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            PoseSource::None => write!(f, "none"),
+            PoseSource::File(p) => write!(f, "pose file {}", p.display()),
+            PoseSource::Oxts { dir, imu_to_velo } => write!(
+                f,
+                "OXTS records {} (KITTI devkit conversion) through {}",
+                dir.display(),
+                imu_to_velo.display()
+            ),
+            PoseSource::Manifest => write!(f, "manifest world_from_camera"),
+        }
+    }
 }
 
 /// A half-open range of frame indices, written `START..END` (`START..` for "to the end").
@@ -85,7 +117,7 @@ impl std::fmt::Display for FrameRange {
     }
 }
 
-fn sorted_files(dir: &Path, extension: &str) -> Result<Vec<PathBuf>> {
+pub(crate) fn sorted_files(dir: &Path, extension: &str) -> Result<Vec<PathBuf>> {
     let entries = std::fs::read_dir(dir).map_err(|e| DataError::io(dir, e))?;
     let mut files = Vec::new();
     for entry in entries {
@@ -131,7 +163,7 @@ fn frames_with_scans(images: Vec<PathBuf>, velo_dir: &Path) -> Result<Vec<FrameR
 }
 
 /// KITTI raw timestamps (`2011-09-26 13:02:25.964389445`) as seconds of the day.
-fn load_kitti_timestamps(path: &Path) -> Result<Vec<f64>> {
+pub(crate) fn load_kitti_timestamps(path: &Path) -> Result<Vec<f64>> {
     let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
@@ -174,7 +206,7 @@ fn load_times(path: &Path) -> Result<Vec<f64>> {
     Ok(out)
 }
 
-fn check_count(path: &Path, what: &str, got: usize, frames: usize) -> Result<()> {
+pub(crate) fn check_count(path: &Path, what: &str, got: usize, frames: usize) -> Result<()> {
     if got != frames {
         return Err(DataError::invalid(
             path,
@@ -224,6 +256,7 @@ impl Sequence {
             }
         }
         let poses_path = drive.join("poses.txt");
+        let mut pose_source = PoseSource::None;
         if poses_path.is_file() {
             let poses = load_poses(&poses_path)?;
             check_count(&poses_path, "poses", poses.len(), frames.len())?;
@@ -231,6 +264,45 @@ impl Sequence {
             let cam2_from_cam = calib.camera_from_lidar(2)? * camera_from_lidar.inverse();
             for (f, pose) in frames.iter_mut().zip(poses) {
                 f.world_from_camera = Some(pose * cam2_from_cam);
+            }
+            pose_source = PoseSource::File(poses_path);
+        } else {
+            let stems: Vec<String> = frames
+                .iter()
+                .map(|f| {
+                    f.image
+                        .file_stem()
+                        .unwrap_or_default()
+                        .to_string_lossy()
+                        .into_owned()
+                })
+                .collect();
+            if let Some(track) = OxtsTrack::load(drive, &stems)? {
+                let imu_to_velo = calib_dir.join(IMU_TO_VELO_FILE);
+                if !imu_to_velo.is_file() {
+                    return Err(DataError::invalid(
+                        &imu_to_velo,
+                        format!(
+                            "missing: the drive has OXTS records ({}), and their poses need the IMU-to-Velodyne calibration",
+                            track.dir.display()
+                        ),
+                    ));
+                }
+                let velo_from_imu = load_velo_from_imu(&imu_to_velo)?;
+                let poses = track.world_from_camera(&velo_from_imu, &camera_from_lidar);
+                for (f, pose) in frames.iter_mut().zip(poses) {
+                    f.world_from_camera = Some(pose);
+                }
+                if let Some(ts) = track.timestamps.as_ref().filter(|_| !ts_path.is_file()) {
+                    // No camera timestamps (the KITTI sample): the synchronised OXTS ones.
+                    for (f, t) in frames.iter_mut().zip(ts) {
+                        f.timestamp = Some(*t);
+                    }
+                }
+                pose_source = PoseSource::Oxts {
+                    dir: track.dir,
+                    imu_to_velo,
+                };
             }
         }
         let name = drive
@@ -246,6 +318,7 @@ impl Sequence {
                 camera_from_lidar,
             }],
             frames,
+            pose_source,
         })
     }
 
@@ -282,6 +355,7 @@ impl Sequence {
             .parent()
             .and_then(Path::parent)
             .map(|root| root.join("poses").join(format!("{name}.txt")));
+        let mut pose_source = PoseSource::None;
         if let Some(poses_path) = poses_path.filter(|p| p.is_file()) {
             let poses = load_poses(&poses_path)?;
             check_count(&poses_path, "poses", poses.len(), frames.len())?;
@@ -289,6 +363,7 @@ impl Sequence {
             for (f, pose) in frames.iter_mut().zip(poses) {
                 f.world_from_camera = Some(pose * cam0_from_cam);
             }
+            pose_source = PoseSource::File(poses_path);
         }
         Ok(Sequence {
             name,
@@ -299,6 +374,7 @@ impl Sequence {
                 camera_from_lidar,
             }],
             frames,
+            pose_source,
         })
     }
 
@@ -595,6 +671,11 @@ pub mod manifest {
             source: path.to_path_buf(),
             camera: cam,
             lidars,
+            pose_source: if frames.iter().any(|f| f.world_from_camera.is_some()) {
+                PoseSource::Manifest
+            } else {
+                PoseSource::None
+            },
             frames,
         })
     }

@@ -7,18 +7,22 @@
 pub mod calib;
 pub mod camera;
 pub mod dataset;
+pub mod densify;
 pub mod error;
 pub mod image_io;
+pub mod neighbours;
+pub mod oxts;
 pub mod pointcloud;
 pub mod preprocess;
 pub mod projection;
 pub mod raster;
 pub mod sampler;
 pub mod synth;
+pub mod targets;
 pub mod view;
 
 pub use camera::{Camera, Fisheye, FitToSize, Pinhole, Rejection};
-pub use dataset::{FrameRange, FrameRecord, LidarMount, Sequence};
+pub use dataset::{FrameRange, FrameRecord, LidarMount, PoseSource, Sequence};
 pub use error::{DataError, Result};
 pub use pointcloud::PointCloud;
 pub use projection::{project_scans, DepthRange, LidarScan, Projection};

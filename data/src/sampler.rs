@@ -68,7 +68,9 @@ pub struct PairSamplerConfig {
     pub p_similar: f64,
     /// Similar partners are this many frames away (inclusive range).
     pub similar_window: (usize, usize),
-    /// Dissimilar partners are at least this many frames away, or in another sequence.
+    /// Dissimilar partners are at least this many frames away in the same sequence (a
+    /// Chebyshev distance between frames of different drives measures the drives, not the
+    /// motion, so pairs never cross sequences).
     pub dissimilar_gap: usize,
 }
 
@@ -122,11 +124,10 @@ impl PairSampler {
                 "similar pairs need a sequence of more than {lo} frames, the longest has {longest}"
             )));
         }
-        let dissimilar_possible = lengths.iter().filter(|&&l| l > 0).count() > 1
-            || (config.dissimilar_gap > 0 && longest > config.dissimilar_gap);
+        let dissimilar_possible = longest > config.dissimilar_gap.max(1);
         if config.p_similar < 1.0 && !dissimilar_possible {
             return Err(DataError::Argument(format!(
-                "dissimilar pairs need two sequences or one of more than {} frames (dissimilar_gap), the longest has {longest}",
+                "dissimilar pairs need a sequence of more than {} frames (dissimilar_gap), the longest has {longest}",
                 config.dissimilar_gap
             )));
         }
@@ -191,12 +192,14 @@ impl PairSampler {
     /// frames of a short single sequence have no partner far enough away).
     fn dissimilar_partner(&mut self, first: FrameId) -> Option<FrameId> {
         const TRIES: usize = 64;
+        let len = self.lengths[first.sequence];
         for _ in 0..TRIES {
-            let second = self.any_frame();
-            if second.sequence != first.sequence
-                || second.frame.abs_diff(first.frame) >= self.config.dissimilar_gap.max(1)
-            {
-                return Some(second);
+            let frame = self.rng.below(len);
+            if frame.abs_diff(first.frame) >= self.config.dissimilar_gap.max(1) {
+                return Some(FrameId {
+                    sequence: first.sequence,
+                    frame,
+                });
             }
         }
         None
@@ -279,11 +282,8 @@ mod tests {
                 let d = p.first.frame.abs_diff(p.second.frame);
                 assert!((1..=3).contains(&d), "{p:?}");
             } else {
-                assert!(
-                    p.first.sequence != p.second.sequence
-                        || p.first.frame.abs_diff(p.second.frame) >= 20,
-                    "{p:?}"
-                );
+                assert_eq!(p.first.sequence, p.second.sequence, "{p:?}");
+                assert!(p.first.frame.abs_diff(p.second.frame) >= 20, "{p:?}");
             }
         }
         let mut again = PairSampler::new(cfg, &[100, 30], 7).unwrap();
@@ -315,7 +315,9 @@ mod tests {
             1
         )
         .is_err());
-        assert!(PairSampler::new(cfg, &[15, 15], 1).is_ok()); // another sequence is dissimilar
+        // Pairs never cross sequences, so two short ones give no dissimilar pair either.
+        assert!(PairSampler::new(cfg, &[15, 15], 1).is_err());
+        assert!(PairSampler::new(cfg, &[15, 30], 1).is_ok());
     }
 
     #[test]

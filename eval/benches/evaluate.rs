@@ -26,13 +26,14 @@ fn frames(cache: &Path, width: u32, height: u32) -> (Vec<EvalFrame>, commonrep_d
         format!("data.height={height}"),
     ];
     let config = TrainConfig::load(&config_path, &overrides).expect("quickstart config");
-    let seq = open_source(&config.data.source).expect("synthetic data");
-    let camera = network_camera(&seq, &config.data).expect("camera");
+    let source = config.data.source.clone().expect("a one-source config");
+    let seq = open_source(&source).expect("synthetic data");
+    let camera = network_camera(&seq, &config.data, &source).expect("camera");
     let range = FrameRange {
         start: 0,
         end: Some(PAIRS + 1),
     };
-    let prepared = prepare(&seq, &config.data, range).expect("prepared frames");
+    let prepared = prepare(&seq, &config.data, &source, range).expect("prepared frames");
     let frames = prepared
         .into_iter()
         .enumerate()

@@ -30,15 +30,20 @@ pub enum Row {
     GreyVsDepth,
     /// Canny(image t) vs Canny(depth t), no learning.
     EdgesVsDepthEdges,
+    /// CR of image(t) vs CR of depth(far frame), scored with the identity ground truth of the
+    /// same-frame row: what fixed-pattern artefacts alone (borders, padding bands, a constant
+    /// sky) score. Every CR row must clearly beat it.
+    Control,
 }
 
 impl Row {
-    pub const ALL: [Row; 5] = [
+    pub const ALL: [Row; 6] = [
         Row::ImageVsImage,
         Row::CrVsCr,
         Row::CrVsCrSameFrame,
         Row::GreyVsDepth,
         Row::EdgesVsDepthEdges,
+        Row::Control,
     ];
 
     pub fn label(&self) -> &'static str {
@@ -48,6 +53,7 @@ impl Row {
             Row::CrVsCrSameFrame => "image CR vs. depth map CR (t, t)",
             Row::GreyVsDepth => "baseline: grey image vs. raw depth (t, t)",
             Row::EdgesVsDepthEdges => "baseline: Canny(image) vs. depth edges (t, t)",
+            Row::Control => "control: image CR (t) vs. depth map CR of a far frame, identity truth",
         }
     }
 
@@ -58,6 +64,7 @@ impl Row {
             Row::CrVsCrSameFrame => "cr_vs_cr_same_frame",
             Row::GreyVsDepth => "grey_vs_depth",
             Row::EdgesVsDepthEdges => "edges_vs_depth_edges",
+            Row::Control => "control_far_frame",
         }
     }
 
@@ -118,6 +125,8 @@ fn sides(row: Row, t: &EvalFrame, tk: &EvalFrame, canny: &CannyParams) -> (GrayI
             to_u8(&canny_edges(&t.grey, canny)),
             to_u8(&canny_edges(&t.depth_input, canny)),
         ),
+        // `tk` is the far frame here (see `evaluate_pairs`).
+        Row::Control => (to_u8(&t.cr_image), to_u8(&tk.cr_depth)),
     }
 }
 
@@ -214,7 +223,7 @@ pub fn evaluate_pair(
         .then(|| matches.iter().map(|m| m.distance as f64).sum::<f64>() / matches.len() as f64);
     Ok(PairResult {
         first: t.index,
-        second: if row.across_frames() {
+        second: if row.across_frames() || row == Row::Control {
             tk.index
         } else {
             t.index
@@ -230,6 +239,12 @@ pub fn evaluate_pair(
     })
 }
 
+/// The control row's partner of frame `t` among `n` test frames: half the split away (wrapping),
+/// so that the two views share no content but the fixed patterns of the sensor set-up.
+pub fn control_partner(t: usize, n: usize) -> usize {
+    (t + n / 2) % n.max(1)
+}
+
 /// Every row with ORB and SIFT on the pairs (t, t + gap) for t below `pairs`, in that order
 /// (pair, detector, row); pairs run in parallel.
 pub fn evaluate_pairs(
@@ -243,9 +258,11 @@ pub fn evaluate_pairs(
         .into_par_iter()
         .map(|t| {
             let (a, b) = (&frames[t], &frames[t + gap]);
+            let far = &frames[control_partner(t, frames.len())];
             let mut out = Vec::with_capacity(2 * Row::ALL.len());
             for detector in [Detector::Orb, Detector::Sift] {
                 for row in Row::ALL {
+                    let b = if row == Row::Control { far } else { b };
                     out.push(evaluate_pair(row, detector, a, b, camera, canny)?);
                 }
             }

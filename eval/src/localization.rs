@@ -23,7 +23,7 @@ use crate::localize::{
     FrameLocalization, LocalizeInput, Method, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
 };
 use crate::matching::Detector;
-use crate::pipeline::{commit, grey_rgb, run_data};
+use crate::pipeline::{commit, grey_rgb, test_data};
 use crate::report::{mean, median};
 use crate::{EvalError, Result};
 
@@ -91,6 +91,8 @@ pub struct FrameResult {
     pub frame: usize,
     pub map_points: usize,
     pub map_scans: usize,
+    /// Median distance from the neighbouring scans to the frame's own scan (map mode), m.
+    pub map_agreement_m: Option<f64>,
     pub results: Vec<FrameLocalization>,
 }
 
@@ -387,13 +389,9 @@ pub fn localize_run(
     check_new_folder(out)?;
     check_options(options)?;
     let run = Run::open(run_dir, options.backend)?;
-    let data = run_data(&run, options.data.as_ref());
-    let range = match options.range {
-        Some(r) => r,
-        None => data.validation_frames.parse()?,
-    };
-    let seq = open_source(&data.source)?;
-    let camera = network_camera(&seq, &data)?;
+    let (data, source, range) = test_data(&run, options.data.as_ref(), options.range)?;
+    let seq = open_source(&source)?;
+    let camera = network_camera(&seq, &data, &source)?;
     let available = seq.split(range)?.len();
     let count = options.frames.unwrap_or(available);
     if count > available {
@@ -406,7 +404,7 @@ pub fn localize_run(
         start: range.start,
         end: Some(range.start + count),
     };
-    let prepared = prepare(&seq, &data, test)?;
+    let prepared = prepare(&seq, &data, &source, test)?;
     let depth_range = DepthRange::new(data.min_depth, data.max_depth)?;
     let encoding: DepthEncoding = data.depth_encoding.parse()?;
     let canny = data.canny.params();
@@ -427,6 +425,7 @@ pub fn localize_run(
             map: &map,
             range: depth_range,
             encoding,
+            densify: data.densify,
             canny,
             detector: options.detector,
             cr_image: Some(&cr_image),
@@ -454,6 +453,7 @@ pub fn localize_run(
             frame: index,
             map_points: map.cloud.len(),
             map_scans: map.scans,
+            map_agreement_m: map.agreement_m,
             results,
         });
     }
@@ -462,13 +462,19 @@ pub fn localize_run(
     let table = markdown_table(&summaries);
     let mean_points =
         frames.iter().map(|f| f.map_points).sum::<usize>() as f64 / frames.len().max(1) as f64;
+    let agreements: Vec<f64> = frames.iter().filter_map(|f| f.map_agreement_m).collect();
+    let mean_agreement = mean(agreements.iter().copied());
     let map_text = if options.map_radius == 0 {
         "each frame's own scan".to_string()
     } else {
         format!(
-            "local maps of up to {} scans (frames within {} of the frame, merged with the ground-truth poses)",
+            "local maps of up to {} scans (frames within {} of the frame, merged with the ground-truth poses); \
+             the neighbouring scans lie a median {} m from the frame's own scan (nearest point within {} m, farther counted as {} m; mean over frames)",
             2 * options.map_radius + 1,
-            options.map_radius
+            options.map_radius,
+            mean_agreement.map_or("-".to_string(), |a| format!("{a:.3}")),
+            crate::localize::MAP_AGREEMENT_RADIUS,
+            crate::localize::MAP_AGREEMENT_RADIUS,
         )
     };
     let m = &run.config.model;
@@ -517,6 +523,8 @@ pub fn localize_run(
         "detector": options.detector.name(),
         "seed": options.seed,
         "map_radius": options.map_radius,
+        "map_points_mean": mean_points,
+        "map_agreement_m_mean": mean_agreement,
         "backend": options.backend.to_string(),
         "within_translation_m": WITHIN_TRANSLATION_M,
         "within_rotation_deg": WITHIN_ROTATION_DEG,

@@ -13,12 +13,14 @@ use opencv::calib3d;
 use opencv::core::{Mat, Point2f, Point3f, TermCriteria, Vector, CV_64F};
 use opencv::prelude::*;
 
+use commonrep_data::neighbours::{median_nearest_distance, VoxelGrid};
 use commonrep_data::preprocess::{canny_edges, encode_depth, CannyParams, DepthEncoding};
 use commonrep_data::sampler::SplitMix64;
 use commonrep_data::{project_scans, Camera, DepthRange, ImageF32, LidarScan, PointCloud};
 use commonrep_data::{Projection, Sequence};
 
 use crate::evaluate::nearest_filled;
+use commonrep_train::data::network_depth;
 use crate::matching::{detect, match_features, Detector, Features};
 use crate::{EvalError, Result};
 
@@ -145,7 +147,16 @@ pub struct LocalMap {
     pub camera_from_map: Isometry3<f64>,
     /// Scans merged into the map.
     pub scans: usize,
+    /// How well the neighbouring scans agree with the frame's own (map mode): the median
+    /// distance from their points to the nearest point of the own scan, within
+    /// `MAP_AGREEMENT_RADIUS` (farther counts as the radius).
+    pub agreement_m: Option<f64>,
 }
+
+/// Search radius of the map agreement measure (m).
+pub const MAP_AGREEMENT_RADIUS: f64 = 1.0;
+/// Points of the neighbouring scans sampled for the agreement measure.
+const MAP_AGREEMENT_SAMPLES: usize = 4000;
 
 /// The map of frame `frame` of `seq`: its own scans (`radius` 0), or the scans of the frames
 /// within `radius` of it moved into its map frame with the ground-truth poses.
@@ -175,6 +186,7 @@ pub fn build_map(seq: &Sequence, frame: usize, radius: usize) -> Result<LocalMap
         pose(frame)?
     };
     let mut points = Vec::new();
+    let mut own = Vec::new();
     let mut scans = 0;
     for j in frames {
         // camera_i_from_camera_j: identity for the frame itself.
@@ -185,18 +197,42 @@ pub fn build_map(seq: &Sequence, frame: usize, radius: usize) -> Result<LocalMap
         };
         for (cloud, mount) in seq.load_clouds(j)?.iter().zip(&seq.lidars) {
             let map_from_lidar = map_from_camera * camera_from_other * mount.camera_from_lidar;
+            let start = points.len();
             points.extend(cloud.points.iter().map(|p| {
                 let q = map_from_lidar * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
                 [q.x as f32, q.y as f32, q.z as f32, p[3]]
             }));
+            if j == frame {
+                own.push(start..points.len());
+            }
             scans += 1;
         }
     }
+    let agreement_m = (radius > 0).then(|| map_agreement(&points, &own)).flatten();
     Ok(LocalMap {
         cloud: PointCloud { points },
         camera_from_map,
         scans,
+        agreement_m,
     })
+}
+
+/// The median distance from the other scans' points (`points` outside `own`) to the own scans.
+fn map_agreement(points: &[[f32; 4]], own: &[std::ops::Range<usize>]) -> Option<f64> {
+    let point = |p: &[f32; 4]| Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+    let is_own = |i: usize| own.iter().any(|r| r.contains(&i));
+    let grid = VoxelGrid::new(
+        own.iter().flat_map(|r| points[r.clone()].iter().map(point)),
+        MAP_AGREEMENT_RADIUS,
+    );
+    let others = points.len() - own.iter().map(|r| r.len()).sum::<usize>();
+    let step = (others / MAP_AGREEMENT_SAMPLES).max(1);
+    let queries: Vec<Point3<f64>> = (0..points.len())
+        .filter(|&i| !is_own(i))
+        .step_by(step)
+        .map(|i| point(&points[i]))
+        .collect();
+    median_nearest_distance(&grid, &queries)
 }
 
 /// The map's depth and index map seen from `camera_from_map`.
@@ -459,6 +495,8 @@ pub struct LocalizeInput<'a> {
     pub map: &'a LocalMap,
     pub range: DepthRange,
     pub encoding: DepthEncoding,
+    /// Densify the rendered depth before encoding it, as the run's training did.
+    pub densify: bool,
     pub canny: CannyParams,
     pub detector: Detector,
     /// The image CR (needed by [`Method::Cr`]).
@@ -535,7 +573,8 @@ pub fn localize_frame(
                 (c.len(), c)
             }
             Some(features) => {
-                let encoded = encode_depth(&projection.depth, input.encoding, &input.range);
+                let seen = network_depth(&projection.depth, input.densify);
+                let encoded = encode_depth(&seen, input.encoding, &input.range);
                 let rendered = match method {
                     Method::Cr => {
                         let generate =

@@ -129,14 +129,38 @@ pub fn commit() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
-/// The run's data settings, with its source replaced by `source` when one is given (the
-/// network size, depth encoding and Canny settings stay the run's).
-pub fn run_data(run: &Run, source: Option<&DataSource>) -> DataConfig {
-    let mut data = run.config.data.clone();
+/// The data an evaluation or localisation tests on: the run's data settings (network size,
+/// depth encoding, edges), the test source and its frames. With `source` (a data override) the
+/// frames are `range` or all of them; without, the run's validation split, which must then be
+/// one source (a run that validates on several names none of them by default).
+pub fn test_data(
+    run: &Run,
+    source: Option<&DataSource>,
+    range: Option<FrameRange>,
+) -> Result<(DataConfig, DataSource, FrameRange)> {
+    let data = run.config.data.clone();
     if let Some(source) = source {
-        data.source = source.clone();
+        let range = range.unwrap_or(FrameRange {
+            start: 0,
+            end: None,
+        });
+        return Ok((data, source.clone(), range));
     }
-    data
+    let splits = data.validation_splits();
+    match splits.as_slice() {
+        [split] => {
+            let range = match range {
+                Some(r) => r,
+                None => split.range()?,
+            };
+            let source = split.source.clone();
+            Ok((data, source, range))
+        }
+        _ => Err(EvalError::Input(format!(
+            "the run validates on {} sources; name the test data with --kitti-raw, --kitti-odometry or --manifest (and --range)",
+            splits.len()
+        ))),
+    }
 }
 
 /// Evaluates `run_dir` and writes the report into `out` (which must not exist or be empty).
@@ -146,14 +170,11 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         return Err(EvalError::Input("--gap must be at least 1".into()));
     }
     let run = Run::open(run_dir, options.backend)?;
-    let data = &run_data(&run, options.data.as_ref());
-    let range = match options.frames {
-        Some(r) => r,
-        None => data.validation_frames.parse()?,
-    };
-    let seq = open_source(&data.source)?;
-    let camera = network_camera(&seq, data)?;
-    let prepared = prepare(&seq, data, range)?;
+    let (data, source, range) = test_data(&run, options.data.as_ref(), options.frames)?;
+    let data = &data;
+    let seq = open_source(&source)?;
+    let camera = network_camera(&seq, data, &source)?;
+    let prepared = prepare(&seq, data, &source, range)?;
     let available = prepared.len().saturating_sub(options.gap);
     let pairs = options.pairs.unwrap_or(available);
     if pairs == 0 || pairs > available {

@@ -12,7 +12,10 @@ pub mod loss;
 
 pub use architecture::{CommonEdges, CommonEdgesConfig, DoubleSiamese, DoubleSiameseConfig};
 pub use generator::{Generator, GeneratorConfig};
-pub use loss::{common_edges_loss, double_siamese_loss, CommonEdgesLoss, DoubleSiameseLoss, Norm};
+pub use loss::{
+    balanced_bce, common_edges_loss, common_edges_loss_with, double_siamese_loss, CommonEdgesLoss,
+    DoubleSiameseLoss, EdgeLoss, Norm,
+};
 
 #[cfg(test)]
 mod tests;

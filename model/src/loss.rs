@@ -104,3 +104,76 @@ pub fn common_edges_loss(
         depth_edge,
     }
 }
+
+/// How the Common Edges edge terms compare a CR with the edge target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EdgeLoss {
+    /// The paper: the configured `Norm`.
+    Norm,
+    /// Class-balanced binary cross-entropy (HED, Xie and Tu 2015), with the class weights
+    /// rescaled to a mean of 1 per pixel: unscaled, the edge terms' gradients are about p(1-p)
+    /// times the cross term's, and the cross term then holds both networks at one constant.
+    BalancedBce,
+}
+
+impl std::str::FromStr for EdgeLoss {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "norm" => Ok(EdgeLoss::Norm),
+            "balanced_bce" => Ok(EdgeLoss::BalancedBce),
+            _ => Err(format!("edge loss `{s}` is not `norm` or `balanced_bce`")),
+        }
+    }
+}
+
+/// Keeps `ln` finite on saturated sigmoid outputs.
+const BCE_EPSILON: f32 = 1e-6;
+/// Bounds the class weights of a target with (almost) no edges or no background.
+const MIN_CLASS_SHARE: f32 = 1e-3;
+
+/// Per-sample class-balanced BCE of `pred` in (0, 1) against a soft `target` in [0, 1]: with
+/// `b` the target's mean (its edge share), edge pixels weigh `0.5 / b` and the rest
+/// `0.5 / (1 - b)`, so the weights average 1 and both classes carry half the loss. Shape
+/// `[batch]`.
+pub fn balanced_bce(pred: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    let n = pred.dims()[0];
+    let p = pred
+        .reshape([n as i32, -1])
+        .clamp(BCE_EPSILON, 1.0 - BCE_EPSILON);
+    let y = target.reshape([n as i32, -1]);
+    let share = y
+        .clone()
+        .mean_dim(1)
+        .clamp(MIN_CLASS_SHARE, 1.0 - MIN_CLASS_SHARE);
+    let w_pos = share.clone().recip() * 0.5;
+    let w_neg = (share.neg() + 1.0).recip() * 0.5;
+    let positive = y.clone() * p.clone().log() * w_pos;
+    let negative = (y.neg() + 1.0) * (p.neg() + 1.0).log() * w_neg;
+    (positive + negative).mean_dim(1).neg().reshape([n])
+}
+
+/// The Common Edges loss with a choice of edge term and a weight on the cross term.
+pub fn common_edges_loss_with(
+    k1: Tensor<4>,
+    k2: Tensor<4>,
+    edges: Tensor<4>,
+    norm: Norm,
+    edge_loss: EdgeLoss,
+    cross_weight: f32,
+) -> CommonEdgesLoss {
+    let cross = distance(k1.clone(), k2.clone(), norm).mean();
+    let edge = |k: Tensor<4>, e: Tensor<4>| match edge_loss {
+        EdgeLoss::Norm => distance(k, e, norm).mean(),
+        EdgeLoss::BalancedBce => balanced_bce(k, e).mean(),
+    };
+    let image_edge = edge(k1, edges.clone());
+    let depth_edge = edge(k2, edges);
+    let total = cross.clone() * cross_weight + image_edge.clone() + depth_edge.clone();
+    CommonEdgesLoss {
+        total,
+        cross,
+        image_edge,
+        depth_edge,
+    }
+}

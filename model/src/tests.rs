@@ -142,6 +142,38 @@ fn common_edges_loss_by_hand() {
     assert!((scalar(l.total) - 0.75).abs() < 1e-6);
 }
 
+#[test]
+fn balanced_bce_by_hand() {
+    let dev = device();
+    // One edge pixel of four (share 0.25): it weighs 0.5 / 0.25 = 2, the others 0.5 / 0.75.
+    let pred = tensor(vec![0.8, 0.1, 0.3, 0.5], [1, 1, 2, 2], &dev);
+    let target = tensor(vec![1.0, 0.0, 0.0, 0.0], [1, 1, 2, 2], &dev);
+    let expected = -(2.0 * 0.8f32.ln()
+        + (0.5 / 0.75) * (0.9f32.ln() + 0.7f32.ln() + 0.5f32.ln()))
+        / 4.0;
+    let got = scalar(balanced_bce(pred.clone(), target.clone()));
+    assert!((got - expected).abs() < 1e-5, "{got} vs {expected}");
+    // The two classes carry equal total weight: a constant 0.5 output costs ln 2 whatever the
+    // edge share, where plain BCE would reward predicting "no edge".
+    for share in [1usize, 2, 3] {
+        let t: Vec<f32> = (0..4).map(|i| if i < share { 1.0 } else { 0.0 }).collect();
+        let half = tensor(vec![0.5; 4], [1, 1, 2, 2], &dev);
+        let l = scalar(balanced_bce(half, tensor(t, [1, 1, 2, 2], &dev)));
+        assert!((l - std::f32::consts::LN_2).abs() < 1e-5, "{l}");
+    }
+    // Saturated outputs stay finite; an empty target is bounded by the class-share floor.
+    let saturated = tensor(vec![1.0, 0.0, 0.0, 1.0], [1, 1, 2, 2], &dev);
+    assert!(scalar(balanced_bce(saturated.clone(), target)).is_finite());
+    let empty = tensor(vec![0.0; 4], [1, 1, 2, 2], &dev);
+    assert!(scalar(balanced_bce(saturated, empty)).is_finite());
+    // The weighted cross term: weight 0 leaves only the edge terms.
+    let k = tensor(vec![0.7, 0.2, 0.2, 0.2], [1, 1, 2, 2], &dev);
+    let e = tensor(vec![1.0, 0.0, 0.0, 0.0], [1, 1, 2, 2], &dev);
+    let l = common_edges_loss_with(pred, k, e, Norm::L1Mean, EdgeLoss::BalancedBce, 0.0);
+    assert!((scalar(l.total) - scalar(l.image_edge) - scalar(l.depth_edge)).abs() < 1e-6);
+    assert!(scalar(l.cross) > 0.0);
+}
+
 fn small_config() -> GeneratorConfig {
     GeneratorConfig::new(vec![4, 8])
 }

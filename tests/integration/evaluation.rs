@@ -215,16 +215,16 @@ fn end_to_end_report_and_bad_input() {
     }
     let json: serde_json::Value = read_json(&out.join("report.json"));
     let rows = json["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 10, "5 rows x 2 detectors");
+    assert_eq!(rows.len(), 12, "6 rows x 2 detectors");
     for d in ["ORB", "SIFT"] {
-        assert_eq!(rows.iter().filter(|r| r["detector"] == d).count(), 5);
+        assert_eq!(rows.iter().filter(|r| r["detector"] == d).count(), 6);
     }
     assert_eq!(
         std::fs::read_to_string(out.join("pairs.csv"))
             .unwrap()
             .lines()
             .count(),
-        1 + 3 * 10
+        1 + 3 * 12
     );
     // More pairs than the 6 validation frames give: a clear error, no report folder.
     let out2 = dir.path().join("report2");
@@ -252,8 +252,12 @@ fn a_common_edges_run_evaluates_with_every_row() {
         .unwrap()
         .contains("architecture = \"common_edges\""));
     let rows = json["rows"].as_array().unwrap();
-    assert_eq!(rows.len(), 10, "5 rows x 2 detectors");
+    assert_eq!(rows.len(), 12, "6 rows x 2 detectors");
     assert!(rows.iter().all(|r| r["pairs"] == 2), "{rows:?}");
+    assert!(
+        rows.iter().any(|r| r["row"] == "control_far_frame"),
+        "{rows:?}"
+    );
     assert!(std::fs::read_to_string(out.join("report.md"))
         .unwrap()
         .contains("common_edges network"));

@@ -166,6 +166,7 @@ width = 64
 height = 32
 train_frames = "0..18"
 validation_frames = "18..24"
+prepared_cache = "{prepared}"
 [data.source]
 kind = "synthetic"
 frames = 24
@@ -195,6 +196,7 @@ seed = 7
 output_dir = "{out}"
 "#,
         cache = dir.join("cache").display(),
+        prepared = dir.join("cache").join("prepared").display(),
         out = dir.join("run").display()
     );
     let path = dir.join(format!("{architecture}.toml"));

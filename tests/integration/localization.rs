@@ -168,6 +168,7 @@ fn input<'a>(
         map,
         range: range(),
         encoding: DepthEncoding::Linear,
+        densify: false,
         canny: CannyParams {
             low: 50.0,
             high: 150.0,
@@ -233,6 +234,7 @@ fn frames_without_matches_are_failures_not_zero_error() {
         frame: 1,
         map_points: map.cloud.len(),
         map_scans: 1,
+        map_agreement_m: None,
         results: vec![r],
     }];
     let s = summarise(&frames, 2);

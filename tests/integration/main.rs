@@ -5,6 +5,7 @@ mod backends;
 mod bad_input;
 mod evaluation;
 mod helpers;
+mod kitti_drives;
 mod kitti_sample;
 mod localization;
 mod manifest;

@@ -70,7 +70,7 @@ fn training_reduces_the_loss_and_logs_validation() {
     assert_eq!(rows.len(), 31);
     // The validation loss (fixed batches) of the initial weights against the trained ones.
     let cfg = TrainConfig::load(&run.join("config.toml"), &[]).unwrap();
-    let data = commonrep_train::training::prepare_data(&cfg).unwrap();
+    let data = commonrep_train::training::prepare_data(&cfg, false).unwrap();
     let device = Backend::Flex.device().autodiff();
     device.seed(cfg.training.seed);
     let initial = commonrep_train::Network::init(&cfg.model, &device);
@@ -293,4 +293,141 @@ fn every_shipped_config_loads() {
         }
     }
     assert!(loaded >= 5, "{loaded} configs");
+}
+
+/// A config over two synthetic drives in KITTI raw layout: all of drive 0 and the first half of
+/// drive 1 for training, the second half of drive 1 for validation.
+fn two_drive_config(dir: &Path, prepared: &Path) -> std::path::PathBuf {
+    let config = commonrep_data::synth::SynthConfig {
+        frames: 24,
+        width: 128,
+        height: 48,
+        drives: 2,
+        seed: 3,
+        ..Default::default()
+    };
+    let data = dir.join("synth");
+    commonrep_data::synth::generate(&data, &config).unwrap();
+    let drive = |k| data.join(commonrep_data::synth::drive_name(k));
+    let text = format!(
+        r#"
+[data]
+width = 64
+height = 32
+prepared_cache = "{prepared}"
+[data.sampler]
+p_similar = 0.5
+similar_window = [1, 3]
+dissimilar_gap = 8
+validation_dissimilar_gap = 3
+chebyshev_downsample = 8
+[data.canny]
+low = 50.0
+high = 150.0
+blur_sigma = 0.0
+[[data.train]]
+source = {{ kind = "kitti_raw", drive = "{d0}" }}
+[[data.train]]
+frames = "0..12"
+source = {{ kind = "kitti_raw", drive = "{d1}" }}
+[[data.validation]]
+frames = "12.."
+source = {{ kind = "kitti_raw", drive = "{d1}" }}
+[model]
+architecture = "double_siamese"
+channels = [4, 8]
+[loss]
+norm = "l1_mean"
+[optimizer]
+learning_rate = 0.01
+[training]
+batch_size = 4
+steps = 4
+validation_interval = 2
+validation_batches = 1
+checkpoint_interval = 2
+seed = 7
+output_dir = "{out}"
+"#,
+        prepared = prepared.display(),
+        d0 = drive(0).display(),
+        d1 = drive(1).display(),
+        out = dir.join("run").display()
+    );
+    let path = dir.join("two_drives.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn cache_files(dir: &Path) -> usize {
+    std::fs::read_dir(dir)
+        .map(|d| d.filter(|e| e.as_ref().is_ok_and(|e| e.path().extension().is_some_and(|x| x == "crpf"))).count())
+        .unwrap_or(0)
+}
+
+#[test]
+fn several_sources_train_through_the_prepared_frame_cache() {
+    let dir = tempfile::tempdir().unwrap();
+    let prepared = dir.path().join("prepared");
+    let config = two_drive_config(dir.path(), &prepared);
+    let cfg = TrainConfig::load(&config, &[]).unwrap();
+    let train = cfg.data.train_splits();
+    assert_eq!(train.len(), 2);
+    assert_eq!((train[0].frames.as_str(), train[1].frames.as_str()), ("0..", "0..12"));
+    // The saved config reads back equal (resume compares them).
+    assert_eq!(TrainConfig::from_toml_str(&cfg.to_toml(), &[]).unwrap(), cfg);
+
+    let run = dir.path().join("run");
+    let o = train_cli(&config, &run, &[]);
+    assert_ok(&o);
+    let log = std::fs::read_to_string(run.join("train.log")).unwrap();
+    assert!(log.contains("36 train / 12 validation frames"), "{log}");
+    assert!(stderr(&o).contains("preparing synth_drive_0001: 12/12 frames"), "{}", stderr(&o));
+    assert_eq!(cache_files(&prepared), 48);
+    let data = commonrep_train::training::prepare_data(&cfg, false).unwrap();
+    assert_eq!(data.train.lengths(), vec![24, 12]);
+    // Frames read back from the cache equal a fresh in-memory preparation.
+    let source = &train[1].source;
+    let seq = commonrep_train::data::open_source(source).unwrap();
+    let fresh = commonrep_train::data::prepare(&seq, &cfg.data, source, "0..12".parse().unwrap()).unwrap();
+    let cached = data
+        .train
+        .load(commonrep_data::sampler::FrameId { sequence: 1, frame: 5 })
+        .unwrap();
+    assert_eq!(cached.image, fresh[5].image);
+    assert_eq!(cached.depth, fresh[5].depth);
+    assert_eq!(cached.edges, fresh[5].edges);
+    let (a, b) = (cached.world_from_camera.unwrap(), fresh[5].world_from_camera.unwrap());
+    assert!((a.to_homogeneous() - b.to_homogeneous()).abs().max() < 1e-12);
+
+    // A second run reuses every cached frame; a changed setting prepares new ones.
+    assert_ok(&train_cli(&config, &dir.path().join("run2"), &[]));
+    assert_eq!(cache_files(&prepared), 48);
+    assert_ok(&train_cli(
+        &config,
+        &dir.path().join("run3"),
+        &["--set", "data.canny.low=40"],
+    ));
+    assert_eq!(cache_files(&prepared), 96);
+    // Same seed and steps over the same frames, prepared or reused: the same losses.
+    let losses = |run: &Path| -> Vec<String> {
+        metrics(run)[1..].iter().map(|r| r[3].clone()).collect()
+    };
+    assert_eq!(losses(&run), losses(&dir.path().join("run2")));
+}
+
+#[test]
+fn source_lists_and_one_source_do_not_mix() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir.path(), "double_siamese", 3);
+    let text = std::fs::read_to_string(&config).unwrap();
+    let both = text.replace(
+        "[model]",
+        "[[data.train]]\nsource = { kind = \"kitti_raw\", drive = \"x\" }\n[model]",
+    );
+    let e = TrainConfig::from_toml_str(&both, &[]).unwrap_err().to_string();
+    assert!(e.contains("either `source`"), "{e}");
+    let none = text.replace("validation_frames = \"18..24\"\n", "");
+    let e = TrainConfig::from_toml_str(&none, &[]).unwrap_err().to_string();
+    assert!(e.contains("data.validation_frames"), "{e}");
 }

@@ -35,7 +35,7 @@ fn bench(c: &mut Criterion) {
         let mut net = Some(Network::init(&cfg.model, &device));
         let mut optim = optimizer(&cfg);
         let batch = random_batch(&cfg);
-        let norm = cfg.loss.norm.parse().expect("valid norm");
+        let norm = commonrep_train::network::LossSettings::of(&cfg.loss);
         group.throughput(Throughput::Elements(cfg.training.batch_size as u64));
         group.bench_function(format!("train_step/{label}"), |b| {
             b.iter(|| {

@@ -71,7 +71,7 @@ pub fn bench(config: &TrainConfig, backend: Backend, steps: usize) -> Result<Ben
     let device = backend.device().autodiff();
     device.seed(config.training.seed);
     let (h, w) = (config.data.height as usize, config.data.width as usize);
-    let norm = config.loss.norm.parse().expect("validated config");
+    let norm = crate::network::LossSettings::of(&config.loss);
     let mut net = Network::init(&config.model, &device);
     let mut optim = optimizer(config);
     let batch = random_batch(config);

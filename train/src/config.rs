@@ -18,18 +18,25 @@ pub struct TrainConfig {
     pub training: TrainingConfig,
 }
 
-/// Where frames come from, and the splits.
+/// Where frames come from, and the splits: either one `source` with `train_frames` and
+/// `validation_frames`, or lists `[[data.train]]` and `[[data.validation]]` of sources with
+/// their own frame ranges (several drives or sequences, of any kinds).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DataConfig {
-    pub source: DataSource,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<DataSource>,
     /// Network input size, multiples of 2^levels.
     pub width: u32,
     pub height: u32,
-    /// Frame ranges `START..END` of the (first) sequence; synthetic data uses drive 0 for
-    /// training and validation unless `validation_drive` is set.
-    pub train_frames: String,
-    pub validation_frames: String,
+    /// Frame ranges `START..END` of `source`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_frames: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub validation_frames: Option<String>,
+    /// Where prepared frames are cached on disk (keyed by everything that affects them).
+    #[serde(default = "default_prepared_cache")]
+    pub prepared_cache: PathBuf,
     #[serde(default = "default_depth_encoding")]
     pub depth_encoding: String,
     #[serde(default = "default_min_depth")]
@@ -40,6 +47,133 @@ pub struct DataConfig {
     pub sampler: SamplerConfig,
     #[serde(default)]
     pub canny: CannyConfig,
+    /// Densify the projected depth (Ku et al. 2018) before the network sees it, in training,
+    /// evaluation and localisation alike.
+    #[serde(default)]
+    pub densify: bool,
+    /// The Common Edges target.
+    #[serde(default)]
+    pub target: TargetConfig,
+    /// Training-time augmentation of Common Edges samples.
+    #[serde(default)]
+    pub augment: AugmentConfig,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub train: Vec<SourceSplit>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub validation: Vec<SourceSplit>,
+}
+
+/// The Common Edges training target (data crate `targets`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TargetConfig {
+    /// `canny` (the paper), `depth`, `common` or `union`.
+    pub kind: String,
+    /// Relative depth step of a discontinuity.
+    pub depth_step: f32,
+    /// Pixels between a common Canny edge and its depth discontinuity.
+    pub common_radius: u32,
+    /// Gaussian softening of the target (px), 0 for binary.
+    pub soft_sigma: f32,
+}
+
+impl Default for TargetConfig {
+    fn default() -> Self {
+        let d = commonrep_data::targets::EdgeTargetParams::default();
+        TargetConfig {
+            kind: "canny".into(),
+            depth_step: d.depth_step,
+            common_radius: d.common_radius,
+            soft_sigma: d.soft_sigma,
+        }
+    }
+}
+
+impl TargetConfig {
+    pub fn params(&self) -> Result<commonrep_data::targets::EdgeTargetParams> {
+        Ok(commonrep_data::targets::EdgeTargetParams {
+            kind: self
+                .kind
+                .parse()
+                .map_err(|e: String| TrainError::Config(format!("`data.target.kind`: {e}")))?,
+            depth_step: self.depth_step,
+            common_radius: self.common_radius,
+            soft_sigma: self.soft_sigma,
+        })
+    }
+}
+
+/// Augmentation of Common Edges training samples; validation and evaluation stay full-size and
+/// untouched. The networks are fully convolutional, so they train on crops and run on frames.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AugmentConfig {
+    /// Random crops `[width, height]` (multiples of 2^levels, at most the network size).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub crop: Option<[u32; 2]>,
+    /// Mirror image, depth and target together with probability 0.5.
+    #[serde(default)]
+    pub flip: bool,
+    /// Image gain uniform in `1 +- brightness` and offset in `+- brightness / 2` (0: off).
+    #[serde(default)]
+    pub brightness: f32,
+}
+
+impl AugmentConfig {
+    pub fn is_active(&self) -> bool {
+        self.crop.is_some() || self.flip || self.brightness > 0.0
+    }
+}
+
+/// One source and the frames of it that a split uses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SourceSplit {
+    pub source: DataSource,
+    /// `START..END` (`START..` to the end).
+    #[serde(default = "default_all_frames")]
+    pub frames: String,
+}
+
+impl SourceSplit {
+    pub fn range(&self) -> Result<commonrep_data::FrameRange> {
+        Ok(self.frames.parse()?)
+    }
+}
+
+impl DataConfig {
+    fn splits(&self, frames: &Option<String>, list: &[SourceSplit]) -> Vec<SourceSplit> {
+        match (&self.source, frames) {
+            (Some(source), Some(frames)) => vec![SourceSplit {
+                source: source.clone(),
+                frames: frames.clone(),
+            }],
+            _ => list.to_vec(),
+        }
+    }
+
+    /// The training sources with their frame ranges.
+    pub fn train_splits(&self) -> Vec<SourceSplit> {
+        self.splits(&self.train_frames, &self.train)
+    }
+
+    /// The validation sources with their frame ranges.
+    pub fn validation_splits(&self) -> Vec<SourceSplit> {
+        self.splits(&self.validation_frames, &self.validation)
+    }
+
+    /// This data with one test source in place of the validation splits (the network size,
+    /// depth settings and edges stay).
+    pub fn with_test_source(&self, source: DataSource, frames: String) -> DataConfig {
+        DataConfig {
+            source: None,
+            train_frames: None,
+            validation_frames: None,
+            train: self.train_splits(),
+            validation: vec![SourceSplit { source, frames }],
+            ..self.clone()
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -147,6 +281,12 @@ pub struct LossConfig {
     /// `l1_mean`, `l1_sum` or `l2_mean`.
     #[serde(default = "default_norm")]
     pub norm: String,
+    /// Common Edges edge terms: `norm` (the paper) or `balanced_bce`.
+    #[serde(default = "default_edge_loss")]
+    pub edge_loss: String,
+    /// Weight of the Common Edges cross term (the paper: 1).
+    #[serde(default = "default_cross_weight")]
+    pub cross_weight: f32,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -186,6 +326,18 @@ fn default_min_depth() -> f32 {
 }
 fn default_max_depth() -> f32 {
     commonrep_data::projection::DEFAULT_MAX_DEPTH
+}
+fn default_edge_loss() -> String {
+    "norm".into()
+}
+fn default_cross_weight() -> f32 {
+    1.0
+}
+fn default_all_frames() -> String {
+    "0..".into()
+}
+fn default_prepared_cache() -> PathBuf {
+    PathBuf::from("out/cache/prepared")
 }
 fn default_synth_size() -> String {
     "496x144".into()
@@ -351,13 +503,87 @@ impl TrainConfig {
         if commonrep_data::DepthRange::new(self.data.min_depth, self.data.max_depth).is_err() {
             return bad("data.min_depth", "needs 0 < min_depth < max_depth".into());
         }
-        for (key, r) in [
-            ("data.train_frames", &self.data.train_frames),
-            ("data.validation_frames", &self.data.validation_frames),
-        ] {
-            if r.parse::<commonrep_data::FrameRange>().is_err() {
-                return bad(key, format!("`{r}` is not a frame range START..END"));
+        let d = &self.data;
+        let single = d.source.is_some() || d.train_frames.is_some() || d.validation_frames.is_some();
+        let lists = !d.train.is_empty() || !d.validation.is_empty();
+        if single && lists {
+            return bad(
+                "data.source",
+                "give either `source` with `train_frames` and `validation_frames`, or `[[data.train]]` and `[[data.validation]]` lists, not both".into(),
+            );
+        }
+        if single {
+            for (key, present) in [
+                ("data.source", d.source.is_some()),
+                ("data.train_frames", d.train_frames.is_some()),
+                ("data.validation_frames", d.validation_frames.is_some()),
+            ] {
+                if !present {
+                    return bad(key, "missing (a one-source config needs `source`, `train_frames` and `validation_frames`)".into());
+                }
             }
+        }
+        for (key, splits) in [
+            ("data.train", d.train_splits()),
+            ("data.validation", d.validation_splits()),
+        ] {
+            if splits.is_empty() {
+                return bad(key, "no sources: give `source` with frame ranges, or at least one `[[data.train]]` and one `[[data.validation]]`".into());
+            }
+            for (i, split) in splits.iter().enumerate() {
+                if split.frames.parse::<commonrep_data::FrameRange>().is_err() {
+                    return bad(
+                        &format!("{key}[{i}].frames"),
+                        format!("`{}` is not a frame range START..END", split.frames),
+                    );
+                }
+            }
+        }
+        self.data.target.params()?;
+        let t = &self.data.target;
+        if !(t.depth_step > 0.0 && t.depth_step.is_finite()) {
+            return bad("data.target.depth_step", format!("{} is not positive", t.depth_step));
+        }
+        if !(t.soft_sigma >= 0.0 && t.soft_sigma <= 10.0) {
+            return bad("data.target.soft_sigma", format!("{} is not in [0, 10]", t.soft_sigma));
+        }
+        if t.common_radius > 16 {
+            return bad("data.target.common_radius", format!("{} is more than 16", t.common_radius));
+        }
+        if self
+            .loss
+            .edge_loss
+            .parse::<commonrep_model::EdgeLoss>()
+            .is_err()
+        {
+            return bad(
+                "loss.edge_loss",
+                format!("`{}` is not `norm` or `balanced_bce`", self.loss.edge_loss),
+            );
+        }
+        if !(self.loss.cross_weight >= 0.0 && self.loss.cross_weight.is_finite()) {
+            return bad(
+                "loss.cross_weight",
+                format!("{} is not a non-negative number", self.loss.cross_weight),
+            );
+        }
+        let a = &self.data.augment;
+        if a.is_active() && m.architecture != "common_edges" {
+            return bad(
+                "data.augment",
+                "augmentation applies to `common_edges` training only".into(),
+            );
+        }
+        if let Some([cw, ch]) = a.crop {
+            if cw == 0 || ch == 0 || cw % multiple != 0 || ch % multiple != 0 || cw > self.data.width || ch > self.data.height {
+                return bad(
+                    "data.augment.crop",
+                    format!("[{cw}, {ch}] must be positive multiples of 2^levels = {multiple}, at most {}x{}", self.data.width, self.data.height),
+                );
+            }
+        }
+        if !(0.0..=0.5).contains(&a.brightness) {
+            return bad("data.augment.brightness", format!("{} is not in [0, 0.5]", a.brightness));
         }
         let s = &self.data.sampler;
         if !(0.0..=1.0).contains(&s.p_similar) {
@@ -410,6 +636,14 @@ impl TrainConfig {
             }
         }
         Ok(())
+    }
+
+    /// The (height, width) of training batches: the crop when cropping, else the network size.
+    pub fn train_size(&self) -> (usize, usize) {
+        match self.data.augment.crop {
+            Some([w, h]) => (h as usize, w as usize),
+            None => (self.data.height as usize, self.data.width as usize),
+        }
     }
 
     /// Learning rate at `step` (0-based) of the schedule.

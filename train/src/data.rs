@@ -1,7 +1,7 @@
-//! Training data: frames of the configured source prepared once at the network size (grey
-//! image, encoded depth, Canny edges) and kept in memory, and batches drawn from them for a
-//! step deterministically (the batch of step `s` depends only on the seed and `s`, which makes
-//! resuming exact without saving sampler state).
+//! Training data: frames of the configured sources prepared once at the network size (grey
+//! image, encoded depth, Canny edges) into the on-disk cache (`cache`), and batches read from
+//! it for a step deterministically (the batch of step `s` depends only on the seed and `s`,
+//! which makes resuming exact without saving sampler state).
 
 use std::path::{Path, PathBuf};
 
@@ -10,11 +10,16 @@ use rayon::prelude::*;
 use commonrep_data::camera::parse_size;
 use commonrep_data::image_io::rgb_to_gray;
 use commonrep_data::preprocess::{canny_edges, chebyshev_distance, encode_depth, DepthEncoding};
-use commonrep_data::sampler::{PairSampler, PairSamplerConfig, SplitMix64};
+use commonrep_data::sampler::{FrameId, PairSampler, PairSamplerConfig, SplitMix64};
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
-use commonrep_data::{project_scans, DepthRange, FrameRange, ImageF32, NetworkView, Sequence};
+use commonrep_data::densify::densify_depth;
+use commonrep_data::targets::edge_target;
+use commonrep_data::{
+    project_scans, DepthMap, DepthRange, FrameRange, ImageF32, NetworkView, Sequence,
+};
 
-use crate::config::{DataConfig, DataSource};
+use crate::cache::{prepare_cached, FrameSet};
+use crate::config::{AugmentConfig, DataConfig, DataSource, SourceSplit};
 use crate::error::{Result, TrainError};
 
 /// One frame as the networks see it.
@@ -23,8 +28,10 @@ pub struct PreparedFrame {
     pub image: ImageF32,
     /// The network's depth input (encoded).
     pub depth: ImageF32,
+    /// The Common Edges target (the paper: the image's Canny edges).
     pub edges: ImageF32,
-    /// Metric depth (camera z) at the network size, for lifting keypoints in evaluation.
+    /// Metric depth (camera z) at the network size as projected (not densified), for the
+    /// ground truth of evaluation.
     pub metric_depth: commonrep_data::DepthMap,
     pub world_from_camera: Option<nalgebra::Isometry3<f64>>,
 }
@@ -83,50 +90,107 @@ pub fn undistort(source: &DataSource) -> bool {
     )
 }
 
-/// The camera of the network's view of `seq`.
-pub fn network_camera(seq: &Sequence, config: &DataConfig) -> Result<commonrep_data::Camera> {
-    Ok(NetworkView::new(
-        &seq.camera,
-        undistort(&config.source),
-        config.width,
-        config.height,
-    )?
-    .camera)
-}
-
-/// Prepares the frames of `range` at the configured network size, in parallel.
-pub fn prepare(
+/// The camera of the network's view of `seq` (read from `source`).
+pub fn network_camera(
     seq: &Sequence,
     config: &DataConfig,
-    range: FrameRange,
-) -> Result<Vec<PreparedFrame>> {
-    let split = seq.split(range)?;
-    let view = NetworkView::new(
-        &split.camera,
-        undistort(&config.source),
+    source: &DataSource,
+) -> Result<commonrep_data::Camera> {
+    Ok(NetworkView::new(&seq.camera, undistort(source), config.width, config.height)?.camera)
+}
+
+/// Everything besides the input files that changes a prepared frame (part of its cache key).
+fn preparation_settings(config: &DataConfig, source: &DataSource) -> String {
+    format!(
+        "{}x{} depth {} {}..{} m densify {} canny {:?} target {:?} undistort {}",
         config.width,
         config.height,
-    )?;
+        config.depth_encoding,
+        config.min_depth,
+        config.max_depth,
+        config.densify,
+        config.canny,
+        config.target,
+        undistort(source)
+    )
+}
+
+/// The network's depth view of a projected depth map: densified when the run densifies (the
+/// same function for training, evaluation and localisation's rendered depth).
+pub fn network_depth(depth: &DepthMap, densify: bool) -> DepthMap {
+    if densify {
+        densify_depth(depth)
+    } else {
+        depth.clone()
+    }
+}
+
+/// A frame preparer for one split of one source.
+fn preparer(
+    config: &DataConfig,
+    source: &DataSource,
+    seq: &Sequence,
+) -> Result<impl Fn(&Sequence, usize) -> Result<PreparedFrame> + Sync> {
+    let view = NetworkView::new(&seq.camera, undistort(source), config.width, config.height)?;
     let depth_range = DepthRange::new(config.min_depth, config.max_depth)?;
     let encoding: DepthEncoding = config.depth_encoding.parse()?;
     let canny = config.canny.params();
+    let target = config.target.params()?;
+    let densify = config.densify;
+    Ok(move |split: &Sequence, i: usize| -> Result<PreparedFrame> {
+        let image = ImageF32::from_gray8(&rgb_to_gray(&view.image(&split.load_image(i)?)?));
+        let clouds = split.load_clouds(i)?;
+        let projection = project_scans(&view.camera, &split.scans(&clouds), &depth_range)?;
+        let seen = network_depth(&projection.depth, densify);
+        let depth = encode_depth(&seen, encoding, &depth_range);
+        let edges = edge_target(&canny_edges(&image, &canny), &seen, &target);
+        Ok(PreparedFrame {
+            image,
+            depth,
+            edges,
+            metric_depth: projection.depth,
+            world_from_camera: split.frames[i].world_from_camera,
+        })
+    })
+}
+
+/// Prepares the frames of `range` of `seq` (opened from `source`) at the configured network
+/// size, in parallel, in memory (for the few frames of an evaluation or a benchmark).
+pub fn prepare(
+    seq: &Sequence,
+    config: &DataConfig,
+    source: &DataSource,
+    range: FrameRange,
+) -> Result<Vec<PreparedFrame>> {
+    let split = seq.split(range)?;
+    let prepare_one = preparer(config, source, seq)?;
     (0..split.len())
         .into_par_iter()
-        .map(|i| {
-            let image = ImageF32::from_gray8(&rgb_to_gray(&view.image(&split.load_image(i)?)?));
-            let clouds = split.load_clouds(i)?;
-            let projection = project_scans(&view.camera, &split.scans(&clouds), &depth_range)?;
-            let depth = encode_depth(&projection.depth, encoding, &depth_range);
-            let edges = canny_edges(&image, &canny);
-            Ok(PreparedFrame {
-                image,
-                depth,
-                edges,
-                metric_depth: projection.depth,
-                world_from_camera: split.frames[i].world_from_camera,
-            })
-        })
+        .map(|i| prepare_one(&split, i))
         .collect()
+}
+
+/// Prepares the frames of `splits` into the config's on-disk cache (reusing what is there) and
+/// returns the set that batches read from.
+pub fn prepare_splits(
+    config: &DataConfig,
+    splits: &[SourceSplit],
+    progress: bool,
+) -> Result<FrameSet> {
+    let mut set = FrameSet::default();
+    for split in splits {
+        let seq = open_source(&split.source)?;
+        let prepare_one = preparer(config, &split.source, &seq)?;
+        set.sequences.push(prepare_cached(
+            &seq,
+            split.range()?,
+            &preparation_settings(config, &split.source),
+            &config.prepared_cache,
+            progress,
+            prepare_one,
+        )?);
+    }
+    Ok(set)
 }
 
 /// A Double Siamese batch as flat `[batch, 1, H, W]` arrays.
@@ -159,7 +223,7 @@ pub const TRAIN_STREAM: u64 = 1;
 pub const VALIDATION_STREAM: u64 = 2;
 
 pub fn pair_batch(
-    frames: &[PreparedFrame],
+    frames: &FrameSet,
     sampler: &PairSamplerConfig,
     chebyshev_downsample: u32,
     batch: usize,
@@ -167,7 +231,7 @@ pub fn pair_batch(
     step: u64,
     stream: u64,
 ) -> Result<PairBatch> {
-    let mut s = PairSampler::new(*sampler, &[frames.len()], step_seed(seed, step, stream))?;
+    let mut s = PairSampler::new(*sampler, &frames.lengths(), step_seed(seed, step, stream))?;
     let mut b = PairBatch {
         image_1: Vec::new(),
         image_2: Vec::new(),
@@ -178,7 +242,7 @@ pub fn pair_batch(
     };
     for _ in 0..batch {
         let pair = s.next_pair();
-        let (f1, f2) = (&frames[pair.first.frame], &frames[pair.second.frame]);
+        let (f1, f2) = (frames.load(pair.first)?, frames.load(pair.second)?);
         b.image_1.extend_from_slice(&f1.image.data);
         b.image_2.extend_from_slice(&f2.image.data);
         b.depth_1.extend_from_slice(&f1.depth.data);
@@ -192,14 +256,80 @@ pub fn pair_batch(
     Ok(b)
 }
 
+/// A frame drawn uniformly over every frame of every sequence.
+fn any_frame(r: &mut SplitMix64, lengths: &[usize]) -> FrameId {
+    let mut k = r.below(lengths.iter().sum::<usize>().max(1));
+    for (sequence, &len) in lengths.iter().enumerate() {
+        if k < len {
+            return FrameId { sequence, frame: k };
+        }
+        k -= len;
+    }
+    FrameId {
+        sequence: 0,
+        frame: 0,
+    }
+}
+
+/// Where and how one training sample is cut and changed.
+struct Augmentation {
+    x0: usize,
+    y0: usize,
+    flip: bool,
+    gain: f32,
+    offset: f32,
+}
+
+impl Augmentation {
+    fn draw(r: &mut SplitMix64, augment: &AugmentConfig, w: usize, h: usize) -> Self {
+        let (cw, ch) = augment
+            .crop
+            .map_or((w, h), |[cw, ch]| (cw as usize, ch as usize));
+        let x0 = r.below(w - cw + 1);
+        let y0 = r.below(h - ch + 1);
+        let flip = augment.flip && r.next_f64() < 0.5;
+        let b = augment.brightness as f64;
+        let gain = r.uniform(1.0 - b, 1.0 + b) as f32;
+        let offset = r.uniform(-b / 2.0, b / 2.0) as f32;
+        Augmentation {
+            x0,
+            y0,
+            flip,
+            gain,
+            offset,
+        }
+    }
+
+    /// Appends the crop of `image` (mirrored when flipping), each value through `f`.
+    fn cut(&self, image: &ImageF32, cw: usize, ch: usize, out: &mut Vec<f32>, f: impl Fn(f32) -> f32) {
+        let w = image.width as usize;
+        for y in self.y0..self.y0 + ch {
+            let row = &image.data[y * w + self.x0..y * w + self.x0 + cw];
+            if self.flip {
+                out.extend(row.iter().rev().map(|&v| f(v)));
+            } else {
+                out.extend(row.iter().map(|&v| f(v)));
+            }
+        }
+    }
+}
+
+/// A Common Edges batch of `batch` samples; with `augment`, cropped, flipped and jittered (the
+/// same crop and flip for image, depth and target, so they stay aligned; brightness on the
+/// image only).
 pub fn edge_batch(
-    frames: &[PreparedFrame],
+    frames: &FrameSet,
     batch: usize,
     seed: u64,
     step: u64,
     stream: u64,
-) -> EdgeBatch {
+    augment: Option<&AugmentConfig>,
+) -> Result<EdgeBatch> {
     let mut r = SplitMix64::new(step_seed(seed, step, stream));
+    let lengths = frames.lengths();
+    if frames.is_empty() {
+        return Err(TrainError::Config("no frames to draw a batch from".into()));
+    }
     let mut b = EdgeBatch {
         image: Vec::new(),
         depth: Vec::new(),
@@ -207,10 +337,24 @@ pub fn edge_batch(
         size: batch,
     };
     for _ in 0..batch {
-        let f = &frames[r.below(frames.len())];
-        b.image.extend_from_slice(&f.image.data);
-        b.depth.extend_from_slice(&f.depth.data);
-        b.edges.extend_from_slice(&f.edges.data);
+        let f = frames.load(any_frame(&mut r, &lengths))?;
+        match augment {
+            None => {
+                b.image.extend_from_slice(&f.image.data);
+                b.depth.extend_from_slice(&f.depth.data);
+                b.edges.extend_from_slice(&f.edges.data);
+            }
+            Some(augment) => {
+                let (w, h) = (f.image.width as usize, f.image.height as usize);
+                let (cw, ch) = augment
+                    .crop
+                    .map_or((w, h), |[cw, ch]| (cw as usize, ch as usize));
+                let a = Augmentation::draw(&mut r, augment, w, h);
+                a.cut(&f.image, cw, ch, &mut b.image, |v| (v * a.gain + a.offset).clamp(0.0, 1.0));
+                a.cut(&f.depth, cw, ch, &mut b.depth, |v| v);
+                a.cut(&f.edges, cw, ch, &mut b.edges, |v| v);
+            }
+        }
     }
-    b
+    Ok(b)
 }

@@ -6,11 +6,11 @@ use burn::prelude::*;
 use burn::store::RecordError;
 
 use commonrep_model::{
-    common_edges_loss, double_siamese_loss, CommonEdges, CommonEdgesConfig, DoubleSiamese,
-    DoubleSiameseConfig, GeneratorConfig, Norm,
+    common_edges_loss_with, double_siamese_loss, CommonEdges, CommonEdgesConfig, DoubleSiamese,
+    DoubleSiameseConfig, EdgeLoss, GeneratorConfig, Norm,
 };
 
-use crate::config::ModelConfig;
+use crate::config::{LossConfig, ModelConfig};
 use crate::data::{EdgeBatch, PairBatch};
 
 #[derive(Debug, Clone)]
@@ -23,6 +23,25 @@ pub enum Network {
 pub enum Batch {
     Pairs(PairBatch),
     Edges(EdgeBatch),
+}
+
+/// How a batch's loss is computed (from the config's `[loss]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossSettings {
+    pub norm: Norm,
+    pub edge_loss: EdgeLoss,
+    pub cross_weight: f32,
+}
+
+impl LossSettings {
+    /// The settings of a validated config.
+    pub fn of(config: &LossConfig) -> Self {
+        LossSettings {
+            norm: config.norm.parse().unwrap_or(Norm::L1Mean),
+            edge_loss: config.edge_loss.parse().unwrap_or(EdgeLoss::Norm),
+            cross_weight: config.cross_weight,
+        }
+    }
 }
 
 /// Loss terms of one evaluation, named for the metrics log.
@@ -128,9 +147,10 @@ impl Network {
         batch: &Batch,
         h: usize,
         w: usize,
-        norm: Norm,
+        loss: LossSettings,
         device: &Device,
     ) -> (Tensor<1>, LossTerms) {
+        let norm = loss.norm;
         match (self, batch) {
             (Network::DoubleSiamese(m), Batch::Pairs(b)) => {
                 let n = b.size;
@@ -154,7 +174,14 @@ impl Network {
                     images(&b.image, n, h, w, device),
                     images(&b.depth, n, h, w, device),
                 );
-                let l = common_edges_loss(k1, k2, images(&b.edges, n, h, w, device), norm);
+                let l = common_edges_loss_with(
+                    k1,
+                    k2,
+                    images(&b.edges, n, h, w, device),
+                    norm,
+                    loss.edge_loss,
+                    loss.cross_weight,
+                );
                 read_terms(
                     "common_edges",
                     l.total,
@@ -171,10 +198,10 @@ impl Network {
         batch: &Batch,
         h: usize,
         w: usize,
-        norm: Norm,
+        loss: LossSettings,
         device: &Device,
     ) -> LossTerms {
-        self.loss(batch, h, w, norm, device).1
+        self.loss(batch, h, w, loss, device).1
     }
 
     /// One optimiser step on a batch.
@@ -183,12 +210,12 @@ impl Network {
         batch: &Batch,
         h: usize,
         w: usize,
-        norm: Norm,
+        loss: LossSettings,
         lr: f64,
         optim: &mut ModuleOptimizer,
         device: &Device,
     ) -> (Network, LossTerms) {
-        let (loss, terms) = self.loss(batch, h, w, norm, device);
+        let (loss, terms) = self.loss(batch, h, w, loss, device);
         let grads = loss.backward();
         let net = match self {
             Network::DoubleSiamese(m) => {

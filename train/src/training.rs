@@ -10,17 +10,14 @@ use burn::optim::{AdamConfig, ModuleOptimizer};
 use burn::prelude::Device;
 
 use commonrep_data::image_io::{save_rgb, write_atomic};
-use commonrep_data::FrameRange;
-use commonrep_model::Norm;
 
 use crate::backend::Backend;
 use crate::checkpoint::{self, CheckpointState};
 use crate::config::TrainConfig;
-use crate::data::{
-    edge_batch, open_source, pair_batch, prepare, PreparedFrame, TRAIN_STREAM, VALIDATION_STREAM,
-};
+use crate::cache::FrameSet;
+use crate::data::{edge_batch, pair_batch, prepare_splits, TRAIN_STREAM, VALIDATION_STREAM};
 use crate::error::{Result, TrainError};
-use crate::network::{term_names, Batch, LossTerms, Network};
+use crate::network::{term_names, Batch, LossSettings, LossTerms, Network};
 use crate::plot::loss_curve;
 
 pub const CONFIG_FILE: &str = "config.toml";
@@ -54,6 +51,16 @@ pub struct TrainSummary {
     /// Assembling one batch from the prepared frames, milliseconds (the loader's share of a
     /// step: it must stay far below the step time).
     pub batch_ms: f64,
+    /// The process's peak resident memory (Linux `VmHWM`), MiB.
+    pub peak_resident_mib: Option<f64>,
+}
+
+/// The process's peak resident set size from `/proc/self/status` (`None` off Linux).
+pub fn peak_resident_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
 }
 
 /// The Adam optimiser of a config. Epsilon 1e-8 as PyTorch's (Burn's default is 1e-5).
@@ -67,32 +74,39 @@ pub fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
         .init()
 }
 
-/// Everything prepared for steps: frames of both splits.
+/// Everything prepared for steps: frames of both splits, in the on-disk cache.
 pub struct Prepared {
-    pub train: Vec<PreparedFrame>,
-    pub validation: Vec<PreparedFrame>,
+    pub train: FrameSet,
+    pub validation: FrameSet,
 }
 
-pub fn prepare_data(config: &TrainConfig) -> Result<Prepared> {
-    let seq = open_source(&config.data.source)?;
-    let range = |r: &str| r.parse::<FrameRange>().map_err(TrainError::from);
+pub fn prepare_data(config: &TrainConfig, progress: bool) -> Result<Prepared> {
     Ok(Prepared {
-        train: prepare(&seq, &config.data, range(&config.data.train_frames)?)?,
-        validation: prepare(&seq, &config.data, range(&config.data.validation_frames)?)?,
+        train: prepare_splits(&config.data, &config.data.train_splits(), progress)?,
+        validation: prepare_splits(&config.data, &config.data.validation_splits(), progress)?,
     })
 }
 
 /// The batch of `step` from `frames` for the config's architecture.
 pub fn batch(
     config: &TrainConfig,
-    frames: &[PreparedFrame],
+    frames: &FrameSet,
     step: u64,
     stream: u64,
     size: usize,
 ) -> Result<Batch> {
     let s = &config.data.sampler;
     Ok(if config.model.architecture == "common_edges" {
-        Batch::Edges(edge_batch(frames, size, config.training.seed, step, stream))
+        let augment = (stream == TRAIN_STREAM && config.data.augment.is_active())
+            .then_some(&config.data.augment);
+        Batch::Edges(edge_batch(
+            frames,
+            size,
+            config.training.seed,
+            step,
+            stream,
+            augment,
+        )?)
     } else {
         let sampler = s.pair_sampler(stream == VALIDATION_STREAM);
         Batch::Pairs(pair_batch(
@@ -107,15 +121,15 @@ pub fn batch(
     })
 }
 
-fn norm(config: &TrainConfig) -> Norm {
-    config.loss.norm.parse().expect("validated config")
+fn loss(config: &TrainConfig) -> LossSettings {
+    LossSettings::of(&config.loss)
 }
 
 /// Mean validation loss over the configured number of fixed batches.
 pub fn validate(
     config: &TrainConfig,
     net: &Network,
-    frames: &[PreparedFrame],
+    frames: &FrameSet,
     device: &Device,
 ) -> Result<f32> {
     let valid = net.valid();
@@ -130,7 +144,7 @@ pub fn validate(
             VALIDATION_STREAM,
             config.training.batch_size,
         )?;
-        sum += valid.evaluate(&b, h, w, norm(config), &device).total;
+        sum += valid.evaluate(&b, h, w, loss(config), &device).total;
     }
     Ok(sum / config.training.validation_batches as f32)
 }
@@ -226,7 +240,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
         });
     }
     let prepare_start = Instant::now();
-    let prepared = prepare_data(config)?;
+    let prepared = prepare_data(config, options.progress)?;
     let prepare_seconds = prepare_start.elapsed().as_secs_f64();
     let frames_prepared = prepared.train.len() + prepared.validation.len();
     std::fs::create_dir_all(run_dir).map_err(|e| TrainError::io(run_dir, e))?;
@@ -266,7 +280,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
     let steps = config.training.steps;
     let abort_after: Option<usize> = std::env::var(ABORT_ENV).ok().and_then(|v| v.parse().ok());
     let terminal = options.progress && std::io::stderr().is_terminal();
-    let (h, w) = (config.data.height as usize, config.data.width as usize);
+    let (h, w) = config.train_size();
     let bs = config.training.batch_size;
     files.log(&format!(
         "{} {} on {}: {} train / {} validation frames at {w}x{h}, steps {first_step}..{steps}, batch {bs}",
@@ -289,7 +303,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
         let b = batch(config, &prepared.train, step as u64, TRAIN_STREAM, bs)?;
         batch_seconds += t0.elapsed().as_secs_f64();
         let lr = config.learning_rate(step);
-        let (next, terms) = net.step(&b, h, w, norm(config), lr, &mut optim, &device);
+        let (next, terms) = net.step(&b, h, w, loss(config), lr, &mut optim, &device);
         net = next;
         let pairs_per_s = bs as f64 / t0.elapsed().as_secs_f64();
         let done = step + 1;
@@ -368,8 +382,10 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
     let seconds = start.elapsed().as_secs_f64();
     let run_steps = steps.saturating_sub(first_step);
     let batch_ms = 1000.0 * batch_seconds / run_steps.max(1) as f64;
+    let peak = peak_resident_mib();
     files.log(&format!(
-        "done in {seconds:.1} s; data: {frames_prepared} frames prepared in {prepare_seconds:.1} s, {batch_ms:.2} ms per batch"
+        "done in {seconds:.1} s; data: {frames_prepared} frames prepared in {prepare_seconds:.1} s, {batch_ms:.2} ms per batch; peak resident memory {}",
+        peak.map_or("unknown".to_string(), |m| format!("{m:.0} MiB"))
     ))?;
     Ok(TrainSummary {
         run_dir: run_dir.to_path_buf(),
@@ -382,5 +398,6 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
         prepare_seconds,
         frames_prepared,
         batch_ms,
+        peak_resident_mib: peak,
     })
 }
