@@ -102,6 +102,13 @@ struct LocalizeArgs {
     /// Map mode: merge the scans of N frames on each side with the ground-truth poses.
     #[arg(long, default_value_t = 0)]
     map_radius: usize,
+    /// Plausibility gate: reject PnP answers farther from the prior than this many times the
+    /// farthest prior (sqrt(3) times the per-axis bounds); 0 switches the gate off.
+    #[arg(long, default_value_t = commonrep_eval::localization::DEFAULT_GATE_FACTOR)]
+    gate_factor: f64,
+    /// Plausibility gate: reject PnP answers with fewer inliers.
+    #[arg(long, default_value_t = commonrep_eval::localization::DEFAULT_GATE_MIN_INLIERS)]
+    gate_min_inliers: usize,
     #[arg(long, default_value = "flex")]
     backend: String,
     /// Report folder (must not exist, or be empty).
@@ -606,6 +613,8 @@ fn localize_command(args: &LocalizeArgs) -> Result<()> {
         seed: args.seed,
         map_radius: args.map_radius,
         backend: args.backend.parse()?,
+        gate_factor: args.gate_factor,
+        gate_min_inliers: args.gate_min_inliers,
     };
     let start = std::time::Instant::now();
     let report = localize_run(&args.run, &options, &args.out).with_context(|| {

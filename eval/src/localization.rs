@@ -19,7 +19,7 @@ use commonrep_train::plot::line;
 use commonrep_train::Backend;
 
 use crate::localize::{
-    build_map, draw_perturbation, localize_frame, perturbed_prior, render, Failure,
+    build_map, draw_perturbation, localize_frame, perturbed_prior, render, Failure, PlausibilityGate,
     FrameLocalization, LocalizeInput, Method, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
 };
 use crate::matching::Detector;
@@ -49,7 +49,15 @@ pub struct LocalizeOptions {
     /// frame's own scan.
     pub map_radius: usize,
     pub backend: Backend,
+    /// The plausibility gate's margin over the priors' reach (0: no gate).
+    pub gate_factor: f64,
+    pub gate_min_inliers: usize,
 }
+
+/// The gate's default margin over the farthest prior.
+pub const DEFAULT_GATE_FACTOR: f64 = 1.25;
+/// The gate's default least number of PnP inliers.
+pub const DEFAULT_GATE_MIN_INLIERS: usize = 10;
 
 impl Default for LocalizeOptions {
     fn default() -> Self {
@@ -64,6 +72,8 @@ impl Default for LocalizeOptions {
             seed: 0,
             map_radius: 0,
             backend: Backend::Flex,
+            gate_factor: DEFAULT_GATE_FACTOR,
+            gate_min_inliers: DEFAULT_GATE_MIN_INLIERS,
         }
     }
 }
@@ -77,6 +87,8 @@ pub struct StageSummary {
     pub localised: usize,
     pub too_few_matches: usize,
     pub pnp_failed: usize,
+    /// PnP answers the plausibility gate rejected.
+    pub rejected: usize,
     pub translation_median: Option<f64>,
     pub translation_mean: Option<f64>,
     pub rotation_median: Option<f64>,
@@ -137,6 +149,10 @@ pub fn summarise(frames: &[FrameResult], iterations: usize) -> Vec<StageSummary>
                     .iter()
                     .filter(|&&f| f == Failure::PnpFailed)
                     .count(),
+                rejected: failures
+                    .iter()
+                    .filter(|&&f| f == Failure::Implausible)
+                    .count(),
                 translation_mean: mean(t.iter().copied()),
                 translation_median: median(t),
                 rotation_mean: mean(r.iter().copied()),
@@ -156,7 +172,7 @@ fn opt(v: Option<f64>, digits: usize) -> String {
 /// The summary table: the prior once, then every method after each iteration.
 pub fn markdown_table(summaries: &[StageSummary]) -> String {
     let mut s = String::from(
-        "| method | after | localised | failures (too few matches / PnP) | translation median / mean (m) | rotation median / mean (deg) | within 0.5 m and 2 deg |\n\
+        "| method | after | localised | failures (too few matches / PnP / gate) | translation median / mean (m) | rotation median / mean (deg) | within 0.5 m and 2 deg |\n\
          |---|---|---|---|---|---|---|\n",
     );
     let mut prior_written = false;
@@ -174,11 +190,12 @@ pub fn markdown_table(summaries: &[StageSummary]) -> String {
         };
         let _ = writeln!(
             s,
-            "| {label} | {after} | {} of {} | {} / {} | {} / {} | {} / {} | {:.0} % |",
+            "| {label} | {after} | {} of {} | {} / {} / {} | {} / {} | {} / {} | {:.0} % |",
             r.localised,
             r.frames,
             r.too_few_matches,
             r.pnp_failed,
+            r.rejected,
             opt(r.translation_median, 3),
             opt(r.translation_mean, 3),
             opt(r.rotation_median, 2),
@@ -240,6 +257,7 @@ fn json_summaries(summaries: &[StageSummary]) -> serde_json::Value {
                     "localised": r.localised,
                     "too_few_matches": r.too_few_matches,
                     "pnp_failed": r.pnp_failed,
+                    "rejected_by_gate": r.rejected,
                     "translation_median_m": r.translation_median,
                     "translation_mean_m": r.translation_mean,
                     "rotation_median_deg": r.rotation_median,
@@ -362,6 +380,12 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
     if options.iterations == 0 {
         return bad("--iterations must be at least 1".into());
     }
+    if !(options.gate_factor.is_finite() && options.gate_factor >= 0.0) {
+        return bad(format!(
+            "--gate-factor {} must be a non-negative number (0: no gate)",
+            options.gate_factor
+        ));
+    }
     if !(options.max_translation.is_finite() && options.max_translation >= 0.0) {
         return bad(format!(
             "--max-translation {} must be a non-negative number of metres",
@@ -426,6 +450,14 @@ pub fn localize_run(
             range: depth_range,
             encoding,
             densify: data.densify,
+            gate: (options.gate_factor > 0.0).then(|| {
+                PlausibilityGate::for_priors(
+                    options.max_translation,
+                    options.max_rotation_deg,
+                    options.gate_factor,
+                    options.gate_min_inliers,
+                )
+            }),
             canny,
             detector: options.detector,
             cr_image: Some(&cr_image),
@@ -477,6 +509,20 @@ pub fn localize_run(
             crate::localize::MAP_AGREEMENT_RADIUS,
         )
     };
+    let gate_text = if options.gate_factor > 0.0 {
+        let g = PlausibilityGate::for_priors(
+            options.max_translation,
+            options.max_rotation_deg,
+            options.gate_factor,
+            options.gate_min_inliers,
+        );
+        format!(
+            "Plausibility gate: a PnP answer more than {:.2} m or {:.1} deg from the prior, or with fewer than {} inliers, is rejected (a failure, \"gate\" column).",
+            g.max_translation_m, g.max_rotation_deg, g.min_inliers
+        )
+    } else {
+        "No plausibility gate: every PnP answer counts.".to_string()
+    };
     let m = &run.config.model;
     let markdown = format!(
         "# commonrep localisation\n\n\
@@ -485,7 +531,7 @@ pub fn localize_run(
          Priors: the true `camera_from_lidar` perturbed by a translation uniform in ±{} m and roll, pitch and yaw uniform in ±{} deg per axis (seed {}). \
          Each iteration renders the map at the current estimate, matches with {} (cross-checked), lifts the rendered keypoints to map points through the index map \
          (nearest filled pixel within 2 px), and solves PnP with RANSAC (OpenCV solvePnPRansac, {} px, from the current estimate) and Levenberg-Marquardt refinement; \
-         {} iterations.\n\n{table}\n\
+         {} iterations. {gate_text}\n\n{table}\n\
          Translation error: distance between the estimated and the true camera centre; rotation error: angle of the rotation between them. \
          Medians and means are over the localised frames; a frame that has not been localised (too few matches lifted to map points, or no PnP pose) is counted as a failure, \
          and counts as outside the 0.5 m / 2 deg share. A later iteration that fails keeps the previous estimate. \
@@ -523,6 +569,8 @@ pub fn localize_run(
         "detector": options.detector.name(),
         "seed": options.seed,
         "map_radius": options.map_radius,
+        "gate_factor": options.gate_factor,
+        "gate_min_inliers": options.gate_min_inliers,
         "map_points_mean": mean_points,
         "map_agreement_m_mean": mean_agreement,
         "backend": options.backend.to_string(),

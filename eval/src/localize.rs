@@ -460,6 +460,9 @@ pub enum Failure {
     TooFewMatches,
     /// RANSAC found no pose that enough correspondences agree with.
     PnpFailed,
+    /// PnP answered, but the plausibility gate rejected the answer (too far from the prior, or
+    /// explained by too few inliers).
+    Implausible,
 }
 
 impl Failure {
@@ -467,7 +470,45 @@ impl Failure {
         match self {
             Failure::TooFewMatches => "too_few_matches",
             Failure::PnpFailed => "pnp_failed",
+            Failure::Implausible => "rejected_by_gate",
         }
+    }
+}
+
+/// What a PnP answer must satisfy to count: six wrong correspondences can agree on a wrong pose
+/// within a few pixels, so an answer farther from the prior than the prior can be wrong (with
+/// a margin), or supported by few inliers, is a failure, never a success.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlausibilityGate {
+    /// Largest distance between the prior's and the answer's camera centres (m).
+    pub max_translation_m: f64,
+    /// Largest angle between the prior's and the answer's orientations (degrees).
+    pub max_rotation_deg: f64,
+    pub min_inliers: usize,
+}
+
+impl PlausibilityGate {
+    /// The gate for priors drawn per axis within `max_translation` m and `max_rotation_deg`:
+    /// the farthest such prior lies `sqrt(3)` times the per-axis bound away (translation; about
+    /// that for small rotations), times `factor`.
+    pub fn for_priors(
+        max_translation: f64,
+        max_rotation_deg: f64,
+        factor: f64,
+        min_inliers: usize,
+    ) -> Self {
+        PlausibilityGate {
+            max_translation_m: factor * 3f64.sqrt() * max_translation,
+            max_rotation_deg: factor * 3f64.sqrt() * max_rotation_deg,
+            min_inliers,
+        }
+    }
+
+    pub fn admits(&self, prior: &Isometry3<f64>, answer: &Isometry3<f64>, inliers: usize) -> bool {
+        let e = pose_error(prior, answer);
+        inliers >= self.min_inliers
+            && e.translation_m <= self.max_translation_m
+            && e.rotation_deg <= self.max_rotation_deg
     }
 }
 
@@ -497,6 +538,8 @@ pub struct LocalizeInput<'a> {
     pub encoding: DepthEncoding,
     /// Densify the rendered depth before encoding it, as the run's training did.
     pub densify: bool,
+    /// Rejects implausible PnP answers (`None`: every answer counts).
+    pub gate: Option<PlausibilityGate>,
     pub canny: CannyParams,
     pub detector: Detector,
     /// The image CR (needed by [`Method::Cr`]).
@@ -598,6 +641,13 @@ pub fn localize_frame(
             (Some(Failure::TooFewMatches), 0)
         } else {
             match solve_pnp(input.camera, &correspondences, &current)? {
+                Some(s)
+                    if input
+                        .gate
+                        .is_some_and(|g| !g.admits(prior, &s.camera_from_map, s.inliers)) =>
+                {
+                    (Some(Failure::Implausible), s.inliers)
+                }
                 Some(s) => {
                     // A correspondence (image pixel, map point) holds whatever pose it was
                     // found from, so every iteration's are evidence for every pose: a

@@ -12,6 +12,7 @@ use commonrep_eval::localization::{frames_csv, summarise, FrameResult};
 use commonrep_eval::localize::{
     build_map, draw_perturbation, ground_truth_correspondences, lift, localize_frame,
     perturbed_prior, pose_error, render, solve_pnp, Failure, LocalMap, LocalizeInput, Method,
+    PlausibilityGate,
 };
 use commonrep_eval::matching::Detector;
 
@@ -169,6 +170,7 @@ fn input<'a>(
         range: range(),
         encoding: DepthEncoding::Linear,
         densify: false,
+        gate: None,
         canny: CannyParams {
             low: 50.0,
             high: 150.0,
@@ -214,6 +216,44 @@ fn iteration_does_not_make_a_converged_estimate_worse() {
             it.correspondences
         );
     }
+}
+
+#[test]
+fn the_plausibility_gate_rejects_answers_beyond_the_prior_bounds() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, camera, map) = scene(dir.path());
+    let grey = ImageF32::new(camera.width(), camera.height());
+    // The prior is 1.27 m from the truth; PnP from ground-truth
+    // correspondences answers the truth. A gate that admits answers within 0.5 m of the prior
+    // must call that answer implausible (a failure, the estimate stays the prior), one that
+    // admits 2 m must take it, and one that asks for more inliers than there are must not.
+    let prior = perturbed_prior(&map.camera_from_map, &known_perturbation());
+    let e = pose_error(&map.camera_from_map, &prior);
+    assert!((e.translation_m - 1.269).abs() < 0.001, "{e:?}");
+    let gated = |gate: PlausibilityGate| {
+        let mut inp = input(&camera, &grey, &map, None, None);
+        inp.gate = Some(gate);
+        localize_frame(&inp, Method::GroundTruth, &prior, 2).unwrap()
+    };
+    let tight = gated(PlausibilityGate {
+        max_translation_m: 0.5,
+        max_rotation_deg: 20.0,
+        min_inliers: 6,
+    });
+    assert!(tight.iterations.iter().all(|it| it.failure == Some(Failure::Implausible)));
+    assert_eq!(tight.error_after(2), None);
+    assert_eq!(tight.failure_after(2), Some(Failure::Implausible));
+    let wide = gated(PlausibilityGate::for_priors(2.0, 10.0, 1.25, 10));
+    assert!(wide.error_after(1).unwrap().translation_m < 0.02);
+    let few = gated(PlausibilityGate {
+        max_translation_m: 10.0,
+        max_rotation_deg: 90.0,
+        min_inliers: 1_000_000,
+    });
+    assert_eq!(few.failure_after(2), Some(Failure::Implausible));
+    // The gate for 2 m / 10 degree priors reaches sqrt(3) x 1.25 x the bounds.
+    let g = PlausibilityGate::for_priors(2.0, 10.0, 1.25, 10);
+    assert!((g.max_translation_m - 4.330).abs() < 1e-3 && (g.max_rotation_deg - 21.65).abs() < 0.01);
 }
 
 #[test]

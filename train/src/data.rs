@@ -358,3 +358,60 @@ pub fn edge_batch(
     }
     Ok(b)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every pixel holds its own coordinates, `x + 1000 y`.
+    fn coordinates(w: u32, h: u32) -> ImageF32 {
+        let data = (0..h)
+            .flat_map(|y| (0..w).map(move |x| (x + 1000 * y) as f32))
+            .collect();
+        ImageF32::from_vec(w, h, data).unwrap()
+    }
+
+    #[test]
+    fn crops_keep_image_depth_and_target_aligned() {
+        let augment = AugmentConfig {
+            crop: Some([16, 8]),
+            flip: true,
+            brightness: 0.0,
+        };
+        let frame = coordinates(48, 20);
+        let mut r = SplitMix64::new(5);
+        let mut flipped = 0;
+        for _ in 0..50 {
+            let a = Augmentation::draw(&mut r, &augment, 48, 20);
+            assert!(a.x0 + 16 <= 48 && a.y0 + 8 <= 20);
+            flipped += a.flip as usize;
+            let (mut image, mut depth, mut edges) = (Vec::new(), Vec::new(), Vec::new());
+            a.cut(&frame, 16, 8, &mut image, |v| v);
+            a.cut(&frame, 16, 8, &mut depth, |v| v);
+            a.cut(&frame, 16, 8, &mut edges, |v| v);
+            assert_eq!(image, depth);
+            assert_eq!(image, edges);
+            for j in 0..8 {
+                for i in 0..16 {
+                    let x = if a.flip { a.x0 + 15 - i } else { a.x0 + i };
+                    let expected = (x + 1000 * (a.y0 + j)) as f32;
+                    assert_eq!(image[j * 16 + i], expected, "({i}, {j}) of {:?}", (a.x0, a.y0, a.flip));
+                }
+            }
+        }
+        assert!((10..40).contains(&flipped), "{flipped} of 50 flipped");
+        // Brightness jitter stays in [0, 1].
+        let bright = AugmentConfig {
+            crop: None,
+            flip: false,
+            brightness: 0.5,
+        };
+        let grey = ImageF32::from_vec(4, 1, vec![0.0, 0.3, 0.7, 1.0]).unwrap();
+        for _ in 0..20 {
+            let a = Augmentation::draw(&mut r, &bright, 4, 1);
+            let mut out = Vec::new();
+            a.cut(&grey, 4, 1, &mut out, |v| (v * a.gain + a.offset).clamp(0.0, 1.0));
+            assert!(out.iter().all(|v| (0.0..=1.0).contains(v)));
+        }
+    }
+}

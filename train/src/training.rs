@@ -87,6 +87,19 @@ pub fn prepare_data(config: &TrainConfig, progress: bool) -> Result<Prepared> {
     })
 }
 
+/// The mean edge share of the targets of `frames` (read back one at a time, memory stays
+/// bounded).
+pub fn edge_share(frames: &FrameSet) -> Result<f64> {
+    let mut sum = 0.0;
+    for (sequence, len) in frames.lengths().into_iter().enumerate() {
+        for frame in 0..len {
+            let f = frames.load(commonrep_data::sampler::FrameId { sequence, frame })?;
+            sum += commonrep_data::targets::edge_share(&f.edges) as f64;
+        }
+    }
+    Ok(sum / frames.len().max(1) as f64)
+}
+
 /// The batch of `step` from `frames` for the config's architecture.
 pub fn batch(
     config: &TrainConfig,
@@ -290,6 +303,18 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
         prepared.train.len(),
         prepared.validation.len()
     ))?;
+    if config.model.architecture == "common_edges" {
+        let share = edge_share(&prepared.train)?;
+        let line = format!(
+            "edge target `{}`: {:.2} % of the training pixels on an edge",
+            config.data.target.kind,
+            100.0 * share
+        );
+        files.log(&line)?;
+        if options.progress {
+            eprintln!("{line}");
+        }
+    }
     let start = Instant::now();
     let mut last = LossTerms {
         total: f32::NAN,
