@@ -106,6 +106,10 @@ struct LocalizeArgs {
     /// farthest prior (sqrt(3) times the per-axis bounds); 0 switches the gate off.
     #[arg(long, default_value_t = commonrep_eval::localization::DEFAULT_GATE_FACTOR)]
     gate_factor: f64,
+    /// Lift rendered keypoints through the densified rendered depth, with a measured pixel
+    /// within N px (0: the nearest filled pixel within 2 px).
+    #[arg(long, default_value_t = 0)]
+    lift_radius: u32,
     /// Plausibility gate: reject PnP answers with fewer inliers.
     #[arg(long, default_value_t = commonrep_eval::localization::DEFAULT_GATE_MIN_INLIERS)]
     gate_min_inliers: usize,
@@ -615,6 +619,13 @@ fn localize_command(args: &LocalizeArgs) -> Result<()> {
         backend: args.backend.parse()?,
         gate_factor: args.gate_factor,
         gate_min_inliers: args.gate_min_inliers,
+        lifting: if args.lift_radius == 0 {
+            commonrep_eval::localize::Lifting::Nearest
+        } else {
+            commonrep_eval::localize::Lifting::Densified {
+                radius_px: args.lift_radius,
+            }
+        },
     };
     let start = std::time::Instant::now();
     let report = localize_run(&args.run, &options, &args.out).with_context(|| {

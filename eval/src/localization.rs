@@ -19,7 +19,8 @@ use commonrep_train::plot::line;
 use commonrep_train::Backend;
 
 use crate::localize::{
-    build_map, draw_perturbation, localize_frame, perturbed_prior, render, Failure, PlausibilityGate,
+    build_map, draw_perturbation, localize_frame, perturbed_prior, render, Failure, Lifting,
+    PlausibilityGate,
     FrameLocalization, LocalizeInput, Method, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
 };
 use crate::matching::Detector;
@@ -52,6 +53,7 @@ pub struct LocalizeOptions {
     /// The plausibility gate's margin over the priors' reach (0: no gate).
     pub gate_factor: f64,
     pub gate_min_inliers: usize,
+    pub lifting: Lifting,
 }
 
 /// The gate's default margin over the farthest prior.
@@ -74,6 +76,7 @@ impl Default for LocalizeOptions {
             backend: Backend::Flex,
             gate_factor: DEFAULT_GATE_FACTOR,
             gate_min_inliers: DEFAULT_GATE_MIN_INLIERS,
+            lifting: Lifting::Nearest,
         }
     }
 }
@@ -458,6 +461,7 @@ pub fn localize_run(
                     options.gate_min_inliers,
                 )
             }),
+            lifting: options.lifting,
             canny,
             detector: options.detector,
             cr_image: Some(&cr_image),
@@ -523,6 +527,12 @@ pub fn localize_run(
     } else {
         "No plausibility gate: every PnP answer counts.".to_string()
     };
+    let lift_text = match options.lifting {
+        Lifting::Nearest => "nearest filled pixel within 2 px".to_string(),
+        Lifting::Densified { radius_px } => format!(
+            "a keypoint's own map point, else back-projected at the densified rendered depth where a measured pixel lies within {radius_px} px"
+        ),
+    };
     let m = &run.config.model;
     let markdown = format!(
         "# commonrep localisation\n\n\
@@ -530,7 +540,7 @@ pub fn localize_run(
          Map: {map_text}, {mean_points:.0} points on average. \
          Priors: the true `camera_from_lidar` perturbed by a translation uniform in ±{} m and roll, pitch and yaw uniform in ±{} deg per axis (seed {}). \
          Each iteration renders the map at the current estimate, matches with {} (cross-checked), lifts the rendered keypoints to map points through the index map \
-         (nearest filled pixel within 2 px), and solves PnP with RANSAC (OpenCV solvePnPRansac, {} px, from the current estimate) and Levenberg-Marquardt refinement; \
+         ({lift_text}), and solves PnP with RANSAC (OpenCV solvePnPRansac, {} px, from the current estimate) and Levenberg-Marquardt refinement; \
          {} iterations. {gate_text}\n\n{table}\n\
          Translation error: distance between the estimated and the true camera centre; rotation error: angle of the rotation between them. \
          Medians and means are over the localised frames; a frame that has not been localised (too few matches lifted to map points, or no PnP pose) is counted as a failure, \
@@ -571,6 +581,7 @@ pub fn localize_run(
         "map_radius": options.map_radius,
         "gate_factor": options.gate_factor,
         "gate_min_inliers": options.gate_min_inliers,
+        "lifting": format!("{:?}", options.lifting),
         "map_points_mean": mean_points,
         "map_agreement_m_mean": mean_agreement,
         "backend": options.backend.to_string(),

@@ -13,6 +13,7 @@ use opencv::calib3d;
 use opencv::core::{Mat, Point2f, Point3f, TermCriteria, Vector, CV_64F};
 use opencv::prelude::*;
 
+use commonrep_data::densify::densify_depth;
 use commonrep_data::neighbours::{median_nearest_distance, VoxelGrid};
 use commonrep_data::preprocess::{canny_edges, encode_depth, CannyParams, DepthEncoding};
 use commonrep_data::sampler::SplitMix64;
@@ -258,6 +259,55 @@ pub fn lift(projection: &Projection, map: &LocalMap, x: f32, y: f32) -> Option<P
     Some(Point3::new(p[0] as f64, p[1] as f64, p[2] as f64))
 }
 
+/// Lifts a rendered keypoint through the densified rendered depth: a keypoint on its own
+/// measured pixel takes that map point (as [`lift`]); one between scan lines, with a measured
+/// pixel within `radius_px` (Chebyshev), is back-projected along its own ray at the densified
+/// depth and carried into the map frame with the render pose, so a match on a CR edge next to
+/// a sparse scan line still becomes a correspondence. `None` without measured support.
+#[allow(clippy::too_many_arguments)]
+pub fn lift_densified(
+    camera: &Camera,
+    projection: &Projection,
+    dense: &ImageF32,
+    map: &LocalMap,
+    camera_from_map: &Isometry3<f64>,
+    x: f32,
+    y: f32,
+    radius_px: u32,
+) -> Option<Point3<f64>> {
+    let (w, h) = (projection.depth.width as i64, projection.depth.height as i64);
+    let (px, py) = (x.round() as i64, y.round() as i64);
+    if px < 0 || py < 0 || px >= w || py >= h {
+        return None;
+    }
+    if let Some(hit) = projection.point_at(px as u32, py as u32) {
+        let p = map.cloud.points[hit.point];
+        return Some(Point3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+    }
+    let r = radius_px as i64;
+    let supported = ((py - r).max(0)..=(py + r).min(h - 1)).any(|yy| {
+        ((px - r).max(0)..=(px + r).min(w - 1))
+            .any(|xx| projection.point_at(xx as u32, yy as u32).is_some())
+    });
+    let z = dense.get(px as u32, py as u32);
+    if !supported || z <= 0.0 {
+        return None;
+    }
+    let p = camera
+        .unproject(&Point2::new(x as f64, y as f64), z as f64)
+        .ok()?;
+    Some(camera_from_map.inverse() * p)
+}
+
+/// How rendered keypoints become map points.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lifting {
+    /// The map point of the keypoint's pixel or of the nearest filled one within 2 px.
+    Nearest,
+    /// Through the densified rendered depth, with measured support within this many px.
+    Densified { radius_px: u32 },
+}
+
 /// A camera-image pixel and the map point it shows.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Correspondence {
@@ -293,19 +343,40 @@ pub fn ground_truth_correspondences(
 /// Matches from the camera-side image (query) to the rendered side, each lifted to its map
 /// point; matches whose rendered keypoint has no point nearby are dropped. Returns the number
 /// of matches and the correspondences.
+#[allow(clippy::too_many_arguments)]
 pub fn matched_correspondences(
     detector: Detector,
     image_features: &Features,
     rendered: &GrayImage,
+    camera: &Camera,
     projection: &Projection,
     map: &LocalMap,
+    camera_from_map: &Isometry3<f64>,
+    lifting: Lifting,
 ) -> Result<(usize, Vec<Correspondence>)> {
     let rendered_features = detect(detector, rendered)?;
     let (_, matches) = match_features(detector, image_features, &rendered_features)?;
+    let dense = match lifting {
+        Lifting::Densified { .. } => Some(densify_depth(&projection.depth)),
+        Lifting::Nearest => None,
+    };
     let correspondences = matches
         .iter()
         .filter_map(|m| {
-            let p = lift(projection, map, m.second.0, m.second.1)?;
+            let (x, y) = (m.second.0, m.second.1);
+            let p = match (lifting, &dense) {
+                (Lifting::Densified { radius_px }, Some(dense)) => lift_densified(
+                    camera,
+                    projection,
+                    dense,
+                    map,
+                    camera_from_map,
+                    x,
+                    y,
+                    radius_px,
+                ),
+                _ => lift(projection, map, x, y),
+            }?;
             Some(Correspondence {
                 image: Point2::new(m.first.0 as f64, m.first.1 as f64),
                 map: p,
@@ -540,6 +611,8 @@ pub struct LocalizeInput<'a> {
     pub densify: bool,
     /// Rejects implausible PnP answers (`None`: every answer counts).
     pub gate: Option<PlausibilityGate>,
+    /// How matched rendered keypoints become map points.
+    pub lifting: Lifting,
     pub canny: CannyParams,
     pub detector: Detector,
     /// The image CR (needed by [`Method::Cr`]).
@@ -631,8 +704,11 @@ pub fn localize_frame(
                     input.detector,
                     features,
                     &rendered.to_gray8(),
+                    input.camera,
                     &projection,
                     input.map,
+                    &current,
+                    input.lifting,
                 )?
             }
         };

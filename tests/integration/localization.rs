@@ -10,9 +10,9 @@ use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{Camera, DepthRange, ImageF32, Sequence};
 use commonrep_eval::localization::{frames_csv, summarise, FrameResult};
 use commonrep_eval::localize::{
-    build_map, draw_perturbation, ground_truth_correspondences, lift, localize_frame,
+    build_map, draw_perturbation, ground_truth_correspondences, lift, lift_densified, localize_frame,
     perturbed_prior, pose_error, render, solve_pnp, Failure, LocalMap, LocalizeInput, Method,
-    PlausibilityGate,
+    Lifting, PlausibilityGate,
 };
 use commonrep_eval::matching::Detector;
 
@@ -171,6 +171,7 @@ fn input<'a>(
         encoding: DepthEncoding::Linear,
         densify: false,
         gate: None,
+        lifting: Lifting::Nearest,
         canny: CannyParams {
             low: 50.0,
             high: 150.0,
@@ -215,6 +216,52 @@ fn iteration_does_not_make_a_converged_estimate_worse() {
             it.inliers,
             it.correspondences
         );
+    }
+}
+
+#[test]
+fn lifting_through_the_densified_depth_lands_on_the_surface() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, camera, map) = scene(dir.path());
+    let pose = map.camera_from_map;
+    let projection = render(&camera, &map, &pose, &range()).unwrap();
+    let dense = commonrep_data::densify::densify_depth(&projection.depth);
+    let grid = commonrep_data::neighbours::VoxelGrid::new(
+        map.cloud
+            .points
+            .iter()
+            .map(|p| nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)),
+        1.0,
+    );
+    let (w, h) = (projection.depth.width, projection.depth.height);
+    let (mut lifted, mut nearest_only, mut off_surface) = (0, 0, Vec::new());
+    for y in 0..h {
+        for x in 0..w {
+            if projection.point_at(x, y).is_some() {
+                continue;
+            }
+            let near = lift(&projection, &map, x as f32, y as f32).is_some();
+            let Some(p) = lift_densified(&camera, &projection, &dense, &map, &pose, x as f32, y as f32, 4)
+            else {
+                continue;
+            };
+            lifted += 1;
+            nearest_only += near as usize;
+            // Back on its own pixel under the render pose, and on the scanned surface.
+            let uv = camera.project(&(pose * p)).unwrap();
+            assert!((uv.x - x as f64).abs() < 1e-6 && (uv.y - y as f64).abs() < 1e-6);
+            off_surface.push(grid.nearest(&p).unwrap_or(1.0));
+        }
+    }
+    off_surface.sort_by(f64::total_cmp);
+    let median = off_surface[off_surface.len() / 2];
+    eprintln!("{lifted} empty pixels lifted through the densified depth ({nearest_only} also within 2 px of a point); median distance to the nearest map point {median:.3} m");
+    assert!(lifted > nearest_only, "the densified lifting reaches farther");
+    assert!(median < 0.25, "{median}");
+    // Without a measured pixel within the radius there is nothing to lift.
+    let lonely = (0..w).find(|&x| (0..5).all(|y| (x.saturating_sub(4)..(x + 5).min(w)).all(|xx| projection.point_at(xx, y).is_none())));
+    if let Some(x) = lonely {
+        assert!(lift_densified(&camera, &projection, &dense, &map, &pose, x as f32, 0.0, 4).is_none());
     }
 }
 
