@@ -302,6 +302,9 @@ struct ProjectArgs {
     /// Undistort a fisheye camera into a virtual pinhole first.
     #[arg(long)]
     undistort: bool,
+    /// Densify the projected depth (Ku et al. 2018, as `data.densify` does for the networks).
+    #[arg(long)]
+    densify: bool,
     #[arg(long, default_value_t = commonrep_data::projection::DEFAULT_MIN_DEPTH)]
     min_depth: f32,
     #[arg(long, default_value_t = commonrep_data::projection::DEFAULT_MAX_DEPTH)]
@@ -406,25 +409,22 @@ fn project(args: &ProjectArgs) -> Result<()> {
         .load_clouds(args.frame)
         .with_context(|| format!("reading the point clouds of frame {}", args.frame))?;
     let projection = project_scans(&view.camera, &seq.scans(&clouds), &range)?;
+    let depth = commonrep_train::data::network_depth(&projection.depth, args.densify);
     let overlay = match &args.overlay {
         Some(_) => {
             let image = seq
                 .load_image(args.frame)
                 .with_context(|| format!("reading the image of frame {}", args.frame))?;
-            Some(overlay_depth(
-                &view.image(&image)?,
-                &projection.depth,
-                range.max_depth,
-            )?)
+            Some(overlay_depth(&view.image(&image)?, &depth, range.max_depth)?)
         }
         None => None,
     };
-    save_depth_png16(&args.out, &projection.depth)?;
+    save_depth_png16(&args.out, &depth)?;
     if let (Some(path), Some(img)) = (&args.overlay, &overlay) {
         save_rgb(path, img)?;
     }
     if let Some(path) = &args.colour {
-        save_rgb(path, &colorize_depth(&projection.depth, range.max_depth))?;
+        save_rgb(path, &colorize_depth(&depth, range.max_depth))?;
     }
     let s = projection.stats;
     println!("intrinsics at {w}x{h}: {}", describe_camera(&view.camera));
@@ -436,6 +436,14 @@ fn project(args: &ProjectArgs) -> Result<()> {
         w * h,
         100.0 * s.filled as f64 / (w * h) as f64
     );
+    if args.densify {
+        let dense = depth.count_nonzero();
+        println!(
+            "densified: {dense} of {} pixels filled ({:.1} %), measured pixels kept",
+            w * h,
+            100.0 * dense as f64 / (w * h) as f64
+        );
+    }
     println!(
         "rejected: behind camera {}, nearer than {} m {}, beyond {} m {}, outside image {}, occluded {}",
         s.behind_camera, range.min_depth, s.too_near, range.max_depth, s.too_far, s.outside_image, s.occluded

@@ -1,5 +1,6 @@
 //! Projection throughput: a real ~120k-point KITTI scan (the shared sample, when present; else a
-//! synthetic scan of the same size, and the benchmark says so) into 496x144 and 1242x375.
+//! synthetic scan of the same size, and the benchmark says so) into 496x144 and 1242x375, and
+//! the densification of the projected depth at both sizes.
 
 use std::path::Path;
 
@@ -57,6 +58,16 @@ fn bench(c: &mut Criterion) {
         let (cam, _) = camera.fit_to_size(w, h).expect("valid size");
         group.bench_function(format!("{}k_points_{w}x{h}", cloud.len() / 1000), |b| {
             b.iter(|| project_scans(&cam, &scan, &range).expect("projects"))
+        });
+    }
+    group.finish();
+    // Densification of the projected depth (data.densify), one core, per depth map.
+    let mut group = c.benchmark_group("densify");
+    for (w, h) in [(496, 144), (1242, 375)] {
+        let (cam, _) = camera.fit_to_size(w, h).expect("valid size");
+        let depth = project_scans(&cam, &scan, &range).expect("projects").depth;
+        group.bench_function(format!("{w}x{h}"), |b| {
+            b.iter(|| commonrep_data::densify::densify_depth(&depth))
         });
     }
     group.finish();

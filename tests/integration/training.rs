@@ -431,3 +431,49 @@ fn source_lists_and_one_source_do_not_mix() {
     let e = TrainConfig::from_toml_str(&none, &[]).unwrap_err().to_string();
     assert!(e.contains("data.validation_frames"), "{e}");
 }
+
+#[test]
+fn init_from_starts_from_another_runs_weights_and_rejects_another_network() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = tiny_run(dir.path(), "common_edges", 3);
+    let config = tiny_config(dir.path(), "common_edges", 3);
+    let init = format!("training.init_from={}", toml_string(&source));
+    // One step at a learning rate of 1e-12 moves no weight measurably: the fine-tuning run's
+    // CRs equal the source run's.
+    let tuned = dir.path().join("tuned");
+    assert_ok(&train_cli(
+        &config,
+        &tuned,
+        &["--set", &init, "--set", "training.steps=1", "--set", "optimizer.learning_rate=1e-12"],
+    ));
+    let (a, b) = (Run::open(&source, Backend::Flex).unwrap(), Run::open(&tuned, Backend::Flex).unwrap());
+    let input = commonrep_data::ImageF32::from_vec(
+        64,
+        32,
+        (0..64 * 32).map(|i| ((i * 37) % 101) as f32 / 100.0).collect(),
+    )
+    .unwrap();
+    for image_side in [true, false] {
+        let (x, y) = (a.generate(&input, image_side).unwrap(), b.generate(&input, image_side).unwrap());
+        let diff = x.data.iter().zip(&y.data).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
+        assert!(diff < 1e-5, "outputs differ by {diff}");
+    }
+    // A fresh run differs from it (the check above can fail).
+    let fresh = dir.path().join("fresh");
+    assert_ok(&train_cli(&config, &fresh, &["--set", "training.steps=1", "--set", "training.seed=99"]));
+    let c = Run::open(&fresh, Backend::Flex).unwrap();
+    assert_ne!(a.generate(&input, true).unwrap().data, c.generate(&input, true).unwrap().data);
+    // Another network, or a folder without a checkpoint: errors naming what is wrong.
+    let o = train_cli(&config, &dir.path().join("bad"), &["--set", &init, "--set", "model.channels=[4, 16]"]);
+    assert_fails_with(&o, &["init_from", "channels [4, 8]", "[4, 16]"]);
+    let o = train_cli(
+        &config,
+        &dir.path().join("bad2"),
+        &["--set", &format!("training.init_from={}", toml_string(dir.path()))],
+    );
+    assert_fails_with(&o, &["init_from", "no complete checkpoint"]);
+}
+
+fn toml_string(p: &Path) -> String {
+    format!("\"{}\"", p.display())
+}

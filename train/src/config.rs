@@ -316,6 +316,11 @@ pub struct TrainingConfig {
     pub checkpoint_interval: usize,
     pub seed: u64,
     pub output_dir: PathBuf,
+    /// Start from the weights of another run's checkpoint (fine-tuning); the networks must
+    /// agree. The optimiser and schedule start afresh; resuming a fine-tuning run continues
+    /// from its own checkpoint.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<PathBuf>,
 }
 
 fn default_depth_encoding() -> String {

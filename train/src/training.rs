@@ -265,6 +265,18 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
     let mut optim = optimizer(config);
     let mut first_step = 0;
     let metrics = run_dir.join(METRICS_FILE);
+    if let (Some(source), false) = (&config.training.init_from, options.resume && existing.is_some()) {
+        let dir = checkpoint::find(source).ok_or_else(|| TrainError::ConfigFile {
+            path: source.clone(),
+            message: "`training.init_from`: no complete checkpoint in this run folder".into(),
+        })?;
+        net = checkpoint::load_network(&dir, &config.model, net)
+            .map_err(|e| TrainError::ConfigFile {
+                path: config_path.clone(),
+                message: format!("`training.init_from` = {}: {e}", source.display()),
+            })?
+            .0;
+    }
     if let (true, Some(dir)) = (options.resume, &existing) {
         let (loaded, state) = checkpoint::load_network(dir, &config.model, net)?;
         net = loaded;
