@@ -427,6 +427,11 @@ fn source_lists_and_one_source_do_not_mix() {
     );
     let e = TrainConfig::from_toml_str(&both, &[]).unwrap_err().to_string();
     assert!(e.contains("either `source`"), "{e}");
+    // An override of one key of an absent table takes the defaults for the rest.
+    let set = ["data.target.kind=common".to_string(), "data.canny.low=30".to_string()];
+    let c = TrainConfig::from_toml_str(&text, &set).unwrap();
+    assert_eq!((c.data.target.kind.as_str(), c.data.target.common_radius), ("common", 2));
+    assert_eq!((c.data.canny.low, c.data.canny.high), (30.0, 150.0));
     let none = text.replace("validation_frames = \"18..24\"\n", "");
     let e = TrainConfig::from_toml_str(&none, &[]).unwrap_err().to_string();
     assert!(e.contains("data.validation_frames"), "{e}");

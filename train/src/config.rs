@@ -65,7 +65,7 @@ pub struct DataConfig {
 
 /// The Common Edges training target (data crate `targets`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct TargetConfig {
     /// `canny` (the paper), `depth`, `common` or `union`.
     pub kind: String,
@@ -208,7 +208,7 @@ pub enum DataSource {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct SamplerConfig {
     pub p_similar: f64,
     pub similar_window: [usize; 2],
@@ -232,7 +232,7 @@ impl Default for SamplerConfig {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct CannyConfig {
     pub low: f32,
     pub high: f32,
