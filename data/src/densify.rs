@@ -3,7 +3,8 @@
 //! depths are inverted (so that a dilation keeps the nearer surface), dilated with a diamond
 //! kernel, small holes are closed and filled, large holes filled with a wide kernel, outliers
 //! removed with a median and the result smoothed with a Gaussian; measured pixels keep their
-//! measured depth. Pure Rust, separable where the kernel allows: milliseconds at network sizes.
+//! measured depth. Pure Rust, separable where the kernel allows: 34 ms at 496x144 and 274 ms at
+//! 1242x375 on one core of the 2-core development machine (`cargo bench --bench projection`).
 
 use crate::raster::{DepthMap, ImageF32};
 
