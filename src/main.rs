@@ -415,7 +415,11 @@ fn project(args: &ProjectArgs) -> Result<()> {
             let image = seq
                 .load_image(args.frame)
                 .with_context(|| format!("reading the image of frame {}", args.frame))?;
-            Some(overlay_depth(&view.image(&image)?, &depth, range.max_depth)?)
+            Some(overlay_depth(
+                &view.image(&image)?,
+                &depth,
+                range.max_depth,
+            )?)
         }
         None => None,
     };

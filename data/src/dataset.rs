@@ -56,7 +56,10 @@ pub enum PoseSource {
     File(PathBuf),
     /// KITTI raw OXTS GPS/IMU records, converted as the devkit does, through this IMU-to-Velodyne
     /// calibration.
-    Oxts { dir: PathBuf, imu_to_velo: PathBuf },
+    Oxts {
+        dir: PathBuf,
+        imu_to_velo: PathBuf,
+    },
     /// The manifest's `world_from_camera` entries.
     Manifest,
 }

@@ -216,7 +216,11 @@ mod tests {
             }
         }
         let filled = out.data.iter().filter(|&&v| v > 0.0).count();
-        assert_eq!(filled, out.data.len(), "every hole between scan lines is filled");
+        assert_eq!(
+            filled,
+            out.data.len(),
+            "every hole between scan lines is filled"
+        );
         // Inside the box the fill is the box's depth, far from it the wall's.
         assert!((out.get(15, 13) - 5.0).abs() < 0.5, "{}", out.get(15, 13));
         assert!((out.get(32, 13) - 20.0).abs() < 0.5, "{}", out.get(32, 13));

@@ -20,6 +20,11 @@ pub struct PointCloud {
 /// Bytes per point of a KITTI `.bin` scan: four little-endian `f32`.
 const KITTI_BIN_POINT_BYTES: usize = 16;
 
+/// The position of a point record `[x, y, z, reflectance]` in double precision.
+pub fn point_xyz(p: &[f32; 4]) -> nalgebra::Point3<f64> {
+    nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+}
+
 impl PointCloud {
     pub fn len(&self) -> usize {
         self.points.len()

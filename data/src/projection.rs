@@ -272,7 +272,7 @@ fn project_general(
 ) {
     let w = camera.width() as usize;
     for (i, p) in scan.cloud.points.iter().enumerate() {
-        let point = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+        let point = crate::pointcloud::point_xyz(p);
         match project_point(camera, &scan.camera_from_lidar, &point, range) {
             Ok(((u, v), z)) => zb.offer(v as usize * w + u as usize, z, offset + i as u32),
             Err(why) => zb.stats.reject(why),

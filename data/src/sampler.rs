@@ -61,6 +61,23 @@ pub struct FrameId {
     pub frame: usize,
 }
 
+/// A frame drawn uniformly over all frames of sequences of the given lengths (at least one
+/// frame in all).
+pub fn uniform_frame(rng: &mut SplitMix64, lengths: &[usize]) -> FrameId {
+    let total: usize = lengths.iter().sum();
+    let mut k = rng.below(total.max(1));
+    for (sequence, &len) in lengths.iter().enumerate() {
+        if k < len {
+            return FrameId { sequence, frame: k };
+        }
+        k -= len;
+    }
+    FrameId {
+        sequence: 0,
+        frame: 0,
+    }
+}
+
 /// Settings of the Double Siamese pair sampler.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PairSamplerConfig {
@@ -138,17 +155,8 @@ impl PairSampler {
         })
     }
 
-    /// A uniformly drawn frame over all sequences.
     fn any_frame(&mut self) -> FrameId {
-        let total: usize = self.lengths.iter().sum();
-        let mut k = self.rng.below(total);
-        for (sequence, &len) in self.lengths.iter().enumerate() {
-            if k < len {
-                return FrameId { sequence, frame: k };
-            }
-            k -= len;
-        }
-        unreachable!("k < total by construction")
+        uniform_frame(&mut self.rng, &self.lengths)
     }
 
     pub fn next_pair(&mut self) -> FramePair {

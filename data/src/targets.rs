@@ -221,7 +221,10 @@ mod tests {
             },
         );
         assert_eq!(edge_share(&union), 0.2);
-        assert_eq!(edge_target(&canny, &step(), &EdgeTargetParams::default()), canny);
+        assert_eq!(
+            edge_target(&canny, &step(), &EdgeTargetParams::default()),
+            canny
+        );
     }
 
     #[test]

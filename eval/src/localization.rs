@@ -19,9 +19,9 @@ use commonrep_train::plot::line;
 use commonrep_train::Backend;
 
 use crate::localize::{
-    build_map, draw_perturbation, localize_frame, perturbed_prior, render, Failure, Lifting,
-    PlausibilityGate,
-    FrameLocalization, LocalizeInput, Method, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
+    build_map, draw_perturbation, localize_frame, perturbed_prior, render, Failure,
+    FrameLocalization, Lifting, LocalizeInput, Method, PlausibilityGate, WITHIN_ROTATION_DEG,
+    WITHIN_TRANSLATION_M,
 };
 use crate::matching::Detector;
 use crate::pipeline::{commit, grey_rgb, test_data};
@@ -436,6 +436,14 @@ pub fn localize_run(
     let encoding: DepthEncoding = data.depth_encoding.parse()?;
     let canny = data.canny.params();
     let generate_depth = |d: &ImageF32| -> Result<ImageF32> { Ok(run.generate(d, false)?) };
+    let gate = (options.gate_factor > 0.0).then(|| {
+        PlausibilityGate::for_priors(
+            options.max_translation,
+            options.max_rotation_deg,
+            options.gate_factor,
+            options.gate_min_inliers,
+        )
+    });
     let mut rng = SplitMix64::new(options.seed);
     let mut frames = Vec::with_capacity(count);
     let mut figure_frame = None;
@@ -453,14 +461,7 @@ pub fn localize_run(
             range: depth_range,
             encoding,
             densify: data.densify,
-            gate: (options.gate_factor > 0.0).then(|| {
-                PlausibilityGate::for_priors(
-                    options.max_translation,
-                    options.max_rotation_deg,
-                    options.gate_factor,
-                    options.gate_min_inliers,
-                )
-            }),
+            gate,
             lifting: options.lifting,
             canny,
             detector: options.detector,
@@ -513,19 +514,12 @@ pub fn localize_run(
             crate::localize::MAP_AGREEMENT_RADIUS,
         )
     };
-    let gate_text = if options.gate_factor > 0.0 {
-        let g = PlausibilityGate::for_priors(
-            options.max_translation,
-            options.max_rotation_deg,
-            options.gate_factor,
-            options.gate_min_inliers,
-        );
-        format!(
+    let gate_text = match gate {
+        Some(g) => format!(
             "Plausibility gate: a PnP answer more than {:.2} m or {:.1} deg from the prior, or with fewer than {} inliers, is rejected (a failure, \"gate\" column).",
             g.max_translation_m, g.max_rotation_deg, g.min_inliers
-        )
-    } else {
-        "No plausibility gate: every PnP answer counts.".to_string()
+        ),
+        None => "No plausibility gate: every PnP answer counts.".to_string(),
     };
     let lift_text = match options.lifting {
         Lifting::Nearest => "nearest filled pixel within 2 px".to_string(),

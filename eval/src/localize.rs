@@ -15,15 +15,16 @@ use opencv::prelude::*;
 
 use commonrep_data::densify::densify_depth;
 use commonrep_data::neighbours::{median_nearest_distance, VoxelGrid};
+use commonrep_data::pointcloud::point_xyz;
 use commonrep_data::preprocess::{canny_edges, encode_depth, CannyParams, DepthEncoding};
 use commonrep_data::sampler::SplitMix64;
 use commonrep_data::{project_scans, Camera, DepthRange, ImageF32, LidarScan, PointCloud};
 use commonrep_data::{Projection, Sequence};
 
 use crate::evaluate::nearest_filled;
-use commonrep_train::data::network_depth;
 use crate::matching::{detect, match_features, Detector, Features};
 use crate::{EvalError, Result};
+use commonrep_train::data::network_depth;
 
 /// Fewer correspondences than this are a failure before PnP is tried (PnP's minimal set is 4;
 /// RANSAC needs a margin to tell a pose from noise).
@@ -200,7 +201,7 @@ pub fn build_map(seq: &Sequence, frame: usize, radius: usize) -> Result<LocalMap
             let map_from_lidar = map_from_camera * camera_from_other * mount.camera_from_lidar;
             let start = points.len();
             points.extend(cloud.points.iter().map(|p| {
-                let q = map_from_lidar * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                let q = map_from_lidar * point_xyz(p);
                 [q.x as f32, q.y as f32, q.z as f32, p[3]]
             }));
             if j == frame {
@@ -220,10 +221,10 @@ pub fn build_map(seq: &Sequence, frame: usize, radius: usize) -> Result<LocalMap
 
 /// The median distance from the other scans' points (`points` outside `own`) to the own scans.
 fn map_agreement(points: &[[f32; 4]], own: &[std::ops::Range<usize>]) -> Option<f64> {
-    let point = |p: &[f32; 4]| Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
     let is_own = |i: usize| own.iter().any(|r| r.contains(&i));
     let grid = VoxelGrid::new(
-        own.iter().flat_map(|r| points[r.clone()].iter().map(point)),
+        own.iter()
+            .flat_map(|r| points[r.clone()].iter().map(point_xyz)),
         MAP_AGREEMENT_RADIUS,
     );
     let others = points.len() - own.iter().map(|r| r.len()).sum::<usize>();
@@ -231,7 +232,7 @@ fn map_agreement(points: &[[f32; 4]], own: &[std::ops::Range<usize>]) -> Option<
     let queries: Vec<Point3<f64>> = (0..points.len())
         .filter(|&i| !is_own(i))
         .step_by(step)
-        .map(|i| point(&points[i]))
+        .map(|i| point_xyz(&points[i]))
         .collect();
     median_nearest_distance(&grid, &queries)
 }
@@ -256,7 +257,7 @@ pub fn lift(projection: &Projection, map: &LocalMap, x: f32, y: f32) -> Option<P
     let (w, h) = (projection.depth.width, projection.depth.height);
     let (px, py) = nearest_filled(w, h, x, y, |px, py| projection.point_at(px, py).is_some())?;
     let p = map.cloud.points[projection.point_at(px, py)?.point];
-    Some(Point3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+    Some(point_xyz(&p))
 }
 
 /// Lifts a rendered keypoint through the densified rendered depth: a keypoint on its own
@@ -275,14 +276,16 @@ pub fn lift_densified(
     y: f32,
     radius_px: u32,
 ) -> Option<Point3<f64>> {
-    let (w, h) = (projection.depth.width as i64, projection.depth.height as i64);
+    let (w, h) = (
+        projection.depth.width as i64,
+        projection.depth.height as i64,
+    );
     let (px, py) = (x.round() as i64, y.round() as i64);
     if px < 0 || py < 0 || px >= w || py >= h {
         return None;
     }
     if let Some(hit) = projection.point_at(px as u32, py as u32) {
-        let p = map.cloud.points[hit.point];
-        return Some(Point3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+        return Some(point_xyz(&map.cloud.points[hit.point]));
     }
     let r = radius_px as i64;
     let supported = ((py - r).max(0)..=(py + r).min(h - 1)).any(|yy| {

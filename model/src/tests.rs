@@ -148,9 +148,8 @@ fn balanced_bce_by_hand() {
     // One edge pixel of four (share 0.25): it weighs 0.5 / 0.25 = 2, the others 0.5 / 0.75.
     let pred = tensor(vec![0.8, 0.1, 0.3, 0.5], [1, 1, 2, 2], &dev);
     let target = tensor(vec![1.0, 0.0, 0.0, 0.0], [1, 1, 2, 2], &dev);
-    let expected = -(2.0 * 0.8f32.ln()
-        + (0.5 / 0.75) * (0.9f32.ln() + 0.7f32.ln() + 0.5f32.ln()))
-        / 4.0;
+    let expected =
+        -(2.0 * 0.8f32.ln() + (0.5 / 0.75) * (0.9f32.ln() + 0.7f32.ln() + 0.5f32.ln())) / 4.0;
     let got = scalar(balanced_bce(pred.clone(), target.clone()));
     assert!((got - expected).abs() < 1e-5, "{got} vs {expected}");
     // The two classes carry equal total weight: a constant 0.5 output costs ln 2 whatever the

@@ -7,6 +7,7 @@ use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 
 use commonrep_data::neighbours::{median_nearest_distance, VoxelGrid};
 use commonrep_data::oxts::OxtsTrack;
+use commonrep_data::pointcloud::point_xyz;
 use commonrep_data::{PointCloud, PoseSource, Sequence};
 
 use crate::helpers::*;
@@ -76,7 +77,7 @@ fn above_ground(cloud: &PointCloud) -> Vec<Point3<f64>> {
     cloud
         .points
         .iter()
-        .map(|p| Point3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+        .map(point_xyz)
         .filter(|p| p.z > ABOVE_GROUND_M)
         .collect()
 }
@@ -102,7 +103,8 @@ fn consecutive_scans_align_with_the_oxts_poses() {
         );
         let (mut aligned, mut identity, mut perturbed) = (Vec::new(), Vec::new(), Vec::new());
         for t in (0..seq.len() - 1).step_by(10) {
-            let world_from_lidar = |i: usize| seq.frames[i].world_from_camera.unwrap() * camera_from_lidar;
+            let world_from_lidar =
+                |i: usize| seq.frames[i].world_from_camera.unwrap() * camera_from_lidar;
             let t_from_t1 = world_from_lidar(t).inverse() * world_from_lidar(t + 1);
             let this = above_ground(&PointCloud::load(&seq.frames[t].clouds[0]).unwrap());
             let next = above_ground(&PointCloud::load(&seq.frames[t + 1].clouds[0]).unwrap());
@@ -151,7 +153,10 @@ fn one_frame_matches_a_hand_run_of_the_devkit() {
         ),
     ];
     for (frame, rows) in expected {
-        let m = seq.frames[frame].world_from_camera.unwrap().to_homogeneous();
+        let m = seq.frames[frame]
+            .world_from_camera
+            .unwrap()
+            .to_homogeneous();
         for (r, row) in rows.iter().enumerate() {
             for (c, v) in row.iter().enumerate() {
                 assert!(
@@ -168,7 +173,10 @@ fn one_frame_matches_a_hand_run_of_the_devkit() {
         seq.frames[10].world_from_camera.unwrap(),
     );
     let ahead = (a.inverse() * b).translation.vector;
-    assert!((ahead.z - 11.14).abs() < 0.01 && ahead.x.abs() < 0.1, "{ahead}");
+    assert!(
+        (ahead.z - 11.14).abs() < 0.01 && ahead.x.abs() < 0.1,
+        "{ahead}"
+    );
 }
 
 #[test]

@@ -10,9 +10,9 @@ use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{Camera, DepthRange, ImageF32, Sequence};
 use commonrep_eval::localization::{frames_csv, summarise, FrameResult};
 use commonrep_eval::localize::{
-    build_map, draw_perturbation, ground_truth_correspondences, lift, lift_densified, localize_frame,
-    perturbed_prior, pose_error, render, solve_pnp, Failure, LocalMap, LocalizeInput, Method,
-    Lifting, PlausibilityGate,
+    build_map, draw_perturbation, ground_truth_correspondences, lift, lift_densified,
+    localize_frame, perturbed_prior, pose_error, render, solve_pnp, Failure, Lifting, LocalMap,
+    LocalizeInput, Method, PlausibilityGate,
 };
 use commonrep_eval::matching::Detector;
 
@@ -230,7 +230,7 @@ fn lifting_through_the_densified_depth_lands_on_the_surface() {
         map.cloud
             .points
             .iter()
-            .map(|p| nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)),
+            .map(commonrep_data::pointcloud::point_xyz),
         1.0,
     );
     let (w, h) = (projection.depth.width, projection.depth.height);
@@ -241,8 +241,16 @@ fn lifting_through_the_densified_depth_lands_on_the_surface() {
                 continue;
             }
             let near = lift(&projection, &map, x as f32, y as f32).is_some();
-            let Some(p) = lift_densified(&camera, &projection, &dense, &map, &pose, x as f32, y as f32, 4)
-            else {
+            let Some(p) = lift_densified(
+                &camera,
+                &projection,
+                &dense,
+                &map,
+                &pose,
+                x as f32,
+                y as f32,
+                4,
+            ) else {
                 continue;
             };
             lifted += 1;
@@ -256,12 +264,21 @@ fn lifting_through_the_densified_depth_lands_on_the_surface() {
     off_surface.sort_by(f64::total_cmp);
     let median = off_surface[off_surface.len() / 2];
     eprintln!("{lifted} empty pixels lifted through the densified depth ({nearest_only} also within 2 px of a point); median distance to the nearest map point {median:.3} m");
-    assert!(lifted > nearest_only, "the densified lifting reaches farther");
+    assert!(
+        lifted > nearest_only,
+        "the densified lifting reaches farther"
+    );
     assert!(median < 0.25, "{median}");
     // Without a measured pixel within the radius there is nothing to lift.
-    let lonely = (0..w).find(|&x| (0..5).all(|y| (x.saturating_sub(4)..(x + 5).min(w)).all(|xx| projection.point_at(xx, y).is_none())));
+    let lonely = (0..w).find(|&x| {
+        (0..5).all(|y| {
+            (x.saturating_sub(4)..(x + 5).min(w)).all(|xx| projection.point_at(xx, y).is_none())
+        })
+    });
     if let Some(x) = lonely {
-        assert!(lift_densified(&camera, &projection, &dense, &map, &pose, x as f32, 0.0, 4).is_none());
+        assert!(
+            lift_densified(&camera, &projection, &dense, &map, &pose, x as f32, 0.0, 4).is_none()
+        );
     }
 }
 
@@ -287,7 +304,10 @@ fn the_plausibility_gate_rejects_answers_beyond_the_prior_bounds() {
         max_rotation_deg: 20.0,
         min_inliers: 6,
     });
-    assert!(tight.iterations.iter().all(|it| it.failure == Some(Failure::Implausible)));
+    assert!(tight
+        .iterations
+        .iter()
+        .all(|it| it.failure == Some(Failure::Implausible)));
     assert_eq!(tight.error_after(2), None);
     assert_eq!(tight.failure_after(2), Some(Failure::Implausible));
     let wide = gated(PlausibilityGate::for_priors(2.0, 10.0, 1.25, 10));
@@ -300,7 +320,9 @@ fn the_plausibility_gate_rejects_answers_beyond_the_prior_bounds() {
     assert_eq!(few.failure_after(2), Some(Failure::Implausible));
     // The gate for 2 m / 10 degree priors reaches sqrt(3) x 1.25 x the bounds.
     let g = PlausibilityGate::for_priors(2.0, 10.0, 1.25, 10);
-    assert!((g.max_translation_m - 4.330).abs() < 1e-3 && (g.max_rotation_deg - 21.65).abs() < 0.01);
+    assert!(
+        (g.max_translation_m - 4.330).abs() < 1e-3 && (g.max_rotation_deg - 21.65).abs() < 0.01
+    );
 }
 
 #[test]

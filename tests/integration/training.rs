@@ -361,7 +361,13 @@ output_dir = "{out}"
 
 fn cache_files(dir: &Path) -> usize {
     std::fs::read_dir(dir)
-        .map(|d| d.filter(|e| e.as_ref().is_ok_and(|e| e.path().extension().is_some_and(|x| x == "crpf"))).count())
+        .map(|d| {
+            d.filter(|e| {
+                e.as_ref()
+                    .is_ok_and(|e| e.path().extension().is_some_and(|x| x == "crpf"))
+            })
+            .count()
+        })
         .unwrap_or(0)
 }
 
@@ -373,31 +379,48 @@ fn several_sources_train_through_the_prepared_frame_cache() {
     let cfg = TrainConfig::load(&config, &[]).unwrap();
     let train = cfg.data.train_splits();
     assert_eq!(train.len(), 2);
-    assert_eq!((train[0].frames.as_str(), train[1].frames.as_str()), ("0..", "0..12"));
+    assert_eq!(
+        (train[0].frames.as_str(), train[1].frames.as_str()),
+        ("0..", "0..12")
+    );
     // The saved config reads back equal (resume compares them).
-    assert_eq!(TrainConfig::from_toml_str(&cfg.to_toml(), &[]).unwrap(), cfg);
+    assert_eq!(
+        TrainConfig::from_toml_str(&cfg.to_toml(), &[]).unwrap(),
+        cfg
+    );
 
     let run = dir.path().join("run");
     let o = train_cli(&config, &run, &[]);
     assert_ok(&o);
     let log = std::fs::read_to_string(run.join("train.log")).unwrap();
     assert!(log.contains("36 train / 12 validation frames"), "{log}");
-    assert!(stderr(&o).contains("preparing synth_drive_0001: 12/12 frames"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("preparing synth_drive_0001: 12/12 frames"),
+        "{}",
+        stderr(&o)
+    );
     assert_eq!(cache_files(&prepared), 48);
     let data = commonrep_train::training::prepare_data(&cfg, false).unwrap();
     assert_eq!(data.train.lengths(), vec![24, 12]);
     // Frames read back from the cache equal a fresh in-memory preparation.
     let source = &train[1].source;
     let seq = commonrep_train::data::open_source(source).unwrap();
-    let fresh = commonrep_train::data::prepare(&seq, &cfg.data, source, "0..12".parse().unwrap()).unwrap();
+    let fresh =
+        commonrep_train::data::prepare(&seq, &cfg.data, source, "0..12".parse().unwrap()).unwrap();
     let cached = data
         .train
-        .load(commonrep_data::sampler::FrameId { sequence: 1, frame: 5 })
+        .load(commonrep_data::sampler::FrameId {
+            sequence: 1,
+            frame: 5,
+        })
         .unwrap();
     assert_eq!(cached.image, fresh[5].image);
     assert_eq!(cached.depth, fresh[5].depth);
     assert_eq!(cached.edges, fresh[5].edges);
-    let (a, b) = (cached.world_from_camera.unwrap(), fresh[5].world_from_camera.unwrap());
+    let (a, b) = (
+        cached.world_from_camera.unwrap(),
+        fresh[5].world_from_camera.unwrap(),
+    );
     assert!((a.to_homogeneous() - b.to_homogeneous()).abs().max() < 1e-12);
 
     // A second run reuses every cached frame; a changed setting prepares new ones.
@@ -410,9 +433,8 @@ fn several_sources_train_through_the_prepared_frame_cache() {
     ));
     assert_eq!(cache_files(&prepared), 96);
     // Same seed and steps over the same frames, prepared or reused: the same losses.
-    let losses = |run: &Path| -> Vec<String> {
-        metrics(run)[1..].iter().map(|r| r[3].clone()).collect()
-    };
+    let losses =
+        |run: &Path| -> Vec<String> { metrics(run)[1..].iter().map(|r| r[3].clone()).collect() };
     assert_eq!(losses(&run), losses(&dir.path().join("run2")));
 }
 
@@ -425,15 +447,25 @@ fn source_lists_and_one_source_do_not_mix() {
         "[model]",
         "[[data.train]]\nsource = { kind = \"kitti_raw\", drive = \"x\" }\n[model]",
     );
-    let e = TrainConfig::from_toml_str(&both, &[]).unwrap_err().to_string();
+    let e = TrainConfig::from_toml_str(&both, &[])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("either `source`"), "{e}");
     // An override of one key of an absent table takes the defaults for the rest.
-    let set = ["data.target.kind=common".to_string(), "data.canny.low=30".to_string()];
+    let set = [
+        "data.target.kind=common".to_string(),
+        "data.canny.low=30".to_string(),
+    ];
     let c = TrainConfig::from_toml_str(&text, &set).unwrap();
-    assert_eq!((c.data.target.kind.as_str(), c.data.target.common_radius), ("common", 2));
+    assert_eq!(
+        (c.data.target.kind.as_str(), c.data.target.common_radius),
+        ("common", 2)
+    );
     assert_eq!((c.data.canny.low, c.data.canny.high), (30.0, 150.0));
     let none = text.replace("validation_frames = \"18..24\"\n", "");
-    let e = TrainConfig::from_toml_str(&none, &[]).unwrap_err().to_string();
+    let e = TrainConfig::from_toml_str(&none, &[])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("data.validation_frames"), "{e}");
 }
 
@@ -449,32 +481,66 @@ fn init_from_starts_from_another_runs_weights_and_rejects_another_network() {
     assert_ok(&train_cli(
         &config,
         &tuned,
-        &["--set", &init, "--set", "training.steps=1", "--set", "optimizer.learning_rate=1e-12"],
+        &[
+            "--set",
+            &init,
+            "--set",
+            "training.steps=1",
+            "--set",
+            "optimizer.learning_rate=1e-12",
+        ],
     ));
-    let (a, b) = (Run::open(&source, Backend::Flex).unwrap(), Run::open(&tuned, Backend::Flex).unwrap());
+    let (a, b) = (
+        Run::open(&source, Backend::Flex).unwrap(),
+        Run::open(&tuned, Backend::Flex).unwrap(),
+    );
     let input = commonrep_data::ImageF32::from_vec(
         64,
         32,
-        (0..64 * 32).map(|i| ((i * 37) % 101) as f32 / 100.0).collect(),
+        (0..64 * 32)
+            .map(|i| ((i * 37) % 101) as f32 / 100.0)
+            .collect(),
     )
     .unwrap();
     for image_side in [true, false] {
-        let (x, y) = (a.generate(&input, image_side).unwrap(), b.generate(&input, image_side).unwrap());
-        let diff = x.data.iter().zip(&y.data).map(|(p, q)| (p - q).abs()).fold(0.0f32, f32::max);
+        let (x, y) = (
+            a.generate(&input, image_side).unwrap(),
+            b.generate(&input, image_side).unwrap(),
+        );
+        let diff = x
+            .data
+            .iter()
+            .zip(&y.data)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0f32, f32::max);
         assert!(diff < 1e-5, "outputs differ by {diff}");
     }
     // A fresh run differs from it (the check above can fail).
     let fresh = dir.path().join("fresh");
-    assert_ok(&train_cli(&config, &fresh, &["--set", "training.steps=1", "--set", "training.seed=99"]));
+    assert_ok(&train_cli(
+        &config,
+        &fresh,
+        &["--set", "training.steps=1", "--set", "training.seed=99"],
+    ));
     let c = Run::open(&fresh, Backend::Flex).unwrap();
-    assert_ne!(a.generate(&input, true).unwrap().data, c.generate(&input, true).unwrap().data);
+    assert_ne!(
+        a.generate(&input, true).unwrap().data,
+        c.generate(&input, true).unwrap().data
+    );
     // Another network, or a folder without a checkpoint: errors naming what is wrong.
-    let o = train_cli(&config, &dir.path().join("bad"), &["--set", &init, "--set", "model.channels=[4, 16]"]);
+    let o = train_cli(
+        &config,
+        &dir.path().join("bad"),
+        &["--set", &init, "--set", "model.channels=[4, 16]"],
+    );
     assert_fails_with(&o, &["init_from", "channels [4, 8]", "[4, 16]"]);
     let o = train_cli(
         &config,
         &dir.path().join("bad2"),
-        &["--set", &format!("training.init_from={}", toml_string(dir.path()))],
+        &[
+            "--set",
+            &format!("training.init_from={}", toml_string(dir.path())),
+        ],
     );
     assert_fails_with(&o, &["init_from", "no complete checkpoint"]);
 }

@@ -13,6 +13,7 @@ use rayon::prelude::*;
 
 use commonrep_data::image_io::write_atomic;
 use commonrep_data::sampler::FrameId;
+use commonrep_data::targets::edge_share;
 use commonrep_data::{FrameRange, ImageF32, Sequence};
 
 use crate::data::PreparedFrame;
@@ -20,7 +21,10 @@ use crate::error::{Result, TrainError};
 
 const MAGIC: &[u8; 4] = b"CRPF";
 /// Bump when preparation or the file layout changes: old files then stop matching.
-const FORMAT_VERSION: u32 = 1;
+/// Layout: magic, version, key length, key, edge share (f32), width, height, four images
+/// (f32), pose flag and pose. The header up to the edge share is all that a freshness check
+/// and the edge-share log read.
+const FORMAT_VERSION: u32 = 2;
 /// Bounds what a damaged header can make a reader allocate.
 const MAX_KEY_BYTES: usize = 1 << 16;
 const MAX_SIDE: u32 = 1 << 14;
@@ -64,6 +68,8 @@ pub struct CachedSequence {
     pub files: Vec<PathBuf>,
     /// The key stored in each file, checked on every read.
     keys: Vec<String>,
+    /// The edge share of each frame's target (`targets::edge_share`), from the file headers.
+    edge_shares: Vec<f32>,
 }
 
 impl FrameSet {
@@ -101,15 +107,15 @@ impl FrameSet {
             })
     }
 
-    /// Every frame, in order (for the few frames of an evaluation).
-    pub fn load_all(&self) -> Result<Vec<PreparedFrame>> {
-        let mut out = Vec::with_capacity(self.len());
-        for (sequence, s) in self.sequences.iter().enumerate() {
-            for frame in 0..s.files.len() {
-                out.push(self.load(FrameId { sequence, frame })?);
-            }
-        }
-        Ok(out)
+    /// The mean edge share of the frames' targets, from the file headers (no frame is read).
+    pub fn edge_share(&self) -> f64 {
+        let sum: f64 = self
+            .sequences
+            .iter()
+            .flat_map(|s| s.edge_shares.iter())
+            .map(|&v| v as f64)
+            .sum();
+        sum / self.len().max(1) as f64
     }
 }
 
@@ -117,7 +123,10 @@ impl FrameSet {
 /// description of everything else that affects it).
 fn frame_key(split: &Sequence, i: usize, settings: &str) -> Result<String> {
     let record = &split.frames[i];
-    let mut key = format!("v{FORMAT_VERSION}|{settings}|image {}", file_identity(&record.image)?);
+    let mut key = format!(
+        "v{FORMAT_VERSION}|{settings}|image {}",
+        file_identity(&record.image)?
+    );
     for (cloud, mount) in record.clouds.iter().zip(&split.lidars) {
         key += &format!(
             "|cloud {} at {:?}",
@@ -157,22 +166,29 @@ pub fn prepare_cached(
     let done = AtomicUsize::new(0);
     let total = split.len();
     let step = (total / 10).max(1);
-    (0..total).into_par_iter().try_for_each(|i| -> Result<()> {
-        let fresh = matches!(read_frame(&files[i]), Ok(Some((k, _))) if k == keys[i]);
-        if !fresh {
-            let frame = prepare_one(&split, i)?;
-            write_atomic(&files[i], &encode(&keys[i], &frame))?;
-        }
-        let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-        if progress && (n % step == 0 || n == total) {
-            eprintln!("preparing {}: {n}/{total} frames", seq.name);
-        }
-        Ok(())
-    })?;
+    let edge_shares = (0..total)
+        .into_par_iter()
+        .map(|i| -> Result<f32> {
+            let share = match read_header(&files[i]) {
+                Ok(Some((k, share))) if k == keys[i] => share,
+                _ => {
+                    let frame = prepare_one(&split, i)?;
+                    write_atomic(&files[i], &encode(&keys[i], &frame))?;
+                    edge_share(&frame.edges)
+                }
+            };
+            let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+            if progress && (n % step == 0 || n == total) {
+                eprintln!("preparing {}: {n}/{total} frames", seq.name);
+            }
+            Ok(share)
+        })
+        .collect::<Result<Vec<f32>>>()?;
     Ok(CachedSequence {
         name: seq.name.clone(),
         files,
         keys,
+        edge_shares,
     })
 }
 
@@ -189,6 +205,7 @@ fn encode(key: &str, f: &PreparedFrame) -> Vec<u8> {
     out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
     out.extend_from_slice(&(key.len() as u32).to_le_bytes());
     out.extend_from_slice(key.as_bytes());
+    out.extend_from_slice(&edge_share(&f.edges).to_le_bytes());
     out.extend_from_slice(&w.to_le_bytes());
     out.extend_from_slice(&h.to_le_bytes());
     for image in [&f.image, &f.depth, &f.edges, &f.metric_depth] {
@@ -246,8 +263,27 @@ fn read_frame(path: &Path) -> Result<Option<(String, PreparedFrame)>> {
     Ok(decode(&bytes))
 }
 
-fn decode(bytes: &[u8]) -> Option<(String, PreparedFrame)> {
-    let mut r = Reader { bytes };
+/// The key and edge share of a cache file from its header alone; `Ok(None)` when the file is
+/// missing or its header is not a cache file's.
+fn read_header(path: &Path) -> Result<Option<(String, f32)>> {
+    use std::io::Read;
+    let file = match std::fs::File::open(path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(TrainError::io(path, e)),
+    };
+    let limit = (HEADER_FIXED_BYTES + MAX_KEY_BYTES + 4) as u64;
+    let mut bytes = Vec::new();
+    file.take(limit)
+        .read_to_end(&mut bytes)
+        .map_err(|e| TrainError::io(path, e))?;
+    Ok(header(&mut Reader { bytes: &bytes }))
+}
+
+/// Magic, version and key length.
+const HEADER_FIXED_BYTES: usize = 12;
+
+fn header(r: &mut Reader) -> Option<(String, f32)> {
     if r.take(4)? != MAGIC || r.u32()? != FORMAT_VERSION {
         return None;
     }
@@ -256,6 +292,13 @@ fn decode(bytes: &[u8]) -> Option<(String, PreparedFrame)> {
         return None;
     }
     let key = String::from_utf8(r.take(key_len)?.to_vec()).ok()?;
+    let share = f32::from_le_bytes(r.take(4)?.try_into().ok()?);
+    Some((key, share))
+}
+
+fn decode(bytes: &[u8]) -> Option<(String, PreparedFrame)> {
+    let mut r = Reader { bytes };
+    let (key, _) = header(&mut r)?;
     let (w, h) = (r.u32()?, r.u32()?);
     if w == 0 || h == 0 || w > MAX_SIDE || h > MAX_SIDE {
         return None;
@@ -319,6 +362,8 @@ mod tests {
             let bytes = encode("key", &f);
             let (k, g) = decode(&bytes).unwrap();
             assert_eq!(k, "key");
+            let (hk, share) = header(&mut Reader { bytes: &bytes }).unwrap();
+            assert_eq!((hk.as_str(), share), ("key", edge_share(&f.edges)));
             assert_eq!(g.image, f.image);
             assert_eq!(g.metric_depth, f.metric_depth);
             match (g.world_from_camera, f.world_from_camera) {

@@ -161,19 +161,6 @@ impl DataConfig {
     pub fn validation_splits(&self) -> Vec<SourceSplit> {
         self.splits(&self.validation_frames, &self.validation)
     }
-
-    /// This data with one test source in place of the validation splits (the network size,
-    /// depth settings and edges stay).
-    pub fn with_test_source(&self, source: DataSource, frames: String) -> DataConfig {
-        DataConfig {
-            source: None,
-            train_frames: None,
-            validation_frames: None,
-            train: self.train_splits(),
-            validation: vec![SourceSplit { source, frames }],
-            ..self.clone()
-        }
-    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -509,7 +496,8 @@ impl TrainConfig {
             return bad("data.min_depth", "needs 0 < min_depth < max_depth".into());
         }
         let d = &self.data;
-        let single = d.source.is_some() || d.train_frames.is_some() || d.validation_frames.is_some();
+        let single =
+            d.source.is_some() || d.train_frames.is_some() || d.validation_frames.is_some();
         let lists = !d.train.is_empty() || !d.validation.is_empty();
         if single && lists {
             return bad(
@@ -547,13 +535,22 @@ impl TrainConfig {
         self.data.target.params()?;
         let t = &self.data.target;
         if !(t.depth_step > 0.0 && t.depth_step.is_finite()) {
-            return bad("data.target.depth_step", format!("{} is not positive", t.depth_step));
+            return bad(
+                "data.target.depth_step",
+                format!("{} is not positive", t.depth_step),
+            );
         }
         if !(t.soft_sigma >= 0.0 && t.soft_sigma <= 10.0) {
-            return bad("data.target.soft_sigma", format!("{} is not in [0, 10]", t.soft_sigma));
+            return bad(
+                "data.target.soft_sigma",
+                format!("{} is not in [0, 10]", t.soft_sigma),
+            );
         }
         if t.common_radius > 16 {
-            return bad("data.target.common_radius", format!("{} is more than 16", t.common_radius));
+            return bad(
+                "data.target.common_radius",
+                format!("{} is more than 16", t.common_radius),
+            );
         }
         if self
             .loss
@@ -580,7 +577,13 @@ impl TrainConfig {
             );
         }
         if let Some([cw, ch]) = a.crop {
-            if cw == 0 || ch == 0 || cw % multiple != 0 || ch % multiple != 0 || cw > self.data.width || ch > self.data.height {
+            if cw == 0
+                || ch == 0
+                || cw % multiple != 0
+                || ch % multiple != 0
+                || cw > self.data.width
+                || ch > self.data.height
+            {
                 return bad(
                     "data.augment.crop",
                     format!("[{cw}, {ch}] must be positive multiples of 2^levels = {multiple}, at most {}x{}", self.data.width, self.data.height),
@@ -588,7 +591,10 @@ impl TrainConfig {
             }
         }
         if !(0.0..=0.5).contains(&a.brightness) {
-            return bad("data.augment.brightness", format!("{} is not in [0, 0.5]", a.brightness));
+            return bad(
+                "data.augment.brightness",
+                format!("{} is not in [0, 0.5]", a.brightness),
+            );
         }
         let s = &self.data.sampler;
         if !(0.0..=1.0).contains(&s.p_similar) {

@@ -3,16 +3,17 @@
 //! it for a step deterministically (the batch of step `s` depends only on the seed and `s`,
 //! which makes resuming exact without saving sampler state).
 
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 
 use commonrep_data::camera::parse_size;
+use commonrep_data::densify::densify_depth;
 use commonrep_data::image_io::rgb_to_gray;
 use commonrep_data::preprocess::{canny_edges, chebyshev_distance, encode_depth, DepthEncoding};
-use commonrep_data::sampler::{FrameId, PairSampler, PairSamplerConfig, SplitMix64};
+use commonrep_data::sampler::{uniform_frame, PairSampler, PairSamplerConfig, SplitMix64};
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
-use commonrep_data::densify::densify_depth;
 use commonrep_data::targets::edge_target;
 use commonrep_data::{
     project_scans, DepthMap, DepthRange, FrameRange, ImageF32, NetworkView, Sequence,
@@ -117,11 +118,11 @@ fn preparation_settings(config: &DataConfig, source: &DataSource) -> String {
 
 /// The network's depth view of a projected depth map: densified when the run densifies (the
 /// same function for training, evaluation and localisation's rendered depth).
-pub fn network_depth(depth: &DepthMap, densify: bool) -> DepthMap {
+pub fn network_depth(depth: &DepthMap, densify: bool) -> Cow<'_, DepthMap> {
     if densify {
-        densify_depth(depth)
+        Cow::Owned(densify_depth(depth))
     } else {
-        depth.clone()
+        Cow::Borrowed(depth)
     }
 }
 
@@ -256,25 +257,13 @@ pub fn pair_batch(
     Ok(b)
 }
 
-/// A frame drawn uniformly over every frame of every sequence.
-fn any_frame(r: &mut SplitMix64, lengths: &[usize]) -> FrameId {
-    let mut k = r.below(lengths.iter().sum::<usize>().max(1));
-    for (sequence, &len) in lengths.iter().enumerate() {
-        if k < len {
-            return FrameId { sequence, frame: k };
-        }
-        k -= len;
-    }
-    FrameId {
-        sequence: 0,
-        frame: 0,
-    }
-}
-
 /// Where and how one training sample is cut and changed.
 struct Augmentation {
     x0: usize,
     y0: usize,
+    /// Crop width and height.
+    cw: usize,
+    ch: usize,
     flip: bool,
     gain: f32,
     offset: f32,
@@ -294,6 +283,8 @@ impl Augmentation {
         Augmentation {
             x0,
             y0,
+            cw,
+            ch,
             flip,
             gain,
             offset,
@@ -301,10 +292,10 @@ impl Augmentation {
     }
 
     /// Appends the crop of `image` (mirrored when flipping), each value through `f`.
-    fn cut(&self, image: &ImageF32, cw: usize, ch: usize, out: &mut Vec<f32>, f: impl Fn(f32) -> f32) {
+    fn cut(&self, image: &ImageF32, out: &mut Vec<f32>, f: impl Fn(f32) -> f32) {
         let w = image.width as usize;
-        for y in self.y0..self.y0 + ch {
-            let row = &image.data[y * w + self.x0..y * w + self.x0 + cw];
+        for y in self.y0..self.y0 + self.ch {
+            let row = &image.data[y * w + self.x0..y * w + self.x0 + self.cw];
             if self.flip {
                 out.extend(row.iter().rev().map(|&v| f(v)));
             } else {
@@ -337,7 +328,7 @@ pub fn edge_batch(
         size: batch,
     };
     for _ in 0..batch {
-        let f = frames.load(any_frame(&mut r, &lengths))?;
+        let f = frames.load(uniform_frame(&mut r, &lengths))?;
         match augment {
             None => {
                 b.image.extend_from_slice(&f.image.data);
@@ -346,13 +337,12 @@ pub fn edge_batch(
             }
             Some(augment) => {
                 let (w, h) = (f.image.width as usize, f.image.height as usize);
-                let (cw, ch) = augment
-                    .crop
-                    .map_or((w, h), |[cw, ch]| (cw as usize, ch as usize));
                 let a = Augmentation::draw(&mut r, augment, w, h);
-                a.cut(&f.image, cw, ch, &mut b.image, |v| (v * a.gain + a.offset).clamp(0.0, 1.0));
-                a.cut(&f.depth, cw, ch, &mut b.depth, |v| v);
-                a.cut(&f.edges, cw, ch, &mut b.edges, |v| v);
+                a.cut(&f.image, &mut b.image, |v| {
+                    (v * a.gain + a.offset).clamp(0.0, 1.0)
+                });
+                a.cut(&f.depth, &mut b.depth, |v| v);
+                a.cut(&f.edges, &mut b.edges, |v| v);
             }
         }
     }
@@ -386,16 +376,21 @@ mod tests {
             assert!(a.x0 + 16 <= 48 && a.y0 + 8 <= 20);
             flipped += a.flip as usize;
             let (mut image, mut depth, mut edges) = (Vec::new(), Vec::new(), Vec::new());
-            a.cut(&frame, 16, 8, &mut image, |v| v);
-            a.cut(&frame, 16, 8, &mut depth, |v| v);
-            a.cut(&frame, 16, 8, &mut edges, |v| v);
+            a.cut(&frame, &mut image, |v| v);
+            a.cut(&frame, &mut depth, |v| v);
+            a.cut(&frame, &mut edges, |v| v);
             assert_eq!(image, depth);
             assert_eq!(image, edges);
             for j in 0..8 {
                 for i in 0..16 {
                     let x = if a.flip { a.x0 + 15 - i } else { a.x0 + i };
                     let expected = (x + 1000 * (a.y0 + j)) as f32;
-                    assert_eq!(image[j * 16 + i], expected, "({i}, {j}) of {:?}", (a.x0, a.y0, a.flip));
+                    assert_eq!(
+                        image[j * 16 + i],
+                        expected,
+                        "({i}, {j}) of {:?}",
+                        (a.x0, a.y0, a.flip)
+                    );
                 }
             }
         }
@@ -410,7 +405,7 @@ mod tests {
         for _ in 0..20 {
             let a = Augmentation::draw(&mut r, &bright, 4, 1);
             let mut out = Vec::new();
-            a.cut(&grey, 4, 1, &mut out, |v| (v * a.gain + a.offset).clamp(0.0, 1.0));
+            a.cut(&grey, &mut out, |v| (v * a.gain + a.offset).clamp(0.0, 1.0));
             assert!(out.iter().all(|v| (0.0..=1.0).contains(v)));
         }
     }

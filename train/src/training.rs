@@ -12,9 +12,9 @@ use burn::prelude::Device;
 use commonrep_data::image_io::{save_rgb, write_atomic};
 
 use crate::backend::Backend;
+use crate::cache::FrameSet;
 use crate::checkpoint::{self, CheckpointState};
 use crate::config::TrainConfig;
-use crate::cache::FrameSet;
 use crate::data::{edge_batch, pair_batch, prepare_splits, TRAIN_STREAM, VALIDATION_STREAM};
 use crate::error::{Result, TrainError};
 use crate::network::{term_names, Batch, LossSettings, LossTerms, Network};
@@ -85,19 +85,6 @@ pub fn prepare_data(config: &TrainConfig, progress: bool) -> Result<Prepared> {
         train: prepare_splits(&config.data, &config.data.train_splits(), progress)?,
         validation: prepare_splits(&config.data, &config.data.validation_splits(), progress)?,
     })
-}
-
-/// The mean edge share of the targets of `frames` (read back one at a time, memory stays
-/// bounded).
-pub fn edge_share(frames: &FrameSet) -> Result<f64> {
-    let mut sum = 0.0;
-    for (sequence, len) in frames.lengths().into_iter().enumerate() {
-        for frame in 0..len {
-            let f = frames.load(commonrep_data::sampler::FrameId { sequence, frame })?;
-            sum += commonrep_data::targets::edge_share(&f.edges) as f64;
-        }
-    }
-    Ok(sum / frames.len().max(1) as f64)
 }
 
 /// The batch of `step` from `frames` for the config's architecture.
@@ -265,7 +252,8 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
     let mut optim = optimizer(config);
     let mut first_step = 0;
     let metrics = run_dir.join(METRICS_FILE);
-    if let (Some(source), false) = (&config.training.init_from, options.resume && existing.is_some()) {
+    let resume_from = existing.as_ref().filter(|_| options.resume);
+    if let (None, Some(source)) = (resume_from, &config.training.init_from) {
         let dir = checkpoint::find(source).ok_or_else(|| TrainError::ConfigFile {
             path: source.clone(),
             message: "`training.init_from`: no complete checkpoint in this run folder".into(),
@@ -277,7 +265,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
             })?
             .0;
     }
-    if let (true, Some(dir)) = (options.resume, &existing) {
+    if let Some(dir) = resume_from {
         let (loaded, state) = checkpoint::load_network(dir, &config.model, net)?;
         net = loaded;
         // The optimiser's state is keyed by parameter ids, which the model record restores:
@@ -306,6 +294,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
     let abort_after: Option<usize> = std::env::var(ABORT_ENV).ok().and_then(|v| v.parse().ok());
     let terminal = options.progress && std::io::stderr().is_terminal();
     let (h, w) = config.train_size();
+    let loss_settings = loss(config);
     let bs = config.training.batch_size;
     files.log(&format!(
         "{} {} on {}: {} train / {} validation frames at {w}x{h}, steps {first_step}..{steps}, batch {bs}",
@@ -316,7 +305,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
         prepared.validation.len()
     ))?;
     if config.model.architecture == "common_edges" {
-        let share = edge_share(&prepared.train)?;
+        let share = prepared.train.edge_share();
         let line = format!(
             "edge target `{}`: {:.2} % of the training pixels on an edge",
             config.data.target.kind,
@@ -340,7 +329,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
         let b = batch(config, &prepared.train, step as u64, TRAIN_STREAM, bs)?;
         batch_seconds += t0.elapsed().as_secs_f64();
         let lr = config.learning_rate(step);
-        let (next, terms) = net.step(&b, h, w, loss(config), lr, &mut optim, &device);
+        let (next, terms) = net.step(&b, h, w, loss_settings, lr, &mut optim, &device);
         net = next;
         let pairs_per_s = bs as f64 / t0.elapsed().as_secs_f64();
         let done = step + 1;
