@@ -462,6 +462,38 @@ fn source_lists_and_one_source_do_not_mix() {
         ("common", 2)
     );
     assert_eq!((c.data.canny.low, c.data.canny.high), (30.0, 150.0));
+    // The method options' bad values name their keys (augmentation is for Common Edges only).
+    let edges_text = std::fs::read_to_string(tiny_config(dir.path(), "common_edges", 3)).unwrap();
+    for (config, set, key) in [
+        (&text, "data.target.kind=edgy", "data.target.kind"),
+        (&text, "loss.edge_loss=hinge", "loss.edge_loss"),
+        (&text, "loss.cross_weight=-1", "loss.cross_weight"),
+        (
+            &text,
+            "data.augment.flip=true",
+            "`common_edges` training only",
+        ),
+        (
+            &edges_text,
+            "data.augment.crop=[30, 16]",
+            "data.augment.crop",
+        ),
+        (
+            &edges_text,
+            "data.augment.crop=[128, 16]",
+            "data.augment.crop",
+        ),
+        (
+            &edges_text,
+            "data.augment.brightness=0.9",
+            "data.augment.brightness",
+        ),
+    ] {
+        let e = TrainConfig::from_toml_str(config, &[set.to_string()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(key), "{set}: {e}");
+    }
     let none = text.replace("validation_frames = \"18..24\"\n", "");
     let e = TrainConfig::from_toml_str(&none, &[])
         .unwrap_err()
