@@ -135,6 +135,10 @@ struct EvalArgs {
     gap: usize,
     #[command(flatten)]
     data: DataOverrideArgs,
+    /// Test on the frames of the run's training source K (0 = the first) instead of its
+    /// validation split: how well it fits what it trained on, next to the held-out figures.
+    #[arg(long, value_name = "K")]
+    training_source: Option<usize>,
     #[arg(long, default_value = "flex")]
     backend: String,
     /// Report folder (must not exist, or be empty).
@@ -216,6 +220,13 @@ struct SynthArgs {
     /// Scene kind; only `street` exists.
     #[arg(long, default_value = "street")]
     scene: String,
+    /// `plain` (the original streets) or `randomised` (random textures, paint, furniture,
+    /// lighting, camera response and rig pose per drive and object; for pretraining).
+    #[arg(long, default_value = "plain")]
+    appearance: String,
+    /// Scan only the LiDAR columns the camera sees (about a quarter of the rays and bytes).
+    #[arg(long)]
+    crop_scans: bool,
 }
 
 /// Where the data comes from: at most one source (commands that need one say so when none is
@@ -471,6 +482,8 @@ fn synth(args: &SynthArgs) -> Result<()> {
         height,
         camera: args.camera.parse()?,
         drives: args.drives,
+        appearance: args.appearance.parse()?,
+        crop_scans: args.crop_scans,
     };
     let start = std::time::Instant::now();
     let summary = generate(&args.out, &config)
@@ -592,6 +605,7 @@ fn eval_command(args: &EvalArgs) -> Result<()> {
         backend: args.backend.parse()?,
         frames: args.frames.as_deref().map(str::parse).transpose()?,
         data: args.data.source(),
+        training_source: args.training_source,
         ..EvalOptions::default()
     };
     let start = std::time::Instant::now();

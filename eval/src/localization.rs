@@ -24,7 +24,7 @@ use crate::localize::{
     WITHIN_TRANSLATION_M,
 };
 use crate::matching::Detector;
-use crate::pipeline::{commit, grey_rgb, test_data};
+use crate::pipeline::{commit, grey_rgb, test_data, TestSplit};
 use crate::report::{mean, median};
 use crate::{EvalError, Result};
 
@@ -416,7 +416,11 @@ pub fn localize_run(
     check_new_folder(out)?;
     check_options(options)?;
     let run = Run::open(run_dir, options.backend)?;
-    let (data, source, range) = test_data(&run, options.data.as_ref(), options.range)?;
+    let (data, source, range) = test_data(
+        &run,
+        TestSplit::Validation(options.data.as_ref()),
+        options.range,
+    )?;
     let seq = open_source(&source)?;
     let camera = network_camera(&seq, &data, &source)?;
     let available = seq.split(range)?.len();

@@ -1,7 +1,7 @@
 //! `commonrep eval`: a trained run on the test frames, every row with both detectors, written
 //! as a report folder that appears whole or not at all.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use image::{Rgb, RgbImage};
 use opencv::prelude::*;
@@ -31,6 +31,9 @@ pub struct EvalOptions {
     pub panels: usize,
     /// Another data source than the run's (same camera model and size expected).
     pub data: Option<DataSource>,
+    /// Score the run on the frames of its training source with this index instead (the fit to
+    /// what it trained on, next to the held-out figures).
+    pub training_source: Option<usize>,
 }
 
 impl Default for EvalOptions {
@@ -42,11 +45,15 @@ impl Default for EvalOptions {
             frames: None,
             panels: 3,
             data: None,
+            training_source: None,
         }
     }
 }
 
 pub struct EvalReport {
+    /// The test sequence's folder or manifest and its frames.
+    pub data: PathBuf,
+    pub frames: FrameRange,
     pub rows: Vec<RowSummary>,
     pub results: Vec<PairResult>,
     pub pairs: usize,
@@ -129,38 +136,63 @@ pub fn commit() -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
+/// Which frames a run is tested on.
+#[derive(Debug, Clone, Copy)]
+pub enum TestSplit<'a> {
+    /// The run's validation split, or with a data override that source (frames: `range` or
+    /// all of them).
+    Validation(Option<&'a DataSource>),
+    /// The frames of the run's training source with this index, exactly its training range.
+    Training(usize),
+}
+
 /// The data an evaluation or localisation tests on: the run's data settings (network size,
-/// depth encoding, edges), the test source and its frames. With `source` (a data override) the
-/// frames are `range` or all of them; without, the run's validation split, which must then be
-/// one source (a run that validates on several names none of them by default).
+/// depth encoding, edges), the test source and its frames. A run that validates on several
+/// sources names none of them by default.
 pub fn test_data(
     run: &Run,
-    source: Option<&DataSource>,
+    split: TestSplit,
     range: Option<FrameRange>,
 ) -> Result<(DataConfig, DataSource, FrameRange)> {
     let data = run.config.data.clone();
-    if let Some(source) = source {
-        let range = range.unwrap_or(FrameRange {
-            start: 0,
-            end: None,
-        });
-        return Ok((data, source.clone(), range));
-    }
-    let splits = data.validation_splits();
-    match splits.as_slice() {
-        [split] => {
-            let range = match range {
-                Some(r) => r,
-                None => split.range()?,
-            };
-            let source = split.source.clone();
-            Ok((data, source, range))
+    let (splits, which) = match split {
+        TestSplit::Validation(Some(source)) => {
+            let range = range.unwrap_or(FrameRange {
+                start: 0,
+                end: None,
+            });
+            return Ok((data, source.clone(), range));
         }
-        _ => Err(EvalError::Input(format!(
-            "the run validates on {} sources; name the test data with --kitti-raw, --kitti-odometry or --manifest (and --range)",
-            splits.len()
-        ))),
-    }
+        TestSplit::Validation(None) => (data.validation_splits(), None),
+        TestSplit::Training(k) => {
+            if range.is_some() {
+                return Err(EvalError::Input(
+                    "--training-source evaluates exactly the frames the run trained on; drop --frames".into(),
+                ));
+            }
+            (data.train_splits(), Some(k))
+        }
+    };
+    let chosen = match (which, splits.as_slice()) {
+        (None, [split]) => split,
+        (None, _) => {
+            return Err(EvalError::Input(format!(
+                "the run validates on {} sources; name the test data with --kitti-raw, --kitti-odometry or --manifest (and --range)",
+                splits.len()
+            )))
+        }
+        (Some(k), _) => splits.get(k).ok_or_else(|| {
+            EvalError::Input(format!(
+                "--training-source {k}: the run trains on {} source(s), numbered from 0",
+                splits.len()
+            ))
+        })?,
+    };
+    let range = match range {
+        Some(r) => r,
+        None => chosen.range()?,
+    };
+    Ok((data, chosen.source.clone(), range))
 }
 
 /// Evaluates `run_dir` and writes the report into `out` (which must not exist or be empty).
@@ -170,7 +202,21 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         return Err(EvalError::Input("--gap must be at least 1".into()));
     }
     let run = Run::open(run_dir, options.backend)?;
-    let (data, source, range) = test_data(&run, options.data.as_ref(), options.frames)?;
+    let split_label = match (options.training_source, &options.data) {
+        (Some(k), _) => format!("training source {k}: frames the run trained on"),
+        (None, Some(_)) => "a data override".to_string(),
+        (None, None) => "the run's validation split".to_string(),
+    };
+    let split = match (options.training_source, &options.data) {
+        (Some(_), Some(_)) => {
+            return Err(EvalError::Input(
+                "give either --training-source or another data source, not both".into(),
+            ))
+        }
+        (Some(k), None) => TestSplit::Training(k),
+        (None, data) => TestSplit::Validation(data.as_ref()),
+    };
+    let (data, source, range) = test_data(&run, split, options.frames)?;
     let data = &data;
     let seq = open_source(&source)?;
     let camera = network_camera(&seq, data, &source)?;
@@ -204,7 +250,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     let table = markdown_table(&rows);
     let m = &run.config.model;
     let markdown = format!(
-        "# commonrep evaluation\n\nRun `{}` ({} network, channels {:?}, {}x{}), {pairs} pairs of frames t and t+{} from {} frames {range}, on {}.\n\n{table}\n\
+        "# commonrep evaluation\n\nRun `{}` ({} network, channels {:?}, {}x{}), {pairs} pairs of frames t and t+{} from {} frames {range} ({split_label}), on {}.\n\n{table}\n\
          Distances are mean descriptor distances of the cross-checked matches divided by the image-vs-image row's (paper table 1). \
          Reprojection error: mean over RANSAC inliers under the fitted model (homography for t vs t, fundamental matrix for t vs t+k), 3 px threshold. \
          Ground-truth error: pixel distance for t vs t; for t vs t+k the depth-side keypoint lifted with its depth, moved with the relative pose and projected (only where poses are known). \
@@ -225,6 +271,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         "config": run.config.to_toml(),
         "data": seq.source.display().to_string(),
         "frames": range.to_string(),
+        "split": split_label,
         "pairs": pairs,
         "gap": options.gap,
         "backend": options.backend.to_string(),
@@ -253,6 +300,8 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         Ok(())
     })?;
     Ok(EvalReport {
+        data: seq.source.clone(),
+        frames: range,
         rows,
         results,
         pairs,

@@ -262,3 +262,47 @@ fn a_common_edges_run_evaluates_with_every_row() {
         .unwrap()
         .contains("common_edges network"));
 }
+
+#[test]
+fn training_frame_evaluation_reads_only_the_training_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path(), "common_edges", 2);
+    let held_out = dir.path().join("held_out");
+    assert_ok(&report_cli("eval", &run, &held_out, &["--pairs", "2"]));
+    assert_eq!(read_json(&held_out.join("report.json"))["frames"], "18..24");
+    let fit = dir.path().join("fit");
+    let o = report_cli(
+        "eval",
+        &run,
+        &fit,
+        &["--pairs", "all", "--training-source", "0"],
+    );
+    assert_ok(&o);
+    let json = read_json(&fit.join("report.json"));
+    assert_eq!(json["frames"], "0..18");
+    assert!(json["split"].as_str().unwrap().contains("trained on"));
+    // Every pair, control rows included, lies inside the training range 0..18.
+    let csv = std::fs::read_to_string(fit.join("pairs.csv")).unwrap();
+    let mut lines = 0;
+    for line in csv.lines().skip(1) {
+        let mut fields = line.split(',');
+        for _ in 0..2 {
+            let frame: usize = fields.next().unwrap().parse().unwrap();
+            assert!(frame < 18, "frame {frame} is not a training frame: {line}");
+        }
+        lines += 1;
+    }
+    assert_eq!(lines, 17 * 12, "17 pairs x 6 rows x 2 detectors");
+    // A source the run does not have, a frame range or a data override next to it: errors.
+    let bad = dir.path().join("bad");
+    let o = report_cli("eval", &run, &bad, &["--training-source", "1"]);
+    assert_fails_with(&o, &["--training-source 1", "1 source(s)"]);
+    let o = report_cli(
+        "eval",
+        &run,
+        &bad,
+        &["--training-source", "0", "--frames", "0..4"],
+    );
+    assert_fails_with(&o, &["drop --frames"]);
+    assert!(!bad.exists());
+}

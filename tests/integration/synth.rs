@@ -6,10 +6,11 @@ use std::path::Path;
 
 use nalgebra::{Isometry3, Point3};
 
+use commonrep_data::synth::appearance::SensorLook;
 use commonrep_data::synth::geometry::{Ray, Vec3};
 use commonrep_data::synth::render::render_camera;
 use commonrep_data::synth::scene::Scene;
-use commonrep_data::synth::{drive_name, generate, Drive, SynthCamera, SynthConfig};
+use commonrep_data::synth::{drive_name, generate, Appearance, Drive, SynthCamera, SynthConfig};
 use commonrep_data::{project_scans, Camera, DepthRange, NetworkView, PointCloud, Sequence};
 
 use crate::helpers::*;
@@ -141,24 +142,31 @@ fn assert_agreement(what: &str, a: &Agreement) {
 #[test]
 fn scan_lands_on_the_surfaces_the_camera_sees() {
     let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("synth");
-    let cfg = config(3, 11);
-    generate(&out, &cfg).unwrap();
-    // Through the project's own reader and calibration files.
-    let seq = Sequence::kitti_raw(&out.join(drive_name(0)), 2).unwrap();
-    assert_eq!(seq.len(), 3);
-    let drive = Drive::new(&cfg, 0);
-    for f in 0..3 {
-        let cloud = &seq.load_clouds(f).unwrap()[0];
-        let pose = seq.frames[f].world_from_camera.expect("poses.txt is read");
-        let a = agreement(
-            &drive.scene,
-            &seq.camera,
-            &pose,
-            &seq.lidars[0].camera_from_lidar,
-            cloud,
-        );
-        assert_agreement(&format!("frame {f}"), &a);
+    // Plain, and randomised with its own rig height and pitch and cropped scans.
+    let randomised = SynthConfig {
+        appearance: Appearance::Randomised,
+        crop_scans: true,
+        ..config(3, 11)
+    };
+    for (k, cfg) in [config(3, 11), randomised].into_iter().enumerate() {
+        let out = dir.path().join(format!("synth{k}"));
+        generate(&out, &cfg).unwrap();
+        // Through the project's own reader and calibration files.
+        let seq = Sequence::kitti_raw(&out.join(drive_name(0)), 2).unwrap();
+        assert_eq!(seq.len(), 3);
+        let drive = Drive::new(&cfg, 0);
+        for f in 0..3 {
+            let cloud = &seq.load_clouds(f).unwrap()[0];
+            let pose = seq.frames[f].world_from_camera.expect("poses.txt is read");
+            let a = agreement(
+                &drive.scene,
+                &seq.camera,
+                &pose,
+                &seq.lidars[0].camera_from_lidar,
+                cloud,
+            );
+            assert_agreement(&format!("{:?} frame {f}", cfg.appearance), &a);
+        }
     }
 }
 
@@ -370,7 +378,7 @@ fn fisheye_undistorts_into_a_consistent_pinhole_view() {
         width: 320,
         height: 240,
         camera: SynthCamera::Fisheye,
-        drives: 1,
+        ..SynthConfig::default()
     };
     generate(&out, &cfg).unwrap();
     // KITTI calibration files cannot hold a fisheye: the drive is described by its manifest.
@@ -461,5 +469,87 @@ fn cli_writes_a_drive_the_other_commands_read() {
         stdout(&o).contains("frames: 2") && stdout(&o).contains("poses: 2 of 2"),
         "{}",
         stdout(&o)
+    );
+}
+
+#[test]
+fn randomised_appearance_is_deterministic_and_varies_the_streets() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = SynthConfig {
+        frames: 2,
+        seed: 3,
+        drives: 3,
+        appearance: Appearance::Randomised,
+        ..SynthConfig::default()
+    };
+    generate(&dir.path().join("a"), &cfg).unwrap();
+    generate(&dir.path().join("b"), &cfg).unwrap();
+    let plain = SynthConfig {
+        appearance: Appearance::Plain,
+        ..cfg.clone()
+    };
+    generate(&dir.path().join("p"), &plain).unwrap();
+    let (a, b, p) = (
+        all_files(&dir.path().join("a")),
+        all_files(&dir.path().join("b")),
+        all_files(&dir.path().join("p")),
+    );
+    assert!(a == b, "same seed, different files");
+    let image = |v: &[(String, Vec<u8>)], k: usize| {
+        let name = format!("{}/image_02/data/0000000000.png", drive_name(k));
+        v.iter().find(|(n, _)| *n == name).unwrap().1.clone()
+    };
+    assert_ne!(image(&a, 0), image(&p, 0), "randomised equals plain");
+    // Each drive has its own camera response and lighting; the plain streets keep the original.
+    let looks: Vec<SensorLook> = (0..3).map(|k| Drive::new(&cfg, k).scene.look).collect();
+    assert!(looks[0] != looks[1] && looks[1] != looks[2], "{looks:?}");
+    assert!((0..3).all(|k| Drive::new(&plain, k).scene.look == SensorLook::PLAIN));
+    // The rig's pose on the vehicle changes per drive; its calibration does not.
+    let (d0, d1) = (Drive::new(&cfg, 0), Drive::new(&cfg, 1));
+    assert_ne!(d0.vehicle_from_lidar, d1.vehicle_from_lidar);
+    assert_eq!(d0.camera_from_lidar, d1.camera_from_lidar);
+    assert_eq!(
+        Drive::new(&plain, 1).vehicle_from_lidar,
+        Drive::new(&plain, 0).vehicle_from_lidar
+    );
+}
+
+#[test]
+fn cropped_scans_keep_exactly_the_returns_in_view() {
+    let dir = tempfile::tempdir().unwrap();
+    let full = config(1, 8);
+    let cropped = SynthConfig {
+        crop_scans: true,
+        ..full.clone()
+    };
+    let scan = |cfg: &SynthConfig, name: &str| {
+        let out = dir.path().join(name);
+        generate(&out, cfg).unwrap();
+        PointCloud::load_kitti_bin(
+            &out.join(drive_name(0))
+                .join("velodyne_points/data/0000000000.bin"),
+        )
+        .unwrap()
+        .points
+    };
+    let (full, cropped) = (scan(&full, "full"), scan(&cropped, "cropped"));
+    let key = |p: &[f32; 4]| p.map(f32::to_bits);
+    let azimuth = |p: &[f32; 4]| (p[1] as f64).atan2(p[0] as f64).to_degrees().abs();
+    let full_set: std::collections::HashSet<[u32; 4]> = full.iter().map(key).collect();
+    let cropped_set: std::collections::HashSet<[u32; 4]> = cropped.iter().map(key).collect();
+    assert!(
+        cropped.iter().all(|p| full_set.contains(&key(p))),
+        "a return that the full scan lacks"
+    );
+    // The camera sees 41 degrees either side; 10 degrees of margin are kept.
+    assert!(cropped.iter().all(|p| azimuth(p) < 52.0));
+    let in_view = full.iter().filter(|p| azimuth(p) < 50.0);
+    assert!(in_view.clone().all(|p| cropped_set.contains(&key(p))));
+    assert!(in_view.count() > 10_000);
+    assert!(
+        cropped.len() * 2 < full.len(),
+        "{} of {}",
+        cropped.len(),
+        full.len()
     );
 }

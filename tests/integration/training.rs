@@ -580,3 +580,50 @@ fn init_from_starts_from_another_runs_weights_and_rejects_another_network() {
 fn toml_string(p: &Path) -> String {
     format!("\"{}\"", p.display())
 }
+
+#[test]
+fn a_synthetic_source_of_several_drives_gives_one_sequence_per_drive() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir.path(), "common_edges", 2);
+    let text = std::fs::read_to_string(&config).unwrap().replace(
+        "frames = 24\n",
+        "frames = 24\ndrives = 2\nappearance = \"randomised\"\ncrop_scans = true\n",
+    );
+    let cfg = TrainConfig::from_toml_str(&text, &[]).unwrap();
+    let data = commonrep_train::training::prepare_data(&cfg, false).unwrap();
+    assert_eq!(data.train.lengths(), vec![18, 18]);
+    assert_eq!(data.validation.lengths(), vec![6, 6]);
+    // The data set's folder names everything that changes it.
+    let folders: Vec<String> = std::fs::read_dir(dir.path().join("cache"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        folders.contains(&"synth-24f-seed1-128x48-2drives-randomised-cropped".to_string()),
+        "{folders:?}"
+    );
+}
+
+#[test]
+fn overrides_enter_lists_of_sources_by_index() {
+    let dir = tempfile::tempdir().unwrap();
+    let prepared = dir.path().join("prepared");
+    let text = std::fs::read_to_string(two_drive_config(dir.path(), &prepared)).unwrap();
+    let set = |s: &str| TrainConfig::from_toml_str(&text, &[s.to_string()]);
+    let c = set("data.train.1.frames=\"3..9\"").unwrap();
+    assert_eq!(c.data.train_splits()[1].frames, "3..9");
+    assert_eq!(c.data.train_splits()[0].frames, "0..");
+    for (spec, needle) in [
+        (
+            "data.train.2.frames=\"0..\"",
+            "`data.train` has 2 elements, element 2 asked",
+        ),
+        (
+            "data.train.frames=\"0..\"",
+            "`data.train` is a list; name an element by its index",
+        ),
+    ] {
+        let e = set(spec).unwrap_err().to_string();
+        assert!(e.contains(needle), "{spec}: {e}");
+    }
+}

@@ -20,7 +20,7 @@ use commonrep_data::{
 };
 
 use crate::cache::{prepare_cached, FrameSet};
-use crate::config::{AugmentConfig, DataConfig, DataSource, SourceSplit};
+use crate::config::{Appearance, AugmentConfig, DataConfig, DataSource, SourceSplit};
 use crate::error::{Result, TrainError};
 
 /// One frame as the networks see it.
@@ -37,48 +37,73 @@ pub struct PreparedFrame {
     pub world_from_camera: Option<nalgebra::Isometry3<f64>>,
 }
 
-/// Opens the configured data source (generating synthetic data into its cache when missing).
+/// Opens the configured data source (generating synthetic data into its cache when missing);
+/// a synthetic source of several drives opens its first.
 pub fn open_source(source: &DataSource) -> Result<Sequence> {
+    let mut sequences = open_sequences(source, 1)?;
+    Ok(sequences.remove(0))
+}
+
+/// Opens up to `limit` sequences of the source: every drive of a synthetic source, the one
+/// sequence of any other.
+fn open_sequences(source: &DataSource, limit: usize) -> Result<Vec<Sequence>> {
     match source {
         DataSource::Synthetic {
             frames,
             seed,
             image_size,
             cache_dir,
+            drives,
+            appearance,
+            crop_scans,
         } => {
             let (width, height) = parse_size(image_size)?;
-            let dir = synthetic_cache(cache_dir, *frames, *seed, width, height);
-            if !dir.join(drive_name(0)).join("poses.txt").is_file() {
-                let config = SynthConfig {
-                    frames: *frames,
-                    seed: *seed,
-                    width,
-                    height,
-                    ..SynthConfig::default()
-                };
+            let config = SynthConfig {
+                frames: *frames,
+                seed: *seed,
+                width,
+                height,
+                drives: *drives,
+                appearance: *appearance,
+                crop_scans: *crop_scans,
+                ..SynthConfig::default()
+            };
+            config.validate()?;
+            let dir = synthetic_cache(cache_dir, &config);
+            let last = drive_name(config.drives - 1);
+            if !dir.join(last).join("poses.txt").is_file() {
                 std::fs::create_dir_all(cache_dir).map_err(|e| TrainError::io(cache_dir, e))?;
                 generate(&dir, &config)?;
             }
-            Ok(Sequence::kitti_raw(&dir.join(drive_name(0)), 2)?)
+            (0..config.drives.min(limit))
+                .map(|k| Ok(Sequence::kitti_raw(&dir.join(drive_name(k)), 2)?))
+                .collect()
         }
-        DataSource::KittiRaw { drive, camera } => Ok(Sequence::kitti_raw(drive, *camera)?),
+        DataSource::KittiRaw { drive, camera } => Ok(vec![Sequence::kitti_raw(drive, *camera)?]),
         DataSource::KittiOdometry { sequence, camera } => {
-            Ok(Sequence::kitti_odometry(sequence, *camera)?)
+            Ok(vec![Sequence::kitti_odometry(sequence, *camera)?])
         }
-        DataSource::Manifest { path, camera, .. } => Ok(Sequence::manifest(path, *camera)?),
+        DataSource::Manifest { path, camera, .. } => Ok(vec![Sequence::manifest(path, *camera)?]),
     }
 }
 
 /// The cache folder of one synthetic data set; its name holds every parameter, so a changed
-/// config never reuses stale frames.
-pub fn synthetic_cache(
-    cache_dir: &Path,
-    frames: usize,
-    seed: u64,
-    width: u32,
-    height: u32,
-) -> PathBuf {
-    cache_dir.join(format!("synth-{frames}f-seed{seed}-{width}x{height}"))
+/// config never reuses stale frames (the plain single-drive sets keep their earlier names).
+pub fn synthetic_cache(cache_dir: &Path, config: &SynthConfig) -> PathBuf {
+    let mut name = format!(
+        "synth-{}f-seed{}-{}x{}",
+        config.frames, config.seed, config.width, config.height
+    );
+    if config.drives != 1 {
+        name += &format!("-{}drives", config.drives);
+    }
+    if config.appearance != Appearance::Plain {
+        name += &format!("-{}", config.appearance);
+    }
+    if config.crop_scans {
+        name += "-cropped";
+    }
+    cache_dir.join(name)
 }
 
 pub fn undistort(source: &DataSource) -> bool {
@@ -180,16 +205,17 @@ pub fn prepare_splits(
 ) -> Result<FrameSet> {
     let mut set = FrameSet::default();
     for split in splits {
-        let seq = open_source(&split.source)?;
-        let prepare_one = preparer(config, &split.source, &seq)?;
-        set.sequences.push(prepare_cached(
-            &seq,
-            split.range()?,
-            &preparation_settings(config, &split.source),
-            &config.prepared_cache,
-            progress,
-            prepare_one,
-        )?);
+        for seq in open_sequences(&split.source, usize::MAX)? {
+            let prepare_one = preparer(config, &split.source, &seq)?;
+            set.sequences.push(prepare_cached(
+                &seq,
+                split.range()?,
+                &preparation_settings(config, &split.source),
+                &config.prepared_cache,
+                progress,
+                prepare_one,
+            )?);
+        }
     }
     Ok(set)
 }

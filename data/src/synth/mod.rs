@@ -2,13 +2,14 @@
 //! street is ray cast into camera images and HDL-64E-like LiDAR scans along a driven trajectory
 //! and written in KITTI raw layout with ground-truth poses, deterministically for a seed.
 
+pub mod appearance;
 pub mod geometry;
 pub mod render;
 pub mod scene;
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
 use crate::calib::format_pose;
@@ -18,7 +19,10 @@ use crate::image_io::{
     check_new_folder, parent_dir, rgb_png_bytes, write_atomic, write_folder_atomic,
 };
 use crate::sampler::SplitMix64;
-use render::{lidar_from_camera, render_camera, scan_lidar, vehicle_from_lidar, Trajectory};
+pub use appearance::Appearance;
+use render::{
+    lidar_from_camera, render_camera, scan_lidar, vehicle_from_lidar, Trajectory, LIDAR_HEIGHT,
+};
 use scene::{Scene, STREET_MARGIN_AHEAD, STREET_MARGIN_BEHIND};
 
 /// Frames per second of the recording, as KITTI's.
@@ -57,7 +61,14 @@ pub struct SynthConfig {
     pub height: u32,
     pub camera: SynthCamera,
     pub drives: usize,
+    pub appearance: Appearance,
+    /// Scan only the LiDAR columns the camera can see (plus a margin): about a quarter of the
+    /// rays and bytes of a full revolution, for large pretraining sets.
+    pub crop_scans: bool,
 }
+
+/// Degrees of LiDAR azimuth kept beyond the camera's half field of view when cropping scans.
+const CROP_MARGIN_DEG: f64 = 10.0;
 
 impl Default for SynthConfig {
     fn default() -> Self {
@@ -68,6 +79,8 @@ impl Default for SynthConfig {
             height: 144,
             camera: SynthCamera::Pinhole,
             drives: 1,
+            appearance: Appearance::Plain,
+            crop_scans: false,
         }
     }
 }
@@ -147,6 +160,27 @@ pub struct Drive {
     pub trajectory: Trajectory,
     pub camera: Camera,
     pub camera_from_lidar: Isometry3<f64>,
+    /// The rig on the vehicle: KITTI's height, or with randomised appearance a height, pitch
+    /// and roll of its own per drive (a loaded car, another vehicle). The calibration
+    /// (`camera_from_lidar`) is the same for every drive.
+    pub vehicle_from_lidar: Isometry3<f64>,
+    /// Half the LiDAR azimuth scanned when cropping scans, in degrees.
+    pub scan_half_azimuth_deg: Option<f64>,
+}
+
+/// The LiDAR's half azimuth the camera sees: the widest ray through the middle row.
+fn camera_half_azimuth_deg(camera: &Camera) -> f64 {
+    let k = camera.intrinsics();
+    [0.0, k.width as f64 - 1.0]
+        .iter()
+        .filter_map(|&u| {
+            let ray = match camera {
+                Camera::Pinhole(p) => p.unproject(&Point2::new(u, k.cy), 1.0).coords,
+                Camera::Fisheye(f) => f.unproject_ray(&Point2::new(u, k.cy)).ok()?,
+            };
+            Some(ray.x.abs().atan2(ray.z).to_degrees())
+        })
+        .fold(0.0, f64::max)
 }
 
 impl Drive {
@@ -160,23 +194,43 @@ impl Drive {
             weave_period: rng.uniform(6.0, 12.0),
         };
         let length = trajectory.speed * config.frames as f64 / FRAME_RATE_HZ;
+        let vehicle_from_lidar = match config.appearance {
+            Appearance::Plain => vehicle_from_lidar(),
+            Appearance::Randomised => {
+                let height = LIDAR_HEIGHT + rng.uniform(-0.15, 0.15);
+                let pitch = rng.uniform(-1.5, 1.5).to_radians();
+                let roll = rng.uniform(-0.5, 0.5).to_radians();
+                Isometry3::from_parts(
+                    Translation3::new(0.0, 0.0, height),
+                    UnitQuaternion::from_axis_angle(&Vector3::y_axis(), pitch)
+                        * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), roll),
+                )
+            }
+        };
         let scene = Scene::street(
             seed,
             -STREET_MARGIN_BEHIND,
             length as f32 + STREET_MARGIN_AHEAD,
+            config.appearance,
         );
+        let camera = config.camera_model();
+        let scan_half_azimuth_deg = config
+            .crop_scans
+            .then(|| (camera_half_azimuth_deg(&camera) + CROP_MARGIN_DEG).min(180.0));
         Drive {
             scene,
             trajectory,
-            camera: config.camera_model(),
+            camera,
             camera_from_lidar: lidar_from_camera().inverse(),
+            vehicle_from_lidar,
+            scan_half_azimuth_deg,
         }
     }
 
     pub fn world_from_lidar(&self, frame: usize) -> Isometry3<f64> {
         self.trajectory
             .world_from_vehicle(frame as f64 / FRAME_RATE_HZ)
-            * vehicle_from_lidar()
+            * self.vehicle_from_lidar
     }
 
     pub fn world_from_camera(&self, frame: usize) -> Isometry3<f64> {
@@ -279,6 +333,7 @@ fn write_frame(drive: &Drive, drive_dir: &Path, frame: usize, salt: u64) -> Resu
         &drive.scene,
         &drive.world_from_lidar(frame),
         frame_salt ^ 0x11D4,
+        drive.scan_half_azimuth_deg,
     );
     // Plain writes: the whole data set lives in a temp folder that is renamed into place at the
     // end, so per-file atomicity (and its fsyncs) would buy nothing.

@@ -4,6 +4,7 @@
 use image::RgbImage;
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 
+use super::appearance::SensorLook;
 use super::geometry::{Ray, Vec3};
 use super::scene::{hash01, Scene};
 use crate::camera::Camera;
@@ -19,12 +20,7 @@ pub const LIDAR_MAX_RANGE: f32 = 120.0;
 pub const LIDAR_MIN_RANGE: f32 = 0.9;
 pub const LIDAR_RANGE_NOISE: f32 = 0.02;
 pub const LIDAR_DROPOUT: f32 = 0.03;
-/// Camera sensor noise, standard deviation per channel in [0, 1] units (about 3 grey levels).
-pub const CAMERA_NOISE: f32 = 0.012;
 pub const CAMERA_MAX_RANGE: f32 = 1000.0;
-const AMBIENT: f32 = 0.25;
-const DISPLAY_GAMMA: f32 = 2.2;
-const SUN: f32 = 0.85;
 
 /// A standard normal sample from a hash of its coordinates (Box-Muller), so every pixel's and
 /// every beam's noise is fixed by the seed whatever the thread schedule.
@@ -38,25 +34,24 @@ fn to_vec3(v: &Vector3<f64>) -> Vec3 {
     Vec3::new(v.x as f32, v.y as f32, v.z as f32)
 }
 
-fn sky(direction: &Vec3) -> [f32; 3] {
+fn sky(look: &SensorLook, direction: &Vec3) -> [f32; 3] {
     let up = direction.z.clamp(0.0, 1.0).sqrt();
-    let horizon = [0.86, 0.89, 0.93];
-    let zenith = [0.42, 0.58, 0.86];
-    std::array::from_fn(|c| horizon[c] + (zenith[c] - horizon[c]) * up)
+    std::array::from_fn(|c| look.sky_horizon[c] + (look.sky_zenith[c] - look.sky_horizon[c]) * up)
 }
 
-/// Renders one row of the camera image: RGB bytes and camera-frame depth (z), 0 where sky.
+/// Renders one row of the camera image: linear RGB radiance and camera-frame depth (z), 0
+/// where sky.
 fn render_row(
     scene: &Scene,
     camera: &Camera,
     world_from_camera: &Isometry3<f64>,
-    noise_salt: u64,
     v: u32,
-    rgb: &mut [u8],
+    radiance: &mut [[f32; 3]],
     depth: &mut [f32],
 ) {
     let origin = to_vec3(&world_from_camera.translation.vector);
     let rotation = world_from_camera.rotation.to_rotation_matrix();
+    let look = &scene.look;
     for u in 0..camera.width() {
         let uv = Point2::new(u as f64, v as f64);
         let ray_cam = match camera {
@@ -65,14 +60,14 @@ fn render_row(
                 Ok(r) => r,
                 Err(_) => {
                     depth[u as usize] = 0.0;
-                    rgb[u as usize * 3..u as usize * 3 + 3].fill(0);
+                    radiance[u as usize] = [0.0; 3];
                     continue;
                 }
             },
         };
         let direction = to_vec3(&(rotation * ray_cam));
         let ray = Ray { origin, direction };
-        let colour = match scene.cast(&ray, CAMERA_MAX_RANGE) {
+        radiance[u as usize] = match scene.cast(&ray, CAMERA_MAX_RANGE) {
             Some(hit) => {
                 depth[u as usize] = hit.t * ray_cam.z as f32;
                 let albedo = hit.material.albedo(&hit.point, &hit.normal);
@@ -82,20 +77,45 @@ fn render_row(
                 } else {
                     0.0
                 };
-                let light = AMBIENT + SUN * lit;
+                let light = look.ambient + look.sun * lit;
                 albedo.map(|a| a * light)
             }
             None => {
                 depth[u as usize] = 0.0;
-                sky(&direction)
+                sky(look, &direction)
             }
         };
-        let pixel = (v as i64) << 20 | u as i64;
-        for c in 0..3 {
-            // Shading is linear; the sensor writes gamma-encoded values, noise on top.
-            let encoded = colour[c].clamp(0.0, 1.0).powf(1.0 / DISPLAY_GAMMA);
-            let n = CAMERA_NOISE * gaussian(pixel, c as i64, noise_salt);
-            rgb[u as usize * 3 + c] = ((encoded + n).clamp(0.0, 1.0) * 255.0).round() as u8;
+    }
+}
+
+/// Separable Gaussian blur of an RGB radiance image (edges clamped).
+fn blur(radiance: &mut [[f32; 3]], w: usize, h: usize, sigma: f32) {
+    let radius = (3.0 * sigma).ceil() as isize;
+    let kernel: Vec<f32> = (-radius..=radius)
+        .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let total: f32 = kernel.iter().sum();
+    let kernel: Vec<f32> = kernel.iter().map(|k| k / total).collect();
+    let mut tmp = vec![[0f32; 3]; w * h];
+    let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = [0f32; 3];
+            for (k, weight) in kernel.iter().enumerate() {
+                let p = radiance[y * w + clamp(x as isize + k as isize - radius, w)];
+                (0..3).for_each(|c| acc[c] += weight * p[c]);
+            }
+            tmp[y * w + x] = acc;
+        }
+    }
+    for y in 0..h {
+        for x in 0..w {
+            let mut acc = [0f32; 3];
+            for (k, weight) in kernel.iter().enumerate() {
+                let p = tmp[clamp(y as isize + k as isize - radius, h) * w + x];
+                (0..3).for_each(|c| acc[c] += weight * p[c]);
+            }
+            radiance[y * w + x] = acc;
         }
     }
 }
@@ -108,18 +128,27 @@ pub fn render_camera(
     noise_salt: u64,
 ) -> (RgbImage, DepthMap) {
     let (w, h) = (camera.width() as usize, camera.height() as usize);
-    let mut rgb = vec![0u8; w * h * 3];
+    let look = &scene.look;
+    let mut radiance = vec![[0f32; 3]; w * h];
     let mut depth = vec![0f32; w * h];
-    for (v, (rgb_row, depth_row)) in rgb.chunks_mut(w * 3).zip(depth.chunks_mut(w)).enumerate() {
-        render_row(
-            scene,
-            camera,
-            world_from_camera,
-            noise_salt,
-            v as u32,
-            rgb_row,
-            depth_row,
-        );
+    for (v, (row, depth_row)) in radiance.chunks_mut(w).zip(depth.chunks_mut(w)).enumerate() {
+        render_row(scene, camera, world_from_camera, v as u32, row, depth_row);
+    }
+    if look.blur_sigma > 0.0 {
+        blur(&mut radiance, w, h, look.blur_sigma);
+    }
+    // Auto exposure: each frame's gain wanders a little around the drive's.
+    let exposure = look.gain * (1.0 + look.exposure_jitter * gaussian(-1, -1, noise_salt));
+    let mut rgb = vec![0u8; w * h * 3];
+    for (i, colour) in radiance.iter().enumerate() {
+        let pixel = ((i / w) as i64) << 20 | (i % w) as i64;
+        for c in 0..3 {
+            // Shading is linear; the sensor writes gamma-encoded values, noise on top.
+            let exposed = (exposure * look.white_balance[c] * colour[c]).clamp(0.0, 1.0);
+            let encoded = exposed.powf(1.0 / look.gamma);
+            let n = look.noise * gaussian(pixel, c as i64, noise_salt);
+            rgb[i * 3 + c] = ((encoded + n).clamp(0.0, 1.0) * 255.0).round() as u8;
+        }
     }
     let image = RgbImage::from_raw(w as u32, h as u32, rgb).expect("size matches by construction");
     (
@@ -144,14 +173,28 @@ pub fn beam_elevations() -> Vec<f64> {
 }
 
 /// One LiDAR revolution at `world_from_lidar`: x, y, z in the LiDAR frame and reflectance.
-pub fn scan_lidar(scene: &Scene, world_from_lidar: &Isometry3<f64>, noise_salt: u64) -> PointCloud {
+/// With `half_azimuth_deg`, only the columns within that angle of the LiDAR's forward axis are
+/// scanned (as the shared KITTI drives' scans are cropped to the camera's view): the same
+/// returns as the full scan there, a fraction of the rays and bytes.
+pub fn scan_lidar(
+    scene: &Scene,
+    world_from_lidar: &Isometry3<f64>,
+    noise_salt: u64,
+    half_azimuth_deg: Option<f64>,
+) -> PointCloud {
     let origin = to_vec3(&world_from_lidar.translation.vector);
     let rotation = world_from_lidar.rotation.to_rotation_matrix();
     let columns = (360.0 / LIDAR_AZIMUTH_STEP_DEG).round() as usize;
+    let in_view = |col: usize| {
+        half_azimuth_deg.is_none_or(|half| {
+            let deg = col as f64 * LIDAR_AZIMUTH_STEP_DEG;
+            deg.min(360.0 - deg) <= half
+        })
+    };
     let mut points = Vec::with_capacity(LIDAR_BEAMS * columns);
     for (beam, elevation) in beam_elevations().into_iter().enumerate() {
         let (se, ce) = elevation.sin_cos();
-        for col in 0..columns {
+        for col in (0..columns).filter(|&c| in_view(c)) {
             let key = (beam as i64) << 20 | col as i64;
             if hash01(key, 0, noise_salt ^ 0xD0) < LIDAR_DROPOUT {
                 continue;
@@ -169,7 +212,7 @@ pub fn scan_lidar(scene: &Scene, world_from_lidar: &Isometry3<f64>, noise_salt: 
             if range < LIDAR_MIN_RANGE {
                 continue;
             }
-            let reflectance = (hit.material.reflectance(&hit.point)
+            let reflectance = (hit.material.reflectance(&hit.point, &hit.normal)
                 + 0.03 * gaussian(key, 2, noise_salt))
             .clamp(0.0, 1.0);
             let p = local * range as f64;
@@ -184,10 +227,13 @@ pub fn scan_lidar(scene: &Scene, world_from_lidar: &Isometry3<f64>, noise_salt: 
 /// below it, pitched down by half a degree.
 pub fn vehicle_from_lidar() -> Isometry3<f64> {
     Isometry3::from_parts(
-        Translation3::new(0.0, 0.0, 1.73),
+        Translation3::new(0.0, 0.0, LIDAR_HEIGHT),
         UnitQuaternion::identity(),
     )
 }
+
+/// The LiDAR's mounting height above the ground, KITTI's.
+pub const LIDAR_HEIGHT: f64 = 1.73;
 
 pub fn lidar_from_camera() -> Isometry3<f64> {
     // Camera axes (x right, y down, z forward) in LiDAR axes (x forward, y left, z up).

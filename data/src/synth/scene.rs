@@ -3,6 +3,9 @@
 //! World frame: x along the street, y to the left, z up; the ground is the plane z = 0. The
 //! vehicle drives in the right-hand lane (negative y) towards +x.
 
+use super::appearance::{
+    painted_reflectance, random_colour, Appearance, Pattern, RoadLook, SensorLook, Surface,
+};
 use super::geometry::{Bvh, Hit, Ray, Shape, Vec3, RAY_EPSILON};
 use crate::sampler::SplitMix64;
 
@@ -37,12 +40,24 @@ pub enum Material {
     Bark,
     Foliage([f32; 3]),
     Metal,
+    /// A randomised surface (appearance `randomised`).
+    Surface(Surface),
+    /// The randomised ground: road, paint and pavement.
+    Ground(RoadLook),
+}
+
+/// Surface coordinates of a point: along the surface and up it (for horizontal faces, x and y).
+fn surface_coordinates(p: &Vec3, n: &Vec3) -> (f32, f32) {
+    let s = if n.x.abs() > 0.5 { p.y } else { p.x };
+    let t = if n.z.abs() > 0.5 { p.y } else { p.z };
+    (s, t)
 }
 
 impl Material {
     /// LiDAR reflectance in [0, 1].
-    pub fn reflectance(&self, p: &Vec3) -> f32 {
+    pub fn reflectance(&self, p: &Vec3, n: &Vec3) -> f32 {
         match self {
+            Material::Surface(_) | Material::Ground(_) => painted_reflectance(self.albedo(p, n)),
             Material::Asphalt => {
                 if lane_marking(p) {
                     0.75
@@ -122,6 +137,11 @@ impl Material {
                 [c[0] * g, c[1] * g, c[2] * g]
             }
             Material::Metal => [0.45, 0.47, 0.5],
+            Material::Surface(surface) => {
+                let (s, t) = surface_coordinates(p, n);
+                surface.albedo(s, t)
+            }
+            Material::Ground(road) => road.albedo(p.x, p.y, ROAD_HALF_WIDTH, lane_marking(p)),
         }
     }
 }
@@ -212,11 +232,17 @@ pub struct Scene {
     bvh: Bvh,
     /// Unit vector towards the sun.
     pub sun: Vec3,
+    /// The randomised ground, or none for the plain one.
+    road: Option<RoadLook>,
+    /// How the camera renders this street.
+    pub look: SensorLook,
 }
 
 impl Scene {
-    fn ground_material(p: &Vec3) -> Material {
-        if p.y.abs() <= ROAD_HALF_WIDTH {
+    fn ground_material(&self, p: &Vec3) -> Material {
+        if let Some(road) = self.road {
+            Material::Ground(road)
+        } else if p.y.abs() <= ROAD_HALF_WIDTH {
             Material::Asphalt
         } else {
             Material::Pavement
@@ -230,7 +256,7 @@ impl Scene {
             let t = -ray.origin.z / ray.direction.z;
             if t > RAY_EPSILON && t < t_max {
                 let p = ray.origin + ray.direction * t;
-                best = Some((t, Vec3::new(0.0, 0.0, 1.0), Self::ground_material(&p)));
+                best = Some((t, Vec3::new(0.0, 0.0, 1.0), self.ground_material(&p)));
             }
         }
         let limit = best.map_or(t_max, |b| b.0);
@@ -263,12 +289,21 @@ impl Scene {
         self.shapes.len()
     }
 
-    /// A street from `x_start` to `x_end`, varied by `seed`.
-    pub fn street(seed: u64, x_start: f32, x_end: f32) -> Scene {
+    /// A street from `x_start` to `x_end`, varied by `seed`; with `Appearance::Randomised`,
+    /// its textures, colours, furniture, lighting and camera response are drawn too.
+    pub fn street(seed: u64, x_start: f32, x_end: f32, appearance: Appearance) -> Scene {
         let mut rng = SplitMix64::new(seed ^ 0x5EED_57EE7);
+        let randomised = appearance == Appearance::Randomised;
         let mut b = Builder::default();
         let sidewalk_outer = ROAD_HALF_WIDTH + SIDEWALK_WIDTH;
+        // The plain street draws nothing here, so its scenes are those of earlier versions.
+        let road = randomised.then(|| RoadLook::random(&mut rng));
         for side in [-1.0f32, 1.0] {
+            let (sidewalk, kerb) = if randomised {
+                random_sidewalk(&mut rng)
+            } else {
+                (Material::Sidewalk, Material::Kerb)
+            };
             // Sidewalk slab with its kerb face towards the road.
             let (y0, y1) = if side > 0.0 {
                 (ROAD_HALF_WIDTH, sidewalk_outer)
@@ -286,20 +321,25 @@ impl Scene {
                         min: Vec3::new(x, y0, 0.0),
                         max: Vec3::new(x1, y1, KERB_HEIGHT),
                     },
-                    Material::Sidewalk,
+                    sidewalk,
                 );
                 b.add(
                     Shape::Cuboid {
                         min: Vec3::new(x, ky.min(ky + side * 0.2), 0.0),
                         max: Vec3::new(x1, ky.max(ky + side * 0.2), KERB_HEIGHT + 0.005),
                     },
-                    Material::Kerb,
+                    kerb,
                 );
                 x = x1;
             }
-            add_buildings(&mut b, &mut rng, side, x_start, x_end, sidewalk_outer);
-            add_street_furniture(&mut b, &mut rng, side, x_start, x_end);
-            add_parked_cars(&mut b, &mut rng, side, x_start, x_end);
+            if randomised {
+                add_random_buildings(&mut b, &mut rng, side, x_start, x_end, sidewalk_outer);
+                add_random_furniture(&mut b, &mut rng, side, x_start, x_end);
+            } else {
+                add_buildings(&mut b, &mut rng, side, x_start, x_end, sidewalk_outer);
+                add_street_furniture(&mut b, &mut rng, side, x_start, x_end);
+            }
+            add_parked_cars(&mut b, &mut rng, side, x_start, x_end, randomised);
         }
         let elevation = rng.uniform(30.0, 60.0).to_radians() as f32;
         let azimuth = rng.uniform(0.0, 360.0).to_radians() as f32;
@@ -308,13 +348,250 @@ impl Scene {
             elevation.cos() * azimuth.sin(),
             elevation.sin(),
         );
+        let look = if randomised {
+            SensorLook::random(&mut rng)
+        } else {
+            SensorLook::PLAIN
+        };
         let bvh = Bvh::build(&b.shapes);
         Scene {
             shapes: b.shapes,
             materials: b.materials,
             bvh,
             sun,
+            road,
+            look,
         }
+    }
+}
+
+/// Sidewalk slabs of a random colour and tile size; kerbs grey or painted in stripes.
+fn random_sidewalk(rng: &mut SplitMix64) -> (Material, Material) {
+    let colour = random_colour(rng, [0.0, 0.25], [0.3, 0.7]);
+    let sidewalk = Surface {
+        colour,
+        colour2: colour.map(|c| c * 0.6),
+        pattern: Pattern::Tiles,
+        scale: rng.uniform(0.3, 0.9) as f32,
+        windows: None,
+        posters: 0.0,
+        salt: rng.next_u64(),
+    };
+    let painted = rng.next_f64() < 0.3;
+    let kerb = Surface {
+        colour: [0.62, 0.62, 0.6],
+        colour2: if rng.next_f64() < 0.5 {
+            [0.7, 0.1, 0.08]
+        } else {
+            [0.08, 0.08, 0.08]
+        },
+        pattern: if painted {
+            Pattern::VerticalStripes
+        } else {
+            Pattern::Uniform
+        },
+        scale: rng.uniform(0.8, 2.0) as f32,
+        windows: None,
+        posters: 0.0,
+        salt: rng.next_u64(),
+    };
+    (Material::Surface(sidewalk), Material::Surface(kerb))
+}
+
+/// Buildings of random textures with shop fronts standing proud of some facades, and open
+/// plots between them, fenced, walled or empty.
+fn add_random_buildings(
+    b: &mut Builder,
+    rng: &mut SplitMix64,
+    side: f32,
+    x_start: f32,
+    x_end: f32,
+    sidewalk_outer: f32,
+) {
+    let open_share = rng.uniform(0.05, 0.4);
+    let mut x = x_start + rng.uniform(-5.0, 0.0) as f32;
+    while x < x_end {
+        if rng.next_f64() < open_share {
+            let gap = rng.uniform(6.0, 25.0) as f32;
+            let line = side * (sidewalk_outer + rng.uniform(0.0, 1.0) as f32);
+            match rng.below(3) {
+                0 => add_fence(b, rng, x, x + gap, line),
+                1 => {
+                    let height = rng.uniform(0.8, 2.2) as f32;
+                    let (y0, y1) = (line.min(line + side * 0.3), line.max(line + side * 0.3));
+                    b.add(
+                        Shape::Cuboid {
+                            min: Vec3::new(x, y0, 0.0),
+                            max: Vec3::new(x + gap, y1, height),
+                        },
+                        Material::Surface(Surface::random(rng, false)),
+                    );
+                }
+                _ => {}
+            }
+            x += gap;
+            continue;
+        }
+        let width = rng.uniform(6.0, 26.0) as f32;
+        let height = rng.uniform(4.0, 30.0) as f32;
+        let depth = rng.uniform(8.0, 16.0) as f32;
+        let setback = rng.uniform(0.0, 5.0) as f32;
+        let near = side * (sidewalk_outer + setback);
+        let far = side * (sidewalk_outer + setback + depth);
+        b.add(
+            Shape::Cuboid {
+                min: Vec3::new(x, near.min(far), 0.0),
+                max: Vec3::new(x + width, near.max(far), height),
+            },
+            Material::Surface(Surface::random(rng, true)),
+        );
+        b.add(
+            Shape::Cuboid {
+                min: Vec3::new(x - 0.2, near.min(far) - 0.2, height),
+                max: Vec3::new(x + width + 0.2, near.max(far) + 0.2, height + 0.3),
+            },
+            Material::Roof,
+        );
+        if setback > 1.0 && rng.next_f64() < 0.35 {
+            // A shop front: a lower box standing proud of the facade, its own surface.
+            let proud = side * rng.uniform(0.4, setback.min(2.0) as f64) as f32;
+            let top = rng.uniform(2.8, 4.2).min(height as f64) as f32;
+            b.add(
+                Shape::Cuboid {
+                    min: Vec3::new(x + 0.3, (near - proud).min(near), 0.0),
+                    max: Vec3::new(x + width - 0.3, (near - proud).max(near), top),
+                },
+                Material::Surface(Surface::random(rng, false)),
+            );
+        }
+        let gap = if rng.next_f64() < 0.3 {
+            rng.uniform(1.0, 6.0) as f32
+        } else {
+            0.0
+        };
+        x += width + gap;
+    }
+}
+
+/// A fence along x at `y`: posts and two rails.
+fn add_fence(b: &mut Builder, rng: &mut SplitMix64, x0: f32, x1: f32, y: f32) {
+    let height = rng.uniform(1.0, 2.0) as f32;
+    let pitch = rng.uniform(1.5, 3.0) as f32;
+    let material = if rng.next_f64() < 0.5 {
+        Material::Metal
+    } else {
+        Material::Surface(Surface::random(rng, false))
+    };
+    let mut x = x0;
+    while x <= x1 {
+        b.add(
+            Shape::Cuboid {
+                min: Vec3::new(x, y - 0.04, 0.0),
+                max: Vec3::new(x + 0.08, y + 0.04, height),
+            },
+            material,
+        );
+        x += pitch;
+    }
+    for level in [0.3, 0.9] {
+        let z = height * level;
+        b.add(
+            Shape::Cuboid {
+                min: Vec3::new(x0, y - 0.025, z - 0.04),
+                max: Vec3::new(x1, y + 0.025, z + 0.04),
+            },
+            material,
+        );
+    }
+}
+
+/// Lamps, trees, bollards and signs at random spacings and shares.
+fn add_random_furniture(
+    b: &mut Builder,
+    rng: &mut SplitMix64,
+    side: f32,
+    x_start: f32,
+    x_end: f32,
+) {
+    let kerb_offset = side * (ROAD_HALF_WIDTH + 0.6);
+    let spacing = rng.uniform(15.0, 40.0) as f32;
+    let tree_share = rng.uniform(0.2, 0.9);
+    let mut x = x_start + rng.uniform(0.0, 10.0) as f32;
+    while x < x_end {
+        let height = rng.uniform(5.0, 9.0) as f32;
+        b.add(
+            Shape::Cylinder {
+                base: Vec3::new(x, kerb_offset, KERB_HEIGHT),
+                radius: rng.uniform(0.06, 0.16) as f32,
+                height,
+            },
+            Material::Metal,
+        );
+        let tx = x + spacing * rng.uniform(0.3, 0.6) as f32;
+        if tx < x_end && rng.next_f64() < tree_share {
+            let ty = side * (ROAD_HALF_WIDTH + rng.uniform(1.2, 2.5) as f32);
+            let trunk = rng.uniform(1.5, 3.5) as f32;
+            b.add(
+                Shape::Cylinder {
+                    base: Vec3::new(tx, ty, KERB_HEIGHT),
+                    radius: rng.uniform(0.12, 0.35) as f32,
+                    height: trunk + 0.5,
+                },
+                Material::Bark,
+            );
+            let r = rng.uniform(1.2, 3.2) as f32;
+            let leaves = [
+                rng.uniform(0.08, 0.45) as f32,
+                rng.uniform(0.2, 0.5) as f32,
+                rng.uniform(0.04, 0.2) as f32,
+            ];
+            b.add(
+                Shape::Ellipsoid {
+                    centre: Vec3::new(tx, ty, KERB_HEIGHT + trunk + r * 0.8),
+                    radii: Vec3::new(r, r * rng.uniform(0.8, 1.2) as f32, r * 0.85),
+                },
+                Material::Foliage(leaves),
+            );
+        }
+        if rng.next_f64() < 0.25 {
+            // A row of bollards at the kerb.
+            let material = Material::Surface(Surface::random(rng, false));
+            let (count, gap) = (2 + rng.below(6), rng.uniform(1.2, 2.0) as f32);
+            let bx = x + spacing * rng.uniform(0.6, 0.8) as f32;
+            for k in 0..count {
+                b.add(
+                    Shape::Cylinder {
+                        base: Vec3::new(bx + k as f32 * gap, side * (ROAD_HALF_WIDTH + 0.35), 0.0),
+                        radius: rng.uniform(0.06, 0.12) as f32,
+                        height: rng.uniform(0.7, 1.1) as f32,
+                    },
+                    material,
+                );
+            }
+        }
+        if rng.next_f64() < 0.3 {
+            // A sign: a thin pole and a plate facing the traffic.
+            let sx = x + spacing * rng.uniform(0.1, 0.3) as f32;
+            let pole = rng.uniform(2.0, 3.0) as f32;
+            let sy = side * (ROAD_HALF_WIDTH + 0.45);
+            b.add(
+                Shape::Cylinder {
+                    base: Vec3::new(sx, sy, KERB_HEIGHT),
+                    radius: 0.04,
+                    height: pole,
+                },
+                Material::Metal,
+            );
+            let half = rng.uniform(0.3, 0.5) as f32;
+            b.add(
+                Shape::Cuboid {
+                    min: Vec3::new(sx - 0.05, sy - half, pole - 0.1),
+                    max: Vec3::new(sx, sy + half, pole - 0.1 + 2.0 * half),
+                },
+                Material::Surface(Surface::random(rng, false)),
+            );
+        }
+        x += spacing * rng.uniform(0.7, 1.3) as f32;
     }
 }
 
@@ -465,15 +742,33 @@ const CAR_COLOURS: [[f32; 3]; 7] = [
     [0.2, 0.35, 0.25],
 ];
 
-fn add_parked_cars(b: &mut Builder, rng: &mut SplitMix64, side: f32, x_start: f32, x_end: f32) {
+/// Parked cars along the parking lane; randomised streets draw how full the lane is and paint
+/// each car a random colour.
+fn add_parked_cars(
+    b: &mut Builder,
+    rng: &mut SplitMix64,
+    side: f32,
+    x_start: f32,
+    x_end: f32,
+    randomised: bool,
+) {
     let centre = side * (LANE_WIDTH + PARKING_WIDTH / 2.0);
+    let occupancy = if randomised {
+        rng.uniform(0.15, 0.85)
+    } else {
+        0.55
+    };
     let mut x = x_start;
     while x < x_end {
         let length = rng.uniform(3.8, 4.8) as f32;
-        if rng.next_f64() < 0.55 {
+        if rng.next_f64() < occupancy {
             let width = rng.uniform(1.7, 1.9) as f32;
             let (y0, y1) = (centre - width / 2.0, centre + width / 2.0);
-            let paint = Material::Paint(CAR_COLOURS[rng.below(CAR_COLOURS.len())]);
+            let paint = Material::Paint(if randomised {
+                random_colour(rng, [0.0, 0.9], [0.05, 0.9])
+            } else {
+                CAR_COLOURS[rng.below(CAR_COLOURS.len())]
+            });
             let body_top = rng.uniform(0.9, 1.1) as f32;
             b.add(
                 Shape::Cuboid {
@@ -520,7 +815,7 @@ mod tests {
 
     #[test]
     fn street_has_buildings_on_both_sides_and_the_ground() {
-        let s = Scene::street(1, -50.0, 150.0);
+        let s = Scene::street(1, -50.0, 150.0, Appearance::Plain);
         assert!(s.object_count() > 100, "{} objects", s.object_count());
         // Looking left and right from the lane hits a facade (or something in front of one).
         for dir in [Vec3::new(0.0, 1.0, 0.05), Vec3::new(0.0, -1.0, 0.05)] {
