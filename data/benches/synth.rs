@@ -1,9 +1,10 @@
 //! Synthetic data generation throughput: frames per second (camera image + LiDAR scan + files)
-//! at 496x144, all cores.
+//! at 496x144, all cores: the plain streets with full scans, and the pretraining set's kind
+//! (randomised appearance, scans cropped to the camera's view).
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
-use commonrep_data::synth::{generate, SynthConfig};
+use commonrep_data::synth::{generate, Appearance, SynthConfig};
 
 const FRAMES: usize = 20;
 
@@ -11,17 +12,27 @@ fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("synth");
     group.sample_size(10);
     group.throughput(Throughput::Elements(FRAMES as u64));
-    let config = SynthConfig {
+    let plain = SynthConfig {
         frames: FRAMES,
         seed: 1,
         ..SynthConfig::default()
     };
-    group.bench_function(format!("{FRAMES}_frames_496x144"), |b| {
-        b.iter_with_setup(
-            || tempfile::tempdir().expect("temp dir"),
-            |dir| generate(&dir.path().join("s"), &config).expect("generates"),
-        )
-    });
+    let pretraining = SynthConfig {
+        appearance: Appearance::Randomised,
+        crop_scans: true,
+        ..plain.clone()
+    };
+    for (name, config) in [
+        ("plain_full_scans", plain),
+        ("randomised_cropped", pretraining),
+    ] {
+        group.bench_function(format!("{FRAMES}_frames_496x144_{name}"), |b| {
+            b.iter_with_setup(
+                || tempfile::tempdir().expect("temp dir"),
+                |dir| generate(&dir.path().join("s"), &config).expect("generates"),
+            )
+        });
+    }
     group.finish();
 }
 

@@ -1,5 +1,6 @@
 //! `commonrep bench`: training-step and inference throughput of a config's network on a
-//! backend, on random inputs of the config's size (the timing does not depend on content).
+//! backend, on random inputs (the timing does not depend on content): training steps at the
+//! size training uses (the crop when cropping), inference at the network size.
 
 use std::time::Instant;
 
@@ -18,6 +19,9 @@ pub struct BenchResult {
     pub backend: Backend,
     pub width: u32,
     pub height: u32,
+    /// The size of the training batches (the crop when cropping).
+    pub train_width: usize,
+    pub train_height: usize,
     pub channels: Vec<usize>,
     pub batch: usize,
     pub train_pairs_per_s: f64,
@@ -27,8 +31,8 @@ pub struct BenchResult {
 impl BenchResult {
     pub fn to_json(&self) -> String {
         format!(
-            "{{\"backend\": \"{}\", \"width\": {}, \"height\": {}, \"channels\": {:?}, \"batch\": {}, \"train_pairs_per_s\": {:.2}, \"infer_ms_per_image\": {:.3}}}",
-            self.backend, self.width, self.height, self.channels, self.batch, self.train_pairs_per_s, self.infer_ms_per_image
+            "{{\"backend\": \"{}\", \"width\": {}, \"height\": {}, \"channels\": {:?}, \"batch\": {}, \"train_pairs_per_s\": {:.2}, \"infer_ms_per_image\": {:.3}, \"train_width\": {}, \"train_height\": {}}}",
+            self.backend, self.width, self.height, self.channels, self.batch, self.train_pairs_per_s, self.infer_ms_per_image, self.train_width, self.train_height
         )
     }
 }
@@ -42,11 +46,8 @@ fn random(n: usize, seed: u64) -> Vec<f32> {
 
 /// A random batch of the config's kind and size.
 pub fn random_batch(config: &TrainConfig) -> Batch {
-    let (b, h, w) = (
-        config.training.batch_size,
-        config.data.height as usize,
-        config.data.width as usize,
-    );
+    let b = config.training.batch_size;
+    let (h, w) = config.train_size();
     let n = b * h * w;
     if config.model.architecture == "common_edges" {
         Batch::Edges(EdgeBatch {
@@ -70,7 +71,7 @@ pub fn random_batch(config: &TrainConfig) -> Batch {
 pub fn bench(config: &TrainConfig, backend: Backend, steps: usize) -> Result<BenchResult> {
     let device = backend.device().autodiff();
     device.seed(config.training.seed);
-    let (h, w) = (config.data.height as usize, config.data.width as usize);
+    let (h, w) = config.train_size();
     let norm = crate::network::LossSettings::of(&config.loss);
     let mut net = Network::init(&config.model, &device);
     let mut optim = optimizer(config);
@@ -98,7 +99,12 @@ pub fn bench(config: &TrainConfig, backend: Backend, steps: usize) -> Result<Ben
     let valid = net.valid();
     let inner = device.without_autodiff();
     let (image, _) = valid.generators();
-    let x = Tensor::<4>::random([1, 1, h, w], Distribution::Uniform(0.0, 1.0), &inner);
+    let (height, width) = (config.data.height as usize, config.data.width as usize);
+    let x = Tensor::<4>::random(
+        [1, 1, height, width],
+        Distribution::Uniform(0.0, 1.0),
+        &inner,
+    );
     let mut infer = 0.0;
     for i in 0..WARMUP + steps.max(1) {
         let t = Instant::now();
@@ -112,6 +118,8 @@ pub fn bench(config: &TrainConfig, backend: Backend, steps: usize) -> Result<Ben
         backend,
         width: config.data.width,
         height: config.data.height,
+        train_width: w,
+        train_height: h,
         channels: config.model.channels.clone(),
         batch: config.training.batch_size,
         train_pairs_per_s,
