@@ -177,7 +177,11 @@ fn image_size(file: &KeyValueFile, key: &str) -> Result<(u32, u32)> {
             format!("`{key}` is not an image size: {} {}", s[0], s[1]),
         ));
     }
-    Ok((s[0] as u32, s[1] as u32))
+    let (w, h) = (s[0] as u32, s[1] as u32);
+    if let Some(why) = crate::camera::image_size_problem(w as u64, h as u64) {
+        return Err(DataError::invalid(file.path(), format!("`{key}`: {why}")));
+    }
+    Ok((w, h))
 }
 
 impl KittiRawCalibration {

@@ -291,16 +291,46 @@ impl Camera {
     }
 }
 
-/// Parses `WxH` (e.g. `496x144`).
+/// The largest image or network side, in pixels, accepted from a user or a file header: sizes
+/// come from command lines, configs, calibration files and image headers, and an unchecked one
+/// allocates whatever it claims (a 65536 x 65536 network image alone is 22 GB of buffers).
+pub const MAX_IMAGE_SIDE: u32 = 8192;
+
+/// Why `width` x `height` is not an acceptable image size (zero or beyond [`MAX_IMAGE_SIDE`]),
+/// for callers to wrap in their own error with the file or key it came from.
+pub fn image_size_problem(width: u64, height: u64) -> Option<String> {
+    if width == 0 || height == 0 {
+        Some(format!("size {width}x{height} is empty"))
+    } else if width > MAX_IMAGE_SIDE as u64 || height > MAX_IMAGE_SIDE as u64 {
+        Some(format!(
+            "size {width}x{height} exceeds the limit of {MAX_IMAGE_SIDE} x {MAX_IMAGE_SIDE} pixels (MAX_IMAGE_SIDE)"
+        ))
+    } else {
+        None
+    }
+}
+
+/// Parses `WxH` (e.g. `496x144`), each side at most [`MAX_IMAGE_SIDE`].
 pub fn parse_size(text: &str) -> Result<(u32, u32)> {
     let bad = || DataError::Argument(format!("size `{text}` is not of the form WIDTHxHEIGHT"));
     let (w, h) = text.split_once(['x', 'X']).ok_or_else(bad)?;
-    let w: u32 = w.trim().parse().map_err(|_| bad())?;
-    let h: u32 = h.trim().parse().map_err(|_| bad())?;
+    // An absurd number is reported as too large, not as malformed: all-digit sides saturate.
+    let side = |t: &str| {
+        let t = t.trim();
+        match t.parse::<u64>() {
+            Ok(v) => Ok(v),
+            Err(_) if !t.is_empty() && t.bytes().all(|b| b.is_ascii_digit()) => Ok(u64::MAX),
+            Err(_) => Err(bad()),
+        }
+    };
+    let (w, h) = (side(w)?, side(h)?);
     if w == 0 || h == 0 {
         return Err(bad());
     }
-    Ok((w, h))
+    if let Some(why) = image_size_problem(w, h) {
+        return Err(DataError::Argument(format!("`{text}`: {why}")));
+    }
+    Ok((w as u32, h as u32))
 }
 
 #[cfg(test)]
@@ -392,5 +422,10 @@ mod tests {
         assert!(parse_size("496").is_err());
         assert!(parse_size("0x144").is_err());
         assert!(parse_size("ax144").is_err());
+        assert_eq!(parse_size("8192x8192").unwrap(), (8192, 8192));
+        for huge in ["8193x16", "99999999x99999999", "16x99999999999999999999"] {
+            let e = parse_size(huge).unwrap_err().to_string();
+            assert!(e.contains(huge) && e.contains("limit of 8192"), "{e}");
+        }
     }
 }

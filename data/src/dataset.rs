@@ -339,6 +339,9 @@ impl Sequence {
             path: first.clone(),
             source,
         })?;
+        if let Some(why) = crate::camera::image_size_problem(w as u64, h as u64) {
+            return Err(DataError::invalid(first, format!("image header: {why}")));
+        }
         let pinhole = calib.camera(camera, w, h)?;
         let camera_from_lidar = calib.camera_from_lidar(camera)?;
         let mut frames = frames_with_scans(images, &velo_dir)?;
@@ -580,6 +583,9 @@ pub mod manifest {
         }
         if c.width == 0 || c.height == 0 {
             return Err(err("width and height must be positive"));
+        }
+        if let Some(why) = crate::camera::image_size_problem(c.width as u64, c.height as u64) {
+            return Err(err(&why));
         }
         let k = Pinhole::new(c.fx, c.fy, c.cx, c.cy, c.width, c.height);
         match (&c.model, &c.distortion) {

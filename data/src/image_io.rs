@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use image::codecs::png::PngEncoder;
 use image::{ColorType, DynamicImage, GrayImage, ImageBuffer, ImageEncoder, Luma, Rgb, RgbImage};
 
+use crate::camera::{image_size_problem, MAX_IMAGE_SIDE};
 use crate::error::{DataError, Result};
 use crate::raster::{DepthMap, ImageF32};
 
@@ -124,15 +125,49 @@ pub fn rgb_png_bytes(path: &Path, image: &RgbImage) -> Result<Vec<u8>> {
     )
 }
 
-fn open_image(path: &Path) -> Result<DynamicImage> {
-    let reader = image::ImageReader::open(path)
+/// A reader for `path` with its format guessed from the content and the image crate's default
+/// memory limit, and with `strict`, each side held to [`MAX_IMAGE_SIDE`] too.
+fn image_reader(
+    path: &Path,
+    strict: bool,
+) -> Result<image::ImageReader<std::io::BufReader<std::fs::File>>> {
+    let mut reader = image::ImageReader::open(path)
         .map_err(|e| DataError::io(path, e))?
         .with_guessed_format()
         .map_err(|e| DataError::io(path, e))?;
-    reader.decode().map_err(|source| DataError::Image {
+    let mut limits = image::Limits::default();
+    if strict {
+        limits.max_image_width = Some(MAX_IMAGE_SIDE);
+        limits.max_image_height = Some(MAX_IMAGE_SIDE);
+    }
+    reader.limits(limits);
+    Ok(reader)
+}
+
+/// Decodes an image after checking the size its header claims, so a hostile header is an error
+/// naming the file and the limit before any pixel buffer is allocated.
+fn open_image(path: &Path) -> Result<DynamicImage> {
+    let image_error = |source| DataError::Image {
         path: path.to_path_buf(),
         source,
-    })
+    };
+    let (width, height) = match image_reader(path, false)?.into_dimensions() {
+        Ok(size) => size,
+        // A header whose buffers are beyond the decoder's memory limit or its arithmetic.
+        Err(image::ImageError::Limits(_)) => {
+            return Err(DataError::invalid(
+                path,
+                format!(
+                    "image header: size beyond the limit of {MAX_IMAGE_SIDE} x {MAX_IMAGE_SIDE} pixels (MAX_IMAGE_SIDE) and the decoder's memory limit"
+                ),
+            ))
+        }
+        Err(source) => return Err(image_error(source)),
+    };
+    if let Some(why) = image_size_problem(width as u64, height as u64) {
+        return Err(DataError::invalid(path, format!("image header: {why}")));
+    }
+    image_reader(path, true)?.decode().map_err(image_error)
 }
 
 /// Reads a camera image as 8-bit RGB (grey images are expanded).

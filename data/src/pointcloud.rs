@@ -20,6 +20,14 @@ pub struct PointCloud {
 /// Bytes per point of a KITTI `.bin` scan: four little-endian `f32`.
 const KITTI_BIN_POINT_BYTES: usize = 16;
 
+/// The most bytes a PCD `binary_compressed` body may unpack to (1 GiB, some 67 million points of
+/// x, y, z, intensity): the header's claim is checked against this before anything is
+/// allocated, besides against what the compressed bytes present can expand to.
+pub const MAX_PCD_DECOMPRESSED_BYTES: usize = 1 << 30;
+
+/// The most output bytes LZF makes of one input byte: a back reference of 264 bytes takes 3.
+const LZF_MAX_EXPANSION: usize = 88;
+
 /// The position of a point record `[x, y, z, reflectance]` in double precision.
 pub fn point_xyz(p: &[f32; 4]) -> nalgebra::Point3<f64> {
     nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)
@@ -268,6 +276,8 @@ mod pcd {
         let mut types = Vec::new();
         let mut counts = Vec::new();
         let mut points: Option<usize> = None;
+        let mut width: Option<usize> = None;
+        let mut height: Option<usize> = None;
         let mut data = "";
         for (i, line) in lines.iter().enumerate() {
             let line_no = i + 1;
@@ -276,17 +286,27 @@ mod pcd {
             let rest: Vec<&str> = words.collect();
             match key {
                 k if k.starts_with('#') => {}
-                "VERSION" | "WIDTH" | "HEIGHT" | "VIEWPOINT" => {}
+                "VERSION" | "VIEWPOINT" => {}
+                "WIDTH" | "HEIGHT" => {
+                    let v = rest.first().copied().unwrap_or("");
+                    let v = Some(v.parse().map_err(|_| {
+                        DataError::parse(path, line_no, format!("bad {key} `{v}`"))
+                    })?);
+                    if key == "WIDTH" {
+                        width = v
+                    } else {
+                        height = v
+                    }
+                }
                 "FIELDS" => names = rest.iter().map(|s| s.to_string()).collect(),
                 "SIZE" => sizes = rest.iter().map(|s| s.to_string()).collect(),
                 "TYPE" => types = rest.iter().map(|s| s.to_string()).collect(),
                 "COUNT" => {
                     counts = rest
                         .iter()
-                        .map(|s| {
-                            s.parse::<usize>().map_err(|_| {
-                                DataError::parse(path, line_no, format!("bad COUNT `{s}`"))
-                            })
+                        .map(|s| match s.parse::<usize>() {
+                            Ok(c) if c > 0 => Ok(c),
+                            _ => Err(DataError::parse(path, line_no, format!("bad COUNT `{s}`"))),
                         })
                         .collect::<Result<_>>()?
                 }
@@ -319,9 +339,31 @@ mod pcd {
                 "FIELDS, SIZE, TYPE and COUNT must name the same number of fields",
             ));
         }
-        let n = points.ok_or_else(|| DataError::invalid(path, "header has no POINTS line"))?;
+        // Every count in the header is checked arithmetic: a hostile header must not overflow.
+        let overflow =
+            |what: &str| DataError::invalid(path, format!("header sizes overflow ({what})"));
+        let organised = match (width, height) {
+            (Some(w), Some(h)) => Some((
+                w,
+                h,
+                w.checked_mul(h)
+                    .ok_or_else(|| overflow(&format!("WIDTH {w} x HEIGHT {h}")))?,
+            )),
+            _ => None,
+        };
+        let n = match (points, organised) {
+            (Some(n), Some((w, h, wh))) if n != wh => {
+                return Err(DataError::invalid(
+                    path,
+                    format!("WIDTH {w} x HEIGHT {h} = {wh} points, but POINTS says {n}"),
+                ))
+            }
+            (Some(n), _) => n,
+            (None, Some((_, _, wh))) => wh,
+            (None, None) => return Err(DataError::invalid(path, "header has no POINTS line")),
+        };
         let mut fields = Vec::new();
-        let mut offset = 0;
+        let mut offset = 0usize;
         for i in 0..names.len() {
             let s = scalar(path, 0, &types[i], &sizes[i])?;
             fields.push(Field {
@@ -330,16 +372,31 @@ mod pcd {
                 count: counts[i],
                 offset,
             });
-            offset += s.size() * counts[i];
+            offset = s
+                .size()
+                .checked_mul(counts[i])
+                .and_then(|b| offset.checked_add(b))
+                .ok_or_else(|| overflow("record size"))?;
         }
         let record = offset;
         // Column index of each field's first value in an ascii line.
-        let mut column = 0;
+        let mut column = 0usize;
         let mut columns = Vec::new();
         for f in &fields {
             columns.push((f.name.clone(), (column, f)));
-            column += f.count;
+            column = column
+                .checked_add(f.count)
+                .ok_or_else(|| overflow("values per line"))?;
         }
+        // The bytes `n` records take, when that is a number at all.
+        let claimed = |n: usize| {
+            n.checked_mul(record).ok_or_else(|| {
+                DataError::invalid(
+                    path,
+                    format!("header claims {n} points of {record} bytes, more than any file holds"),
+                )
+            })
+        };
         let xyz = find_xyz(path, &columns)?;
         let body = &bytes[data_start..];
         let header_lines = lines.len();
@@ -347,7 +404,9 @@ mod pcd {
             "ascii" => {
                 let text = std::str::from_utf8(body)
                     .map_err(|_| DataError::invalid(path, "ascii data is not text"))?;
-                let mut pts = Vec::with_capacity(n);
+                // A point takes at least one character and a separator per value, so the text
+                // bounds the count however many points the header claims.
+                let mut pts = Vec::with_capacity(n.min(body.len() / column.saturating_mul(2) + 1));
                 for (i, line) in text.lines().enumerate() {
                     let line_no = header_lines + i + 1;
                     if line.trim().is_empty() {
@@ -376,7 +435,7 @@ mod pcd {
                 pts
             }
             "binary" => {
-                let need = n * record;
+                let need = claimed(n)?;
                 if body.len() < need {
                     return Err(DataError::invalid(
                         path,
@@ -400,7 +459,7 @@ mod pcd {
                     .collect()
             }
             "binary_compressed" => {
-                let raw = decompress_lzf_block(path, body, n * record)?;
+                let raw = decompress_lzf_block(path, body, claimed(n)?)?;
                 // Compressed PCD stores each field as a column: all x, then all y, ...
                 let column_start = |f: &Field| f.offset * n;
                 let get = |f: &Field, i: usize| {
@@ -428,10 +487,7 @@ mod pcd {
         if points.len() != n {
             return Err(DataError::invalid(
                 path,
-                format!(
-                    "header declares {n} points, the data holds {}",
-                    points.len()
-                ),
+                format!("header claims {n} points, file holds {}", points.len()),
             ));
         }
         Ok(PointCloud { points })
@@ -441,6 +497,14 @@ mod pcd {
     fn decompress_lzf_block(path: &Path, body: &[u8], expected: usize) -> Result<Vec<u8>> {
         if body.len() < 8 {
             return Err(DataError::invalid(path, "compressed data is truncated"));
+        }
+        if expected > MAX_PCD_DECOMPRESSED_BYTES {
+            return Err(DataError::invalid(
+                path,
+                format!(
+                    "header claims {expected} bytes of point data, more than the limit of {MAX_PCD_DECOMPRESSED_BYTES} for compressed data (MAX_PCD_DECOMPRESSED_BYTES)"
+                ),
+            ));
         }
         let compressed = u32::from_le_bytes([body[0], body[1], body[2], body[3]]) as usize;
         let uncompressed = u32::from_le_bytes([body[4], body[5], body[6], body[7]]) as usize;
@@ -452,15 +516,32 @@ mod pcd {
                 ),
             ));
         }
-        let input = body
-            .get(8..8 + compressed)
-            .ok_or_else(|| DataError::invalid(path, "compressed data is truncated"))?;
+        let input = body.get(8..8 + compressed).ok_or_else(|| {
+            DataError::invalid(
+                path,
+                format!(
+                    "compressed data is truncated: {compressed} bytes claimed, {} present",
+                    body.len() - 8
+                ),
+            )
+        })?;
+        if uncompressed > compressed.saturating_mul(LZF_MAX_EXPANSION) {
+            return Err(DataError::invalid(
+                path,
+                format!(
+                    "{compressed} bytes of LZF data cannot unpack to the {uncompressed} bytes claimed"
+                ),
+            ));
+        }
         lzf_decompress(input, uncompressed)
             .ok_or_else(|| DataError::invalid(path, "compressed data is corrupt (LZF)"))
     }
 
     /// LZF (liblzf) decompression: literal runs and back references.
     pub(super) fn lzf_decompress(input: &[u8], out_len: usize) -> Option<Vec<u8>> {
+        if out_len > input.len().saturating_mul(LZF_MAX_EXPANSION) {
+            return None;
+        }
         let mut out = Vec::with_capacity(out_len);
         let mut i = 0;
         while i < input.len() {
@@ -617,7 +698,10 @@ mod ply {
         let text = std::str::from_utf8(body)
             .map_err(|_| DataError::invalid(path, "ascii data is not text"))?;
         // One element instance per line; skip the instances of elements before the vertices.
-        let skip: usize = elements[..vertex_index].iter().map(|e| e.count).sum();
+        let skip = elements[..vertex_index]
+            .iter()
+            .try_fold(0usize, |sum, e| sum.checked_add(e.count))
+            .ok_or_else(|| DataError::invalid(path, "element counts overflow"))?;
         let vertex = &elements[vertex_index];
         let cols = find_xyz(path, &vertex_columns(&vertex.properties))?;
         let mut lines = text
@@ -625,15 +709,14 @@ mod ply {
             .enumerate()
             .filter(|(_, l)| !l.trim().is_empty())
             .skip(skip);
-        let mut points = Vec::with_capacity(vertex.count);
+        // A vertex takes at least one line of two bytes, so the text bounds the count however
+        // many vertices the header claims.
+        let mut points = Vec::with_capacity(vertex.count.min(text.len() / 2 + 1));
         for k in 0..vertex.count {
             let (i, line) = lines.next().ok_or_else(|| {
                 DataError::invalid(
                     path,
-                    format!(
-                        "header declares {} vertices, the data holds {k}",
-                        vertex.count
-                    ),
+                    format!("header claims {} vertices, file holds {k}", vertex.count),
                 )
             })?;
             let line_no = header_lines + i + 1;
@@ -673,12 +756,18 @@ mod ply {
         let truncated = || DataError::invalid(path, "binary data is truncated");
         let mut pos = 0usize;
         let take = |pos: &mut usize, n: usize| -> Result<&[u8]> {
-            let s = body.get(*pos..*pos + n).ok_or_else(truncated)?;
-            *pos += n;
+            let end = pos.checked_add(n).ok_or_else(truncated)?;
+            let s = body.get(*pos..end).ok_or_else(truncated)?;
+            *pos = end;
             Ok(s)
         };
         // Walk past the elements before the vertices; list properties make their size variable.
-        for el in &elements[..vertex_index] {
+        // Every instance of an element with properties takes at least a byte, so the walk ends
+        // with the data; one without properties takes none and has nothing to walk.
+        for el in elements[..vertex_index]
+            .iter()
+            .filter(|e| !e.properties.is_empty())
+        {
             for _ in 0..el.count {
                 for p in &el.properties {
                     match p {
@@ -686,8 +775,15 @@ mod ply {
                             take(&mut pos, s.size())?;
                         }
                         Property::List(count_ty, item_ty) => {
-                            let n = count_ty.read(take(&mut pos, count_ty.size())?, le) as usize;
-                            take(&mut pos, n * item_ty.size())?;
+                            let n = count_ty.read(take(&mut pos, count_ty.size())?, le);
+                            if !(n >= 0.0 && n.fract() == 0.0) {
+                                return Err(DataError::invalid(
+                                    path,
+                                    format!("list of {n} items in element `{}`", el.name),
+                                ));
+                            }
+                            // Saturating: a count beyond the data fails as truncated.
+                            take(&mut pos, (n as usize).saturating_mul(item_ty.size()))?;
                         }
                     }
                 }
@@ -711,7 +807,21 @@ mod ply {
             }
         }
         let f = find_xyz(path, &offsets)?;
-        let data = take(&mut pos, vertex.count * record)?;
+        let present = body.len() - pos.min(body.len());
+        let data = vertex
+            .count
+            .checked_mul(record)
+            .and_then(|need| body.get(pos..pos.checked_add(need)?))
+            .ok_or_else(|| {
+                DataError::invalid(
+                    path,
+                    format!(
+                        "binary data is truncated: header claims {} vertices of {record} bytes, file holds {}",
+                        vertex.count,
+                        present / record
+                    ),
+                )
+            })?;
         let get = |rec: &[u8], (off, s): (usize, Scalar)| s.read(&rec[off..], le) as f32;
         let points = data
             .chunks_exact(record.max(1))

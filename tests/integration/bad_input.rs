@@ -276,3 +276,426 @@ fn a_data_command_without_a_source_or_with_two_fails_clearly() {
         &["cannot be used with"],
     );
 }
+
+// Issue 14: hostile headers. Every size a file or a user claims is checked before it allocates;
+// each case is a small file (or argument) that used to panic or abort.
+
+/// A one-camera, one-LiDAR manifest over `cloud` (a file name in `dir`), for running the
+/// binary's cloud readers on a hostile file.
+fn manifest_over(dir: &Path, cloud: &str) -> std::path::PathBuf {
+    image::RgbImage::new(64, 32)
+        .save(dir.join("0.png"))
+        .unwrap();
+    let manifest = format!(
+        r#"
+name = "hostile"
+[[camera]]
+model = "pinhole"
+width = 64
+height = 32
+fx = 50.0
+fy = 50.0
+cx = 31.5
+cy = 15.5
+[[lidar]]
+name = "lidar"
+camera_from_lidar = {{ translation = [0.0, 0.0, 0.0], rotation = [[0, -1, 0], [0, 0, -1], [1, 0, 0]] }}
+[[frame]]
+timestamp = 0.0
+images = ["0.png"]
+clouds = ["{cloud}"]
+"#
+    );
+    let path = dir.join("manifest.toml");
+    std::fs::write(&path, manifest).unwrap();
+    path
+}
+
+/// `project --manifest` over the hostile `cloud` in `dir`: a clean failure naming it, no output.
+fn project_cloud_fails(dir: &Path, cloud: &str, needles: &[&str]) {
+    let manifest = manifest_over(dir, cloud);
+    let out = dir.join("out");
+    std::fs::create_dir_all(&out).unwrap();
+    let depth = out.join("d.png");
+    let o = commonrep(&[
+        "project",
+        "--manifest",
+        manifest.to_str().unwrap(),
+        "--size",
+        "64x32",
+        "--out",
+        depth.to_str().unwrap(),
+    ]);
+    let mut all = vec![cloud];
+    all.extend_from_slice(needles);
+    assert_fails_with(&o, &all);
+    assert!(files_in(&out).is_empty(), "{:?}", files_in(&out));
+}
+
+/// Loads `bytes` as the point cloud `dir/name` in-process and returns the error message, which
+/// must name the file.
+fn cloud_error(dir: &Path, name: &str, bytes: &[u8]) -> String {
+    let path = dir.join(name);
+    std::fs::write(&path, bytes).unwrap();
+    let e = commonrep_data::PointCloud::load(&path)
+        .expect_err("a hostile cloud must not load")
+        .to_string();
+    assert!(e.contains(name), "error does not name {name}: {e}");
+    e
+}
+
+/// A PCD header of x, y, z, intensity as `f32` (16-byte records).
+fn pcd_header(width: &str, height: &str, points: Option<&str>, data: &str) -> String {
+    let points = points.map(|p| format!("POINTS {p}\n")).unwrap_or_default();
+    format!(
+        "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH {width}\nHEIGHT {height}\nVIEWPOINT 0 0 0 1 0 0 0\n{points}DATA {data}\n"
+    )
+}
+
+/// A PCD `binary_compressed` file: the header, then compressed and uncompressed sizes (u32 LE)
+/// and `lzf` (which may lie about both).
+fn compressed_pcd(header: &str, compressed: u32, uncompressed: u32, lzf: &[u8]) -> Vec<u8> {
+    let mut bytes = header.as_bytes().to_vec();
+    bytes.extend_from_slice(&compressed.to_le_bytes());
+    bytes.extend_from_slice(&uncompressed.to_le_bytes());
+    bytes.extend_from_slice(lzf);
+    bytes
+}
+
+#[test]
+fn pcd_binary_compressed_with_huge_width_and_height() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // The reported file: 2e9 x 2e9 points of 16 bytes overflow any size.
+    let lzf = [3u8, 0, 0, 0, 0];
+    let header = pcd_header(
+        "2000000000",
+        "2000000000",
+        Some("4000000000000000000"),
+        "binary_compressed",
+    );
+    let e = cloud_error(d, "huge.pcd", &compressed_pcd(&header, 5, 16, &lzf));
+    assert!(
+        e.contains("header claims 4000000000000000000 points of 16 bytes"),
+        "{e}"
+    );
+    // Without POINTS the product itself is the count; beyond 64 bits it overflows.
+    let header = pcd_header("2000000000", "2000000000", None, "binary_compressed");
+    let e = cloud_error(d, "nopoints.pcd", &compressed_pcd(&header, 5, 16, &lzf));
+    assert!(
+        e.contains("header claims 4000000000000000000 points"),
+        "{e}"
+    );
+    let header = pcd_header("8589934592", "8589934592", None, "binary_compressed");
+    let e = cloud_error(d, "overflow.pcd", &compressed_pcd(&header, 5, 16, &lzf));
+    assert!(
+        e.contains("overflow") && e.contains("WIDTH 8589934592 x HEIGHT 8589934592"),
+        "{e}"
+    );
+    // WIDTH x HEIGHT must be POINTS.
+    let header = pcd_header("2000000000", "2000000000", Some("1"), "binary_compressed");
+    let e = cloud_error(d, "mismatch.pcd", &compressed_pcd(&header, 5, 16, &lzf));
+    assert!(e.contains("POINTS says 1"), "{e}");
+    // A size that fits in memory arithmetic but not under the limit: 100 million points.
+    let header = pcd_header("100000000", "1", Some("100000000"), "binary_compressed");
+    let e = cloud_error(
+        d,
+        "limit.pcd",
+        &compressed_pcd(&header, 5, 1_600_000_000, &lzf),
+    );
+    assert!(
+        e.contains("1600000000 bytes") && e.contains("limit of 1073741824"),
+        "{e}"
+    );
+    // Under the limit, but more than 5 bytes of LZF can unpack to.
+    let header = pcd_header("1000000", "1", Some("1000000"), "binary_compressed");
+    let e = cloud_error(
+        d,
+        "ratio.pcd",
+        &compressed_pcd(&header, 5, 16_000_000, &lzf),
+    );
+    assert!(
+        e.contains("5 bytes of LZF data cannot unpack to the 16000000 bytes claimed"),
+        "{e}"
+    );
+    // A compressed size beyond the file.
+    let e = cloud_error(
+        d,
+        "short.pcd",
+        &compressed_pcd(&header, 4_000_000_000, 16_000_000, &lzf),
+    );
+    assert!(
+        e.contains("truncated: 4000000000 bytes claimed, 5 present"),
+        "{e}"
+    );
+    // And the binary (uncompressed) encoding with the reported header.
+    let header = pcd_header(
+        "2000000000",
+        "2000000000",
+        Some("4000000000000000000"),
+        "binary",
+    );
+    let e = cloud_error(d, "huge_binary.pcd", header.as_bytes());
+    assert!(e.contains("more than any file holds"), "{e}");
+    // Through the binary: a clean exit with the message, not a panic.
+    let header = pcd_header(
+        "2000000000",
+        "2000000000",
+        Some("4000000000000000000"),
+        "binary_compressed",
+    );
+    std::fs::write(d.join("huge.pcd"), compressed_pcd(&header, 5, 16, &lzf)).unwrap();
+    project_cloud_fails(d, "huge.pcd", &["header claims 4000000000000000000 points"]);
+}
+
+#[test]
+fn pcd_ascii_claiming_billions_of_points() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let text = format!(
+        "{}1 2 3 0.5\n",
+        pcd_header("3000000000", "1", Some("3000000000"), "ascii")
+    );
+    let e = cloud_error(d, "billions.pcd", text.as_bytes());
+    assert!(
+        e.contains("header claims 3000000000 points, file holds 1"),
+        "{e}"
+    );
+    // Zero-count fields would read the next field's bytes (or past the record).
+    let zero = text.replace("COUNT 1 1 1 1", "COUNT 1 1 1 0");
+    let e = cloud_error(d, "zero.pcd", zero.as_bytes());
+    assert!(e.contains("bad COUNT `0`"), "{e}");
+    // Counts whose record size overflows.
+    let wide = text.replace("COUNT 1 1 1 1", "COUNT 1 1 1 18446744073709551615");
+    let e = cloud_error(d, "wide.pcd", wide.as_bytes());
+    assert!(e.contains("overflow"), "{e}");
+    let bad = text.replace("WIDTH 3000000000", "WIDTH -3");
+    let e = cloud_error(d, "negative.pcd", bad.as_bytes());
+    assert!(e.contains("bad WIDTH `-3`"), "{e}");
+    std::fs::write(d.join("billions.pcd"), &text).unwrap();
+    project_cloud_fails(
+        d,
+        "billions.pcd",
+        &["header claims 3000000000 points, file holds 1"],
+    );
+}
+
+#[test]
+fn ply_binary_with_maximal_vertex_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let ply = |fmt: &str, before: &str, vertices: &str| {
+        format!("ply\nformat {fmt} 1.0\n{before}element vertex {vertices}\nproperty float x\nproperty float y\nproperty float z\nend_header\n")
+    };
+    let mut bytes = ply("binary_little_endian", "", "18446744073709551615").into_bytes();
+    for v in [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0] {
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    let e = cloud_error(d, "max.ply", &bytes);
+    assert!(
+        e.contains("header claims 18446744073709551615 vertices of 12 bytes, file holds 2"),
+        "{e}"
+    );
+    let e = cloud_error(
+        d,
+        "big.ply",
+        &[
+            ply("binary_big_endian", "", "1000000000").as_bytes(),
+            &[0u8; 24],
+        ]
+        .concat(),
+    );
+    assert!(
+        e.contains("header claims 1000000000 vertices of 12 bytes, file holds 2"),
+        "{e}"
+    );
+    // Elements before the vertices: a maximal count of property-less instances (once a
+    // practically endless loop) and a list whose length is far beyond the data.
+    let empty = ply(
+        "binary_little_endian",
+        "element junk 18446744073709551615\n",
+        "1",
+    );
+    let junk = d.join("junk.ply");
+    std::fs::write(&junk, [empty.as_bytes(), &[0u8; 12]].concat()).unwrap();
+    // Nothing to read for them, and the one vertex is there: it loads.
+    assert_eq!(
+        commonrep_data::PointCloud::load(&junk).unwrap().points,
+        vec![[0.0; 4]]
+    );
+    let list = ply(
+        "binary_little_endian",
+        "element face 1\nproperty list uint double vertex_indices\n",
+        "1",
+    );
+    let e = cloud_error(
+        d,
+        "list.ply",
+        &[list.as_bytes(), &u32::MAX.to_le_bytes(), &[0u8; 12]].concat(),
+    );
+    assert!(e.contains("truncated"), "{e}");
+    let e = cloud_error(
+        d,
+        "ascii.ply",
+        format!("{}1 2 3\n", ply("ascii", "", "18446744073709551615")).as_bytes(),
+    );
+    assert!(
+        e.contains("header claims 18446744073709551615 vertices, file holds 1"),
+        "{e}"
+    );
+    let e = cloud_error(
+        d,
+        "sum.ply",
+        format!(
+            "{}1 2 3\n",
+            ply(
+                "ascii",
+                "element a 18446744073709551615\nproperty float w\nelement b 2\nproperty float w\n",
+                "1"
+            )
+        )
+        .as_bytes(),
+    );
+    assert!(e.contains("element counts overflow"), "{e}");
+    std::fs::write(d.join("max.ply"), &bytes).unwrap();
+    project_cloud_fails(
+        d,
+        "max.ply",
+        &["header claims 18446744073709551615 vertices"],
+    );
+}
+
+#[test]
+fn project_with_a_size_beyond_the_limit_fails_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let drive = write_kitti_fixture(dir.path(), 1);
+    // The two reported sizes (an allocation abort and 22 GB); parse_size's unit test has more.
+    for size in ["99999999x99999999", "65536x65536"] {
+        let depth = dir.path().join("d.png");
+        let o = commonrep(&[
+            "project",
+            "--kitti-raw",
+            drive.to_str().unwrap(),
+            "--size",
+            size,
+            "--out",
+            depth.to_str().unwrap(),
+        ]);
+        assert_fails_with(&o, &[size, "limit of 8192 x 8192"]);
+        assert!(!depth.exists());
+    }
+    let synth = dir.path().join("synth");
+    let o = commonrep(&[
+        "synth",
+        "--out",
+        synth.to_str().unwrap(),
+        "--size",
+        "65536x65536",
+    ]);
+    assert_fails_with(&o, &["65536x65536", "limit of 8192 x 8192"]);
+    assert!(!synth.exists());
+}
+
+#[test]
+fn sizes_beyond_the_limit_in_config_and_generator() {
+    use commonrep_data::camera::MAX_IMAGE_SIDE;
+    assert_eq!(MAX_IMAGE_SIDE, 8192);
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(tiny_config(dir.path(), "double_siamese", 1)).unwrap();
+    for (from, to, key) in [
+        ("width = 64\n", "width = 65536\n", "`data.width`"),
+        ("height = 32\n", "height = 16384\n", "`data.height`"),
+    ] {
+        assert!(text.contains(from));
+        let e = commonrep_train::config::TrainConfig::from_toml_str(&text.replace(from, to), &[])
+            .expect_err("an oversized network must be refused")
+            .to_string();
+        assert!(e.contains(key) && e.contains("limit of 8192"), "{e}");
+    }
+    let config = commonrep_data::synth::SynthConfig {
+        width: 65536,
+        height: 65536,
+        ..Default::default()
+    };
+    let e = config.validate().unwrap_err().to_string();
+    assert!(
+        e.contains("65536x65536") && e.contains("limit of 8192"),
+        "{e}"
+    );
+}
+
+/// CRC-32 (PNG's, ISO-HDLC) for hand-made chunks.
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut crc = !0u32;
+    for &b in bytes {
+        crc ^= b as u32;
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 {
+                (crc >> 1) ^ 0xEDB8_8320
+            } else {
+                crc >> 1
+            };
+        }
+    }
+    !crc
+}
+
+/// A PNG whose header claims `width` x `height` 16-bit grey pixels, with a token IDAT.
+fn hostile_png(width: u32, height: u32) -> Vec<u8> {
+    let chunk = |kind: &[u8], data: &[u8]| {
+        let mut c = (data.len() as u32).to_be_bytes().to_vec();
+        let body = [kind, data].concat();
+        c.extend_from_slice(&body);
+        c.extend_from_slice(&crc32(&body).to_be_bytes());
+        c
+    };
+    let mut ihdr = width.to_be_bytes().to_vec();
+    ihdr.extend_from_slice(&height.to_be_bytes());
+    ihdr.extend_from_slice(&[16, 0, 0, 0, 0]);
+    [
+        b"\x89PNG\r\n\x1a\n".to_vec(),
+        chunk(b"IHDR", &ihdr),
+        chunk(b"IDAT", &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01]),
+        chunk(b"IEND", &[]),
+    ]
+    .concat()
+}
+
+#[test]
+fn image_headers_beyond_the_size_limit() {
+    let dir = tempfile::tempdir().unwrap();
+    for (w, h) in [(2_000_000_000, 2_000_000_000), (100_000, 1), (1, 9000)] {
+        let path = dir.path().join(format!("depth_{w}x{h}.png"));
+        std::fs::write(&path, hostile_png(w, h)).unwrap();
+        let e = commonrep_data::image_io::load_depth_png16(&path)
+            .expect_err("a hostile PNG must not load")
+            .to_string();
+        assert!(
+            e.contains(&format!("depth_{w}x{h}.png")) && e.contains("limit of 8192"),
+            "{e}"
+        );
+    }
+    // A camera image beyond the limit, and a calibration claiming one.
+    let drive = write_kitti_fixture(dir.path(), 1);
+    let png = drive.join("image_02/data/0000000000.png");
+    std::fs::write(&png, hostile_png(100_000, 100_000)).unwrap();
+    project_fails(
+        &drive,
+        &dir.path().join("out"),
+        &[],
+        &["0000000000.png", "100000x100000", "limit of 8192"],
+    );
+    let calib = dir.path().join("calib_cam_to_cam.txt");
+    let text = std::fs::read_to_string(&calib).unwrap();
+    std::fs::write(
+        &calib,
+        text.replace("S_rect_02: 64 32", "S_rect_02: 64 4000000000"),
+    )
+    .unwrap();
+    project_fails(
+        &drive,
+        &dir.path().join("out"),
+        &[],
+        &["calib_cam_to_cam.txt", "`S_rect_02`", "limit of 8192"],
+    );
+}

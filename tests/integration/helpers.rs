@@ -48,7 +48,8 @@ pub fn assert_ok(o: &Output) {
     );
 }
 
-/// Asserts a clean failure: non-zero exit, no panic, and every `needle` in the error message.
+/// Asserts a clean failure: non-zero exit (not a signal such as an allocation abort, not a
+/// panic's 101), no panic, and every `needle` in the error message.
 pub fn assert_fails_with(o: &Output, needles: &[&str]) {
     let err = stderr(o);
     assert!(
@@ -57,6 +58,11 @@ pub fn assert_fails_with(o: &Output, needles: &[&str]) {
         stdout(o)
     );
     assert!(!err.contains("panicked"), "panicked:\n{err}");
+    assert!(
+        matches!(o.status.code(), Some(c) if c != 101),
+        "expected a clean non-zero exit, got {} (101 is a panic, no code a signal):\n{err}",
+        o.status
+    );
     for n in needles {
         assert!(err.contains(n), "error message lacks `{n}`:\n{err}");
     }

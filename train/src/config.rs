@@ -503,6 +503,13 @@ impl TrainConfig {
                     format!("{v} is not a positive multiple of 2^levels = {multiple}"),
                 );
             }
+            let limit = commonrep_data::camera::MAX_IMAGE_SIDE;
+            if v > limit {
+                return bad(
+                    key,
+                    format!("{v} exceeds the limit of {limit} pixels (MAX_IMAGE_SIDE)"),
+                );
+            }
         }
         if !["l1_mean", "l1_sum", "l2_mean"].contains(&self.loss.norm.as_str()) {
             return bad(

@@ -103,6 +103,10 @@ impl SynthConfig {
                 self.width, self.height
             )));
         }
+        if let Some(why) = crate::camera::image_size_problem(self.width as u64, self.height as u64)
+        {
+            return Err(DataError::Argument(why));
+        }
         Ok(())
     }
 
