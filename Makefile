@@ -7,7 +7,7 @@ CARGO ?= cargo
 DEMO_OUT ?= out/demo
 KITTI_SAMPLE ?= ../shared/data/kitti-raw-2011_09_26/2011_09_26_drive_sample
 
-.PHONY: deps build test demo bench
+.PHONY: deps build test demo bench fuzz
 
 deps:
 	@missing=""; for p in $(APT_PACKAGES); do \
@@ -72,3 +72,30 @@ demo: deps
 	  echo "the shared KITTI sample ($(KITTI_SAMPLE)) is not here: skipped"; \
 	fi
 	@echo "== outputs in $(DEMO_OUT)/: training run in run/, evaluation in report/report.md, localisation in localize/report.md"
+
+# Fuzz smoke test (fuzz/README.md): every target of fuzz/ for FUZZ_SECONDS (10) from a scratch
+# copy of its seeds (fuzz/corpus/ is left alone), one process at a time, at the lowest priority;
+# fails if a target finds a crash (saved in fuzz/artifacts/<target>/). Needs nightly and
+# cargo-fuzz and installs neither. Not part of `make test` or CI.
+FUZZ_SECONDS ?= 10
+FUZZ_TARGET_DIR ?= $(CURDIR)/fuzz/target
+
+fuzz:
+	@rustup run nightly rustc --version >/dev/null 2>&1 || { \
+	  echo "fuzzing needs the nightly toolchain; run: rustup toolchain install nightly --profile minimal"; exit 1; }
+	@cargo +nightly fuzz --version >/dev/null 2>&1 || { \
+	  echo "fuzzing needs cargo-fuzz; run: cargo install cargo-fuzz"; exit 1; }
+	@set -e; cd fuzz; export CARGO_TARGET_DIR=$(FUZZ_TARGET_DIR); \
+	nice -n 19 cargo +nightly fuzz build -a; failed=""; \
+	for t in $$(cargo +nightly fuzz list); do \
+	  scratch=$$(mktemp -d); cp seeds/$$t/* $$scratch/; mkdir -p artifacts/$$t; \
+	  before=$$(ls artifacts/$$t | wc -l); \
+	  nice -n 19 cargo +nightly fuzz run -a $$t $$scratch -- -max_total_time=$(FUZZ_SECONDS) \
+	    -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 >$$scratch.log 2>&1 || true; \
+	  echo "fuzz $$t: $$(grep -o 'number_of_executed_units: *[0-9]*' $$scratch.log | grep -o '[0-9]*$$') executions"; \
+	  if [ "$$(ls artifacts/$$t | wc -l)" != "$$before" ]; then \
+	    grep -E "panicked|ERROR|SUMMARY" $$scratch.log | head -5; failed="$$failed $$t"; fi; \
+	  rm -rf $$scratch $$scratch.log; \
+	done; \
+	if [ -n "$$failed" ]; then echo "fuzz: crashes in$$failed (fuzz/artifacts/)"; exit 1; fi; \
+	echo "fuzz: every target ran clean"

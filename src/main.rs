@@ -498,8 +498,12 @@ fn synth(args: &SynthArgs) -> Result<()> {
         (summary.frames * summary.drives.len()) as f64 / secs,
         summary.points_per_scan
     );
-    for d in &summary.drives {
+    const LISTED: usize = 5;
+    for d in summary.drives.iter().take(LISTED) {
         println!("  {}", d.display());
+    }
+    if summary.drives.len() > LISTED {
+        println!("  ... and {} more", summary.drives.len() - LISTED);
     }
     Ok(())
 }

@@ -22,6 +22,11 @@ pub struct KeyValueFile {
 impl KeyValueFile {
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+        Self::parse(path, &text)
+    }
+
+    /// Parses the text of a `key: values` file; `path` only names the file in errors.
+    pub fn parse(path: &Path, text: &str) -> Result<Self> {
         let mut entries = HashMap::new();
         for (i, line) in text.lines().enumerate() {
             if line.trim().is_empty() {
@@ -147,10 +152,30 @@ fn rectified_camera(
         .try_inverse()
         .ok_or_else(|| DataError::invalid(path, format!("{what}: K is singular")))?;
     let t = k_inv * p.column(3);
+    // Finite entries can still overflow here (a tiny focal length under a huge offset).
+    if !t.iter().all(|v| v.is_finite()) {
+        return Err(DataError::invalid(
+            path,
+            format!("{what}: the camera's offset K^-1 p4 is not finite (values out of range)"),
+        ));
+    }
     Ok((
         Pinhole::new(k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)], width, height),
         t,
     ))
+}
+
+/// `t`, if every entry is finite: finite calibration values can still sum or multiply to
+/// infinity, which would silently poison every projection.
+fn finite_transform(path: &Path, what: &str, t: Isometry3<f64>) -> Result<Isometry3<f64>> {
+    if t.to_homogeneous().iter().all(|v| v.is_finite()) {
+        Ok(t)
+    } else {
+        Err(DataError::invalid(
+            path,
+            format!("{what} is not finite (calibration values out of range)"),
+        ))
+    }
 }
 
 /// The calibration of one KITTI raw recording day, exactly as in the files.
@@ -191,6 +216,13 @@ impl KittiRawCalibration {
         let velo_to_cam_path = calib_dir.join("calib_velo_to_cam.txt");
         let c2c = KeyValueFile::load(&cam_to_cam_path)?;
         let v2c = KeyValueFile::load(&velo_to_cam_path)?;
+        Self::from_files(&c2c, &v2c)
+    }
+
+    /// The calibration from parsed `calib_cam_to_cam.txt` and `calib_velo_to_cam.txt`.
+    pub fn from_files(c2c: &KeyValueFile, v2c: &KeyValueFile) -> Result<Self> {
+        let cam_to_cam_path = c2c.path().to_path_buf();
+        let velo_to_cam_path = v2c.path().to_path_buf();
         let mut p_rect = [Matrix3x4::zeros(); 4];
         let mut s_rect = [(0, 0); 4];
         for c in 0..4 {
@@ -238,7 +270,11 @@ impl KittiRawCalibration {
             &Vector3::zeros(),
         )?;
         let velo = isometry_from_rt(&self.velo_to_cam_path, "R", &self.velo_r, &self.velo_t)?;
-        Ok(Translation3::from(t) * rect * velo)
+        finite_transform(
+            &self.velo_to_cam_path,
+            &format!("camera_from_lidar of camera {camera}"),
+            Translation3::from(t) * rect * velo,
+        )
     }
 }
 
@@ -254,7 +290,12 @@ pub struct KittiOdometryCalibration {
 
 impl KittiOdometryCalibration {
     pub fn load(path: &Path) -> Result<Self> {
-        let file = KeyValueFile::load(path)?;
+        Self::from_file(&KeyValueFile::load(path)?)
+    }
+
+    /// The calibration from a parsed `calib.txt`.
+    pub fn from_file(file: &KeyValueFile) -> Result<Self> {
+        let path = file.path();
         let mut p = [Matrix3x4::zeros(); 4];
         for (c, m) in p.iter_mut().enumerate() {
             *m = file.matrix3x4(&format!("P{c}"))?;
@@ -298,13 +339,22 @@ impl KittiOdometryCalibration {
         }
         let (_, t) = rectified_camera(&self.path, &format!("P{camera}"), &self.p[camera], 1, 1)?;
         let tr = isometry_from_3x4(&self.path, "Tr", &self.tr)?;
-        Ok(Translation3::from(t) * tr)
+        finite_transform(
+            &self.path,
+            &format!("camera_from_lidar of camera {camera}"),
+            Translation3::from(t) * tr,
+        )
     }
 }
 
 /// Reads a KITTI odometry pose file: one row-major 3x4 `world_from_camera` per line.
 pub fn load_poses(path: &Path) -> Result<Vec<Isometry3<f64>>> {
     let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    parse_poses(path, &text)
+}
+
+/// Parses the text of a KITTI odometry pose file; `path` only names the file in errors.
+pub fn parse_poses(path: &Path, text: &str) -> Result<Vec<Isometry3<f64>>> {
     let mut poses = Vec::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {

@@ -168,6 +168,11 @@ fn frames_with_scans(images: Vec<PathBuf>, velo_dir: &Path) -> Result<Vec<FrameR
 /// KITTI raw timestamps (`2011-09-26 13:02:25.964389445`) as seconds of the day.
 pub(crate) fn load_kitti_timestamps(path: &Path) -> Result<Vec<f64>> {
     let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    parse_kitti_timestamps(path, &text)
+}
+
+/// Parses the text of a KITTI raw `timestamps.txt`; `path` only names the file in errors.
+pub fn parse_kitti_timestamps(path: &Path, text: &str) -> Result<Vec<f64>> {
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -191,6 +196,11 @@ pub(crate) fn load_kitti_timestamps(path: &Path) -> Result<Vec<f64>> {
 /// Seconds per line, as in KITTI odometry's `times.txt`.
 fn load_times(path: &Path) -> Result<Vec<f64>> {
     let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    parse_times(path, &text)
+}
+
+/// Parses the text of a KITTI odometry `times.txt`; `path` only names the file in errors.
+pub fn parse_times(path: &Path, text: &str) -> Result<Vec<f64>> {
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         if line.trim().is_empty() {
@@ -605,7 +615,13 @@ pub mod manifest {
 
     pub(super) fn load(path: &Path, camera: usize) -> Result<Sequence> {
         let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
-        let m: Manifest = toml::from_str(&text).map_err(|e| DataError::Manifest {
+        parse(path, &text, camera)
+    }
+
+    /// The sequence a manifest's text describes, camera `camera` by index; `path` names the
+    /// file in errors and its folder is the root of the relative paths (which must exist).
+    pub fn parse(path: &Path, text: &str, camera: usize) -> Result<Sequence> {
+        let m: Manifest = toml::from_str(text).map_err(|e| DataError::Manifest {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;

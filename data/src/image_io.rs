@@ -125,14 +125,14 @@ pub fn rgb_png_bytes(path: &Path, image: &RgbImage) -> Result<Vec<u8>> {
     )
 }
 
-/// A reader for `path` with its format guessed from the content and the image crate's default
-/// memory limit, and with `strict`, each side held to [`MAX_IMAGE_SIDE`] too.
-fn image_reader(
+/// `reader` with its format guessed from the content and the image crate's default memory
+/// limit, and with `strict`, each side held to [`MAX_IMAGE_SIDE`] too.
+fn image_reader<R: std::io::BufRead + std::io::Seek>(
     path: &Path,
+    reader: image::ImageReader<R>,
     strict: bool,
-) -> Result<image::ImageReader<std::io::BufReader<std::fs::File>>> {
-    let mut reader = image::ImageReader::open(path)
-        .map_err(|e| DataError::io(path, e))?
+) -> Result<image::ImageReader<R>> {
+    let mut reader = reader
         .with_guessed_format()
         .map_err(|e| DataError::io(path, e))?;
     let mut limits = image::Limits::default();
@@ -147,11 +147,29 @@ fn image_reader(
 /// Decodes an image after checking the size its header claims, so a hostile header is an error
 /// naming the file and the limit before any pixel buffer is allocated.
 fn open_image(path: &Path) -> Result<DynamicImage> {
+    decode_checked(path, || {
+        image::ImageReader::open(path).map_err(|e| DataError::io(path, e))
+    })
+}
+
+/// [`open_image`] on an image's bytes; `path` only names the file in errors.
+fn decode_image_bytes(path: &Path, bytes: &[u8]) -> Result<DynamicImage> {
+    decode_checked(path, || {
+        Ok(image::ImageReader::new(std::io::Cursor::new(bytes)))
+    })
+}
+
+/// The size check and decoding of [`open_image`], on a reader `open` makes (called twice: once
+/// for the header, once for the pixels).
+fn decode_checked<R: std::io::BufRead + std::io::Seek>(
+    path: &Path,
+    open: impl Fn() -> Result<image::ImageReader<R>>,
+) -> Result<DynamicImage> {
     let image_error = |source| DataError::Image {
         path: path.to_path_buf(),
         source,
     };
-    let (width, height) = match image_reader(path, false)?.into_dimensions() {
+    let (width, height) = match image_reader(path, open()?, false)?.into_dimensions() {
         Ok(size) => size,
         // A header whose buffers are beyond the decoder's memory limit or its arithmetic.
         Err(image::ImageError::Limits(_)) => {
@@ -167,12 +185,22 @@ fn open_image(path: &Path) -> Result<DynamicImage> {
     if let Some(why) = image_size_problem(width as u64, height as u64) {
         return Err(DataError::invalid(path, format!("image header: {why}")));
     }
-    image_reader(path, true)?.decode().map_err(image_error)
+    image_reader(path, open()?, true)?
+        .decode()
+        .map_err(image_error)
 }
 
 /// Reads a camera image as 8-bit RGB (grey images are expanded).
 pub fn load_rgb(path: &Path) -> Result<RgbImage> {
-    let img = open_image(path)?;
+    to_rgb(path, open_image(path)?)
+}
+
+/// [`load_rgb`] on an image's bytes; `path` only names the file in errors.
+pub fn decode_rgb(path: &Path, bytes: &[u8]) -> Result<RgbImage> {
+    to_rgb(path, decode_image_bytes(path, bytes)?)
+}
+
+fn to_rgb(path: &Path, img: DynamicImage) -> Result<RgbImage> {
     match img {
         DynamicImage::ImageRgb8(i) => Ok(i),
         DynamicImage::ImageLuma8(_)
@@ -267,7 +295,16 @@ pub fn save_depth_png16(path: &Path, depth: &DepthMap) -> Result<()> {
 
 /// Reads a 16-bit KITTI-convention depth PNG back into metres.
 pub fn load_depth_png16(path: &Path) -> Result<DepthMap> {
-    match open_image(path)? {
+    to_depth(path, open_image(path)?)
+}
+
+/// [`load_depth_png16`] on an image's bytes; `path` only names the file in errors.
+pub fn decode_depth_png16(path: &Path, bytes: &[u8]) -> Result<DepthMap> {
+    to_depth(path, decode_image_bytes(path, bytes)?)
+}
+
+fn to_depth(path: &Path, img: DynamicImage) -> Result<DepthMap> {
+    match img {
         DynamicImage::ImageLuma16(img) => ImageF32::from_vec(
             img.width(),
             img.height(),

@@ -70,6 +70,11 @@ impl OxtsRecord {
     /// Reads a one-record file (a KITTI raw `oxts/data/*.txt`).
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+        Self::parse_file(path, &text)
+    }
+
+    /// Parses the text of a one-record file; `path` only names the file in errors.
+    pub fn parse_file(path: &Path, text: &str) -> Result<Self> {
         let mut lines = text
             .lines()
             .enumerate()
@@ -135,9 +140,13 @@ pub fn world_from_imu(records: &[OxtsRecord]) -> Vec<Isometry3<f64>> {
 /// `velo_from_imu` from `calib_imu_to_velo.txt` (`R`, `T`: a point in IMU coordinates to
 /// Velodyne coordinates).
 pub fn load_velo_from_imu(path: &Path) -> Result<Isometry3<f64>> {
-    let file = KeyValueFile::load(path)?;
+    velo_from_imu(&KeyValueFile::load(path)?)
+}
+
+/// `velo_from_imu` from a parsed `calib_imu_to_velo.txt`.
+pub fn velo_from_imu(file: &KeyValueFile) -> Result<Isometry3<f64>> {
     let r: Matrix3<f64> = file.matrix3("R")?;
-    crate::calib::isometry_from_rt(path, "R", &r, &file.vector3("T")?)
+    crate::calib::isometry_from_rt(file.path(), "R", &r, &file.vector3("T")?)
 }
 
 /// The OXTS records of a KITTI raw drive, one per frame, matched to the frames by file stem.

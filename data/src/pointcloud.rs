@@ -65,7 +65,8 @@ impl PointCloud {
         Self::from_kitti_bin_bytes(path, &bytes)
     }
 
-    fn from_kitti_bin_bytes(path: &Path, bytes: &[u8]) -> Result<Self> {
+    /// Parses the bytes of a KITTI Velodyne scan; `path` only names the file in errors.
+    pub fn from_kitti_bin_bytes(path: &Path, bytes: &[u8]) -> Result<Self> {
         if bytes.len() % KITTI_BIN_POINT_BYTES != 0 {
             return Err(DataError::invalid(
                 path,
@@ -119,12 +120,22 @@ impl PointCloud {
 
     pub fn load_pcd(path: &Path) -> Result<Self> {
         let bytes = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
-        pcd::parse(path, &bytes)?.validated(path)
+        Self::from_pcd_bytes(path, &bytes)
+    }
+
+    /// Parses the bytes of a PCD file; `path` only names the file in errors.
+    pub fn from_pcd_bytes(path: &Path, bytes: &[u8]) -> Result<Self> {
+        pcd::parse(path, bytes)?.validated(path)
     }
 
     pub fn load_ply(path: &Path) -> Result<Self> {
         let bytes = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
-        ply::parse(path, &bytes)?.validated(path)
+        Self::from_ply_bytes(path, &bytes)
+    }
+
+    /// Parses the bytes of a PLY file; `path` only names the file in errors.
+    pub fn from_ply_bytes(path: &Path, bytes: &[u8]) -> Result<Self> {
+        ply::parse(path, bytes)?.validated(path)
     }
 }
 

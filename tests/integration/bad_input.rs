@@ -699,3 +699,68 @@ fn image_headers_beyond_the_size_limit() {
         &["calib_cam_to_cam.txt", "`S_rect_02`", "limit of 8192"],
     );
 }
+
+// Inputs from the fuzzing of issue 14 (fuzz/README.md).
+
+/// `calib_cam_to_cam.txt` whose values are each finite but whose camera offset `K^-1 p4`
+/// overflows (a focal length of 1e-150 under an offset of 1e300): it used to load and give an
+/// infinite camera_from_lidar, which then poisoned every projection. Found by a hand-made input
+/// to the `calib_cam_to_cam` target's finiteness check, not by the fuzzer's own mutations.
+#[test]
+fn calibration_that_overflows_to_an_infinite_transform() {
+    use commonrep_data::calib::{KittiOdometryCalibration, KittiRawCalibration};
+    let dir = tempfile::tempdir().unwrap();
+    let p = |c: usize| {
+        if c == 0 {
+            "1e-150 0 50 1e300 0 1e-150 20 0 0 0 1 0"
+        } else {
+            "100 0 50 0 0 100 20 0 0 0 1 0"
+        }
+    };
+    let mut c2c = String::new();
+    for c in 0..4 {
+        c2c += &format!("P_rect_0{c}: {}\nS_rect_0{c}: 96 40\n", p(c));
+    }
+    c2c += "R_rect_00: 1 0 0 0 1 0 0 0 1\n";
+    std::fs::write(dir.path().join("calib_cam_to_cam.txt"), &c2c).unwrap();
+    std::fs::write(
+        dir.path().join("calib_velo_to_cam.txt"),
+        "R: 1 0 0 0 1 0 0 0 1\nT: 0 0 0\n",
+    )
+    .unwrap();
+    let calib = KittiRawCalibration::load(dir.path()).unwrap();
+    let e = calib.camera_from_lidar(0).unwrap_err().to_string();
+    assert!(
+        e.contains("calib_cam_to_cam.txt") && e.contains("P_rect_00") && e.contains("not finite"),
+        "{e}"
+    );
+    // Finite parts that sum to infinity: the offset of camera 1 plus a huge Velodyne translation.
+    std::fs::write(
+        dir.path().join("calib_velo_to_cam.txt"),
+        "R: 1 0 0 0 1 0 0 0 1\nT: 1.7e308 0 0\n",
+    )
+    .unwrap();
+    let c2c = c2c.replace(p(0), "1 0 50 1.7e308 0 1 20 0 0 0 1 0");
+    std::fs::write(dir.path().join("calib_cam_to_cam.txt"), &c2c).unwrap();
+    let calib = KittiRawCalibration::load(dir.path()).unwrap();
+    let e = calib.camera_from_lidar(0).unwrap_err().to_string();
+    assert!(
+        e.contains("calib_velo_to_cam.txt")
+            && e.contains("camera_from_lidar of camera 0 is not finite"),
+        "{e}"
+    );
+
+    let odo = dir.path().join("calib.txt");
+    let mut text = String::new();
+    for c in 0..4 {
+        text += &format!("P{c}: {}\n", p(c));
+    }
+    text += "Tr: 1 0 0 0 0 1 0 0 0 0 1 0\n";
+    std::fs::write(&odo, text).unwrap();
+    let calib = KittiOdometryCalibration::load(&odo).unwrap();
+    let e = calib.camera_from_lidar(0).unwrap_err().to_string();
+    assert!(
+        e.contains("calib.txt") && e.contains("P0") && e.contains("not finite"),
+        "{e}"
+    );
+}

@@ -5,7 +5,6 @@
 use std::path::{Path, PathBuf};
 
 use burn::optim::ModuleOptimizer;
-use serde::{Deserialize, Serialize};
 
 use commonrep_data::image_io::write_atomic;
 
@@ -20,14 +19,9 @@ pub const MODEL_FILE: &str = "model.bpk";
 pub const OPTIMIZER_FILE: &str = "optimizer.bpk";
 pub const STATE_FILE: &str = "state.toml";
 
-/// What a checkpoint says about itself.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CheckpointState {
-    /// Steps completed.
-    pub step: usize,
-    pub model: ModelConfig,
-}
+/// What a checkpoint says about itself (defined beside the config, whose `ModelConfig` it holds,
+/// so its parser builds without Burn: the fuzz targets compile `config.rs` alone).
+pub use crate::config::CheckpointState;
 
 fn io(path: &Path) -> impl Fn(std::io::Error) -> TrainError + '_ {
     move |e| TrainError::io(path, e)
@@ -90,10 +84,7 @@ pub fn find(run_dir: &Path) -> Option<PathBuf> {
 pub fn read_state(dir: &Path) -> Result<CheckpointState> {
     let path = dir.join(STATE_FILE);
     let text = std::fs::read_to_string(&path).map_err(io(&path))?;
-    toml::from_str(&text).map_err(|e| TrainError::Checkpoint {
-        path,
-        message: e.to_string(),
-    })
+    CheckpointState::from_toml_str(&path, &text)
 }
 
 /// Loads the weights into `template` (built from `model`), refusing a checkpoint of another

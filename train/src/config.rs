@@ -438,6 +438,25 @@ impl SamplerConfig {
     }
 }
 
+/// What a checkpoint says about itself (`state.toml`; `checkpoint::CheckpointState`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointState {
+    /// Steps completed.
+    pub step: usize,
+    pub model: ModelConfig,
+}
+
+impl CheckpointState {
+    /// Parses the text of a checkpoint's `state.toml`; `path` names the file in errors.
+    pub fn from_toml_str(path: &Path, text: &str) -> Result<Self> {
+        toml::from_str(text).map_err(|e| TrainError::Checkpoint {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
+    }
+}
+
 impl TrainConfig {
     /// Reads a config file, applies overrides, and checks every value.
     pub fn load(path: &Path, overrides: &[String]) -> Result<Self> {
