@@ -427,6 +427,23 @@ fn bad_arguments_write_nothing() {
     assert_fails_with(&o, &["--frames must be at least 1"]);
     let o = commonrep(&["synth", "--out", out.to_str().unwrap(), "--size", "500x144"]);
     assert_fails_with(&o, &["500x144", "multiple of 16"]);
+    // Counts that would allocate without bound are refused before anything is built.
+    let o = commonrep(&[
+        "synth",
+        "--out",
+        out.to_str().unwrap(),
+        "--frames",
+        "999999999999",
+    ]);
+    assert_fails_with(&o, &["--frames 999999999999", "limit of 100000 frames"]);
+    let o = commonrep(&[
+        "synth",
+        "--out",
+        out.to_str().unwrap(),
+        "--drives",
+        "4000000000",
+    ]);
+    assert_fails_with(&o, &["--drives 4000000000", "limit of 10000 drives"]);
     assert!(
         files_in(dir.path()).is_empty(),
         "{:?}",

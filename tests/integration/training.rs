@@ -627,3 +627,31 @@ fn overrides_enter_lists_of_sources_by_index() {
         assert!(e.contains(needle), "{spec}: {e}");
     }
 }
+
+/// The shipped synthetic-pretrained KITTI weights (README, "Weights to start from").
+const SHIPPED_WEIGHTS: &str = "weights/synth_pretrain_kitti";
+
+#[test]
+fn the_shipped_weights_load_and_give_a_cr() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join(SHIPPED_WEIGHTS);
+    let run = Run::open(&dir, Backend::Flex).unwrap();
+    assert_eq!((run.config.data.width, run.config.data.height), (496, 144));
+    assert_eq!(run.config.model.architecture, "common_edges");
+    // A vertical step in both inputs: the CRs are finite, in [0, 1], and not constant.
+    let data = (0..144)
+        .flat_map(|_| (0..496).map(|x| if x < 248 { 0.2 } else { 0.8 }))
+        .collect();
+    let input = commonrep_data::ImageF32::from_vec(496, 144, data).unwrap();
+    for image_side in [true, false] {
+        let cr = run.generate(&input, image_side).unwrap();
+        assert!(cr
+            .data
+            .iter()
+            .all(|v| v.is_finite() && (0.0..=1.0).contains(v)));
+        let (lo, hi) = cr
+            .data
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+        assert!(hi - lo > 0.05, "a flat CR: {lo}..{hi}");
+    }
+}

@@ -67,6 +67,11 @@ pub struct SynthConfig {
     pub crop_scans: bool,
 }
 
+/// The most frames one synthetic drive may have (100 000: almost 3 hours at 10 Hz).
+pub const MAX_FRAMES_PER_DRIVE: usize = 100_000;
+/// The most drives one synthetic data set may have.
+pub const MAX_DRIVES: usize = 10_000;
+
 /// Degrees of LiDAR azimuth kept beyond the camera's half field of view when cropping scans.
 const CROP_MARGIN_DEG: f64 = 10.0;
 
@@ -92,6 +97,20 @@ impl SynthConfig {
         }
         if self.drives == 0 {
             return Err(DataError::Argument("--drives must be at least 1".into()));
+        }
+        // A street is as long as its drive, and poses and manifests hold every frame: the
+        // counts are bounded before anything is allocated from them.
+        if self.frames > MAX_FRAMES_PER_DRIVE {
+            return Err(DataError::Argument(format!(
+                "--frames {} exceeds the limit of {MAX_FRAMES_PER_DRIVE} frames per drive",
+                self.frames
+            )));
+        }
+        if self.drives > MAX_DRIVES {
+            return Err(DataError::Argument(format!(
+                "--drives {} exceeds the limit of {MAX_DRIVES} drives",
+                self.drives
+            )));
         }
         if self.width == 0
             || self.height == 0
