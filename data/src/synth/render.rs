@@ -59,8 +59,9 @@ fn render_row(
             Camera::Fisheye(f) => match f.unproject_ray(&uv) {
                 Ok(r) => r,
                 Err(_) => {
+                    // Outside the fisheye's image circle: no light reaches the sensor.
                     depth[u as usize] = 0.0;
-                    radiance[u as usize] = [0.0; 3];
+                    radiance[u as usize] = [f32::NAN; 3];
                     continue;
                 }
             },
@@ -88,7 +89,8 @@ fn render_row(
     }
 }
 
-/// Separable Gaussian blur of an RGB radiance image (edges clamped).
+/// Separable Gaussian blur of an RGB radiance image (edges clamped; pixels outside a fisheye's
+/// image circle, NaN, count as black and stay outside).
 fn blur(radiance: &mut [[f32; 3]], w: usize, h: usize, sigma: f32) {
     let radius = (3.0 * sigma).ceil() as isize;
     let kernel: Vec<f32> = (-radius..=radius)
@@ -103,7 +105,9 @@ fn blur(radiance: &mut [[f32; 3]], w: usize, h: usize, sigma: f32) {
             let mut acc = [0f32; 3];
             for (k, weight) in kernel.iter().enumerate() {
                 let p = radiance[y * w + clamp(x as isize + k as isize - radius, w)];
-                (0..3).for_each(|c| acc[c] += weight * p[c]);
+                if !p[0].is_nan() {
+                    (0..3).for_each(|c| acc[c] += weight * p[c]);
+                }
             }
             tmp[y * w + x] = acc;
         }
@@ -115,7 +119,9 @@ fn blur(radiance: &mut [[f32; 3]], w: usize, h: usize, sigma: f32) {
                 let p = tmp[clamp(y as isize + k as isize - radius, h) * w + x];
                 (0..3).for_each(|c| acc[c] += weight * p[c]);
             }
-            radiance[y * w + x] = acc;
+            if !radiance[y * w + x][0].is_nan() {
+                radiance[y * w + x] = acc;
+            }
         }
     }
 }
@@ -141,6 +147,10 @@ pub fn render_camera(
     let exposure = look.gain * (1.0 + look.exposure_jitter * gaussian(-1, -1, noise_salt));
     let mut rgb = vec![0u8; w * h * 3];
     for (i, colour) in radiance.iter().enumerate() {
+        if colour[0].is_nan() {
+            // Black, without sensor noise, as the plain renderer always wrote it.
+            continue;
+        }
         let pixel = ((i / w) as i64) << 20 | (i % w) as i64;
         for c in 0..3 {
             // Shading is linear; the sensor writes gamma-encoded values, noise on top.

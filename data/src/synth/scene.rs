@@ -531,27 +531,15 @@ fn add_random_furniture(
         if tx < x_end && rng.next_f64() < tree_share {
             let ty = side * (ROAD_HALF_WIDTH + rng.uniform(1.2, 2.5) as f32);
             let trunk = rng.uniform(1.5, 3.5) as f32;
-            b.add(
-                Shape::Cylinder {
-                    base: Vec3::new(tx, ty, KERB_HEIGHT),
-                    radius: rng.uniform(0.12, 0.35) as f32,
-                    height: trunk + 0.5,
-                },
-                Material::Bark,
-            );
+            let trunk_radius = rng.uniform(0.12, 0.35) as f32;
             let r = rng.uniform(1.2, 3.2) as f32;
             let leaves = [
                 rng.uniform(0.08, 0.45) as f32,
                 rng.uniform(0.2, 0.5) as f32,
                 rng.uniform(0.04, 0.2) as f32,
             ];
-            b.add(
-                Shape::Ellipsoid {
-                    centre: Vec3::new(tx, ty, KERB_HEIGHT + trunk + r * 0.8),
-                    radii: Vec3::new(r, r * rng.uniform(0.8, 1.2) as f32, r * 0.85),
-                },
-                Material::Foliage(leaves),
-            );
+            let crown = Vec3::new(r, r * rng.uniform(0.8, 1.2) as f32, r * 0.85);
+            add_tree(b, Vec3::new(tx, ty, trunk), trunk_radius, crown, leaves);
         }
         if rng.next_f64() < 0.25 {
             // A row of bollards at the kerb.
@@ -706,30 +694,43 @@ fn add_street_furniture(
         if tx < x_end && rng.next_f64() < 0.7 {
             let ty = side * (ROAD_HALF_WIDTH + rng.uniform(1.2, 2.5) as f32);
             let trunk = rng.uniform(2.0, 3.5) as f32;
-            b.add(
-                Shape::Cylinder {
-                    base: Vec3::new(tx, ty, KERB_HEIGHT),
-                    radius: rng.uniform(0.15, 0.3) as f32,
-                    height: trunk + 0.5,
-                },
-                Material::Bark,
-            );
+            let trunk_radius = rng.uniform(0.15, 0.3) as f32;
             let r = rng.uniform(1.5, 2.8) as f32;
             let green = [
                 0.18 + 0.1 * rng.next_f64() as f32,
                 0.35 + 0.15 * rng.next_f64() as f32,
                 0.12,
             ];
-            b.add(
-                Shape::Ellipsoid {
-                    centre: Vec3::new(tx, ty, KERB_HEIGHT + trunk + r * 0.8),
-                    radii: Vec3::new(r, r, r * 0.85),
-                },
-                Material::Foliage(green),
+            add_tree(
+                b,
+                Vec3::new(tx, ty, trunk),
+                trunk_radius,
+                Vec3::new(r, r, r * 0.85),
+                green,
             );
         }
         x += rng.uniform(20.0, 30.0) as f32;
     }
+}
+
+/// A tree at `at` (x, y on the sidewalk, z the trunk's height above the kerb): a trunk and an
+/// ellipsoid crown of `crown` radii resting on it.
+fn add_tree(b: &mut Builder, at: Vec3, trunk_radius: f32, crown: Vec3, leaves: [f32; 3]) {
+    b.add(
+        Shape::Cylinder {
+            base: Vec3::new(at.x, at.y, KERB_HEIGHT),
+            radius: trunk_radius,
+            height: at.z + 0.5,
+        },
+        Material::Bark,
+    );
+    b.add(
+        Shape::Ellipsoid {
+            centre: Vec3::new(at.x, at.y, KERB_HEIGHT + at.z + crown.x * 0.8),
+            radii: crown,
+        },
+        Material::Foliage(leaves),
+    );
 }
 
 const CAR_COLOURS: [[f32; 3]; 7] = [
