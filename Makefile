@@ -44,7 +44,8 @@ BIN = $${CARGO_TARGET_DIR:-target}/debug/commonrep
 demo: deps
 	$(CARGO) build --workspace --all-targets
 	@mkdir -p $(DEMO_OUT)
-	@rm -rf $(DEMO_OUT)/synth $(DEMO_OUT)/run $(DEMO_OUT)/report $(DEMO_OUT)/localize
+	@rm -rf $(DEMO_OUT)/synth $(DEMO_OUT)/run $(DEMO_OUT)/report $(DEMO_OUT)/localize \
+	  $(DEMO_OUT)/synth_randomised $(DEMO_OUT)/weights_report
 	@echo "== commonrep synth: a synthetic street, 40 frames at 496x144"
 	$(BIN) synth --out $(DEMO_OUT)/synth --frames 40 --seed 0
 	@echo "== commonrep project on synthetic frame 10"
@@ -61,6 +62,10 @@ demo: deps
 	$(BIN) eval --run $(DEMO_OUT)/run --pairs all --out $(DEMO_OUT)/report
 	@echo "== commonrep localize: the validation cameras in local maps (3 scans) from priors up to 2 m / 10 deg off"
 	$(BIN) localize --run $(DEMO_OUT)/run --map-radius 1 --out $(DEMO_OUT)/localize
+	@echo "== the shipped weights (weights/synth_pretrain_kitti) on 21 randomised synthetic frames they never saw"
+	$(BIN) synth --out $(DEMO_OUT)/synth_randomised --frames 21 --seed 7 --appearance randomised --crop-scans
+	$(BIN) eval --run weights/synth_pretrain_kitti --kitti-raw $(DEMO_OUT)/synth_randomised/synth_drive_0000 \
+	  --out $(DEMO_OUT)/weights_report
 	@if [ -d "$(KITTI_SAMPLE)" ]; then \
 	  set -e; \
 	  echo "== commonrep info on the shared KITTI sample"; \
@@ -71,7 +76,7 @@ demo: deps
 	else \
 	  echo "the shared KITTI sample ($(KITTI_SAMPLE)) is not here: skipped"; \
 	fi
-	@echo "== outputs in $(DEMO_OUT)/: training run in run/, evaluation in report/report.md, localisation in localize/report.md"
+	@echo "== outputs in $(DEMO_OUT)/: training run in run/, evaluation in report/report.md, localisation in localize/report.md, the shipped weights' evaluation in weights_report/report.md"
 
 # Fuzz smoke test (fuzz/README.md): every target of fuzz/ for FUZZ_SECONDS (10) from a scratch
 # copy of its seeds (fuzz/corpus/ is left alone), one process at a time, at the lowest priority;

@@ -9,11 +9,11 @@ use commonrep_data::camera::parse_size;
 use commonrep_data::image_io::{colorize_depth, overlay_depth, save_depth_png16, save_rgb};
 use commonrep_data::synth::{generate, SynthConfig};
 use commonrep_data::{project_scans, Camera, DepthRange, NetworkView, Sequence};
-use commonrep_eval::localization::{
+use commonrep_eval::evaluation::command::{evaluate_run, EvalOptions};
+use commonrep_eval::localization::command::{
     localize_run, LocalizeOptions, DEFAULT_MAX_ROTATION_DEG, DEFAULT_MAX_TRANSLATION_M,
 };
 use commonrep_eval::matching::Detector;
-use commonrep_eval::pipeline::{evaluate_run, EvalOptions};
 use commonrep_train::config::DataSource as RunSource;
 use commonrep_train::data::open_source;
 use commonrep_train::inference::Run;
@@ -23,7 +23,8 @@ use commonrep_train::{train, Backend, TrainConfig, TrainOptions};
 #[command(
     name = "commonrep",
     version,
-    about = "A common representation of camera images and LiDAR point clouds"
+    about = "A common representation of camera images and LiDAR point clouds",
+    after_help = "Example (the demo's steps; `make demo` runs them all):\n  commonrep synth --out out/synth\n  commonrep train --config configs/quickstart.toml --out runs/quickstart\n  commonrep eval --run runs/quickstart --out out/report\n  commonrep localize --run runs/quickstart --out out/localize\n\nDocs: README.md and docs/manual.md"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -33,23 +34,41 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Describe a dataset: frames, image size, intrinsics, extrinsics, points per scan.
+    #[command(
+        after_help = "Example:\n  commonrep info --kitti-raw out/demo/synth/synth_drive_0000"
+    )]
     Info {
         #[command(flatten)]
         data: DataArgs,
     },
     /// Project a frame's point clouds into a depth map at a network size.
+    #[command(
+        after_help = "Example:\n  commonrep project --kitti-raw out/demo/synth/synth_drive_0000 --frame 10 --out depth.png --overlay overlay.png"
+    )]
     Project(ProjectArgs),
     /// Generate a synthetic street data set (KITTI raw layout with poses).
+    #[command(after_help = "Example:\n  commonrep synth --out out/synth --frames 40 --seed 0")]
     Synth(SynthArgs),
     /// Train a network from a TOML config.
+    #[command(
+        after_help = "Example:\n  commonrep train --config configs/quickstart.toml --out runs/quickstart"
+    )]
     Train(TrainArgs),
     /// The CR of one image or one projected scan, with a trained run.
+    #[command(
+        after_help = "Example:\n  commonrep infer --run weights/synth_pretrain_kitti --image frame.png --out cr.png"
+    )]
     Infer(InferArgs),
     /// Training-step and inference throughput of a config's network, as one JSON line.
+    #[command(after_help = "Example:\n  commonrep bench --config configs/quickstart.toml")]
     Bench(BenchArgs),
     /// Evaluate a trained run: ORB/SIFT matching across modalities, report and figures.
+    #[command(after_help = "Example:\n  commonrep eval --run runs/quickstart --out out/report")]
     Eval(EvalArgs),
     /// Localise cameras in their LiDAR maps from perturbed priors: CR matching, PnP, report.
+    #[command(
+        after_help = "Example:\n  commonrep localize --run runs/quickstart --map-radius 1 --out out/localize"
+    )]
     Localize(LocalizeArgs),
 }
 
@@ -81,7 +100,7 @@ struct LocalizeArgs {
     /// Test frames START..END (default: the run's validation split).
     #[arg(long)]
     range: Option<String>,
-    /// Localise the first N test frames (default: all).
+    /// Localise at most the first N test frames (default: all).
     #[arg(long)]
     frames: Option<usize>,
     /// Prior translation error limit per axis, metres.
@@ -104,14 +123,14 @@ struct LocalizeArgs {
     map_radius: usize,
     /// Plausibility gate: reject PnP answers farther from the prior than this many times the
     /// farthest prior (sqrt(3) times the per-axis bounds); 0 switches the gate off.
-    #[arg(long, default_value_t = commonrep_eval::localization::DEFAULT_GATE_FACTOR)]
+    #[arg(long, default_value_t = commonrep_eval::localization::command::DEFAULT_GATE_FACTOR)]
     gate_factor: f64,
     /// Lift rendered keypoints through the densified rendered depth, with a measured pixel
     /// within N px (0: the nearest filled pixel within 2 px).
     #[arg(long, default_value_t = 0)]
     lift_radius: u32,
     /// Plausibility gate: reject PnP answers with fewer inliers.
-    #[arg(long, default_value_t = commonrep_eval::localization::DEFAULT_GATE_MIN_INLIERS)]
+    #[arg(long, default_value_t = commonrep_eval::localization::command::DEFAULT_GATE_MIN_INLIERS)]
     gate_min_inliers: usize,
     #[arg(long, default_value = "flex")]
     backend: String,
@@ -127,7 +146,7 @@ struct EvalArgs {
     /// Test frames START..END (default: the run's validation split).
     #[arg(long)]
     frames: Option<String>,
-    /// Pairs to evaluate (default 100); `all` for every pair.
+    /// At most this many pairs (the first of the test frames); `all` for every pair.
     #[arg(long, default_value = "100")]
     pairs: String,
     /// Frame gap k of the t vs t+k rows.
@@ -650,9 +669,9 @@ fn localize_command(args: &LocalizeArgs) -> Result<()> {
         gate_factor: args.gate_factor,
         gate_min_inliers: args.gate_min_inliers,
         lifting: if args.lift_radius == 0 {
-            commonrep_eval::localize::Lifting::Nearest
+            commonrep_eval::localization::pnp::Lifting::Nearest
         } else {
-            commonrep_eval::localize::Lifting::Densified {
+            commonrep_eval::localization::pnp::Lifting::Densified {
                 radius_px: args.lift_radius,
             }
         },

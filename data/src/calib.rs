@@ -257,7 +257,7 @@ impl KittiRawCalibration {
         Ok(rectified_camera(&self.cam_to_cam_path, &what, &self.p_rect[camera], w, h)?.0)
     }
 
-    /// `camera_from_lidar = [I | K^-1 P_rect_0c[:, 3]] * R_rect_00 * velo_to_cam` (DESIGN 3).
+    /// `camera_from_lidar = [I | K^-1 P_rect_0c[:, 3]] * R_rect_00 * velo_to_cam` (docs/architecture.md, "Conventions").
     pub fn camera_from_lidar(&self, camera: usize) -> Result<Isometry3<f64>> {
         self.check_camera(camera)?;
         let (w, h) = self.s_rect[camera];

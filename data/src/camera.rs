@@ -1,7 +1,7 @@
 //! Camera models: pinhole and fisheye (Kannala-Brandt, as OpenCV's `cv::fisheye`), their
 //! projection and unprojection, and the exact intrinsics of a resized-and-cropped view.
 //!
-//! Pixel convention (DESIGN section 2): (0, 0) is the centre of the top-left pixel.
+//! Pixel convention (docs/architecture.md, "Conventions"): (0, 0) is the centre of the top-left pixel.
 
 use nalgebra::{Point2, Point3, Vector3};
 
@@ -177,7 +177,7 @@ impl Fisheye {
 }
 
 /// How an image of `source` size maps onto a network size: scale about pixel centres by `scale`,
-/// then crop `offset_x`, `offset_y` pixels (DESIGN section 2).
+/// then crop `offset_x`, `offset_y` pixels (docs/architecture.md, "Conventions").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FitToSize {
     pub scale: f64,

@@ -3,7 +3,7 @@
 //!
 //! The PCD and PLY readers are our own rather than a crate's: the crates on offer (`pcd-rs`,
 //! `ply-rs`) either go unmaintained or return generic records we would still have to validate
-//! field by field, and we need every failure to name the file and the problem (DESIGN section 9)
+//! field by field, and we need every failure to name the file and the problem (docs/architecture.md, "Errors")
 //! and to read clouds in the one layout projection wants. Both formats are small.
 
 use std::path::Path;

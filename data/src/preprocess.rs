@@ -276,7 +276,7 @@ pub fn box_downsample(image: &ImageF32, factor: u32) -> Result<ImageF32> {
     ImageF32::from_vec(ow, oh, data)
 }
 
-/// `delta = max_p |a(p) - b(p)|` after box downsampling both by `downsample` (DESIGN section 3;
+/// `delta = max_p |a(p) - b(p)|` after box downsampling both by `downsample` (docs/architecture.md, "Conventions";
 /// 1 is the paper's raw per-pixel distance).
 pub fn chebyshev_distance(a: &ImageF32, b: &ImageF32, downsample: u32) -> Result<f32> {
     if (a.width, a.height) != (b.width, b.height) {

@@ -12,7 +12,7 @@ use crate::error::{DataError, Result};
 use crate::pointcloud::PointCloud;
 use crate::raster::DepthMap;
 
-/// Default depth limits of DESIGN section 3.
+/// Default depth limits of docs/architecture.md, "Conventions".
 pub const DEFAULT_MIN_DEPTH: f32 = 1.0;
 pub const DEFAULT_MAX_DEPTH: f32 = 80.0;
 

@@ -157,13 +157,13 @@ fn check_fit_source(width: u32, height: u32, fit: &FitToSize) -> Result<()> {
     Ok(())
 }
 
-/// Fits a grey image to the network size (DESIGN section 2).
+/// Fits a grey image to the network size (docs/architecture.md, "Conventions").
 pub fn fit_gray(image: &ImageF32, fit: &FitToSize) -> Result<ImageF32> {
     check_fit_source(image.width, image.height, fit)?;
     ImageF32::from_vec(fit.width, fit.height, fit_planar(&image.data, 1, fit))
 }
 
-/// Fits a colour image to the network size (DESIGN section 2).
+/// Fits a colour image to the network size (docs/architecture.md, "Conventions").
 pub fn fit_rgb(image: &RgbImage, fit: &FitToSize) -> Result<RgbImage> {
     check_fit_source(image.width(), image.height(), fit)?;
     let src: Vec<f32> = image.as_raw().iter().map(|&v| v as f32).collect();

@@ -1,4 +1,4 @@
-//! Training samples: the Double Siamese pair sampler (DESIGN section 3) and the Common Edges
+//! Training samples: the Double Siamese pair sampler (docs/architecture.md, "Conventions") and the Common Edges
 //! sample, both deterministic for a seed. The random generator is our own SplitMix64 so that a
 //! seed means the same pairs on every platform and every version of the `rand` ecosystem.
 

@@ -1,4 +1,4 @@
-//! Evaluation throughput: 100 pairs, every row with ORB and SIFT (DESIGN section 6), pairs in
+//! Evaluation throughput: 100 pairs, every row with ORB and SIFT (docs/architecture.md, "Evaluation metrics"), pairs in
 //! parallel as `commonrep eval` runs them, at the quickstart network size (160x80) and at the
 //! KITTI config's (496x144). Frames come from the synthetic generator through the training data
 //! pipeline; the CRs are stand-ins (the grey image and the encoded depth) so that no training is
@@ -11,7 +11,7 @@ use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
 use commonrep_data::preprocess::CannyParams;
 use commonrep_data::FrameRange;
-use commonrep_eval::evaluate::{evaluate_pairs, EvalFrame};
+use commonrep_eval::evaluation::pairs::{evaluate_pairs, EvalFrame};
 use commonrep_train::data::{network_camera, open_source, prepare};
 use commonrep_train::TrainConfig;
 

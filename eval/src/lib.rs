@@ -1,16 +1,16 @@
-//! commonrep-eval: evaluation through OpenCV (DESIGN section 6): ORB/SIFT matching, RANSAC,
-//! descriptor distances, reprojection and ground-truth errors, reports and figures.
-//! Localisation in a LiDAR map (DESIGN section 7): PnP on CR matches from a perturbed prior.
+//! commonrep-eval, through OpenCV: the evaluation (ORB/SIFT matching, RANSAC, descriptor
+//! distances, reprojection and ground-truth errors) and localisation in a LiDAR map (PnP on CR
+//! matches from a perturbed prior), each an algorithm module and a command module, with their
+//! reports and figures. Metrics: docs/architecture.md.
 
 use std::path::PathBuf;
 
 pub mod cv;
-pub mod evaluate;
+pub mod evaluation;
 pub mod localization;
-pub mod localize;
 pub mod matching;
-pub mod pipeline;
 pub mod report;
+pub mod run_data;
 
 /// Errors of the eval crate.
 #[derive(Debug, thiserror::Error)]

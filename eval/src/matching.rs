@@ -1,4 +1,4 @@
-//! Feature matching through OpenCV (DESIGN section 6): ORB (500 features) or SIFT (defaults),
+//! Feature matching through OpenCV (docs/architecture.md, "Evaluation metrics"): ORB (500 features) or SIFT (defaults),
 //! brute-force matching with cross-check (Hamming / L2), and RANSAC with a 3 px threshold under a
 //! homography or a fundamental matrix.
 

@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 
-use crate::evaluate::{PairResult, Row, CORRECT_PX};
+use crate::evaluation::pairs::{PairResult, Row, CORRECT_PX};
 use crate::matching::Detector;
 
 /// One row of the report for one detector, averaged over pairs.

@@ -1,4 +1,4 @@
-//! The CR generator of paper fig. 5 / DESIGN section 4: `levels` encoder blocks (conv -> [batch
+//! The CR generator of paper fig. 5 / docs/architecture.md, "Samples, networks and losses": `levels` encoder blocks (conv -> [batch
 //! norm] -> ReLU -> max-pool 2x2), `levels` decoder blocks (upsample x2 -> [U-Net skip concat] ->
 //! conv -> [batch norm] -> ReLU), and a 1x1 convolution with a sigmoid: one channel in [0, 1],
 //! the input's size.

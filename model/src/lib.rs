@@ -1,4 +1,4 @@
-//! commonrep-model: the Burn modules of commonrep (DESIGN section 4). No file I/O here: the
+//! commonrep-model: the Burn modules of commonrep (docs/architecture.md, "Samples, networks and losses"). No file I/O here: the
 //! train crate loads and saves.
 //!
 //! - `generator`: the CR generator (conv encoder, upsampling decoder, 1x1 + sigmoid head).

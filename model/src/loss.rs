@@ -1,4 +1,4 @@
-//! The losses of DESIGN section 4. `||a - b||` is a per-sample distance over pixels, averaged
+//! The losses of docs/architecture.md, "Samples, networks and losses". `||a - b||` is a per-sample distance over pixels, averaged
 //! over the batch; with the default `l1_mean` it is the Manhattan distance divided by the pixel
 //! count, so it lives in [0, 1] like the Chebyshev `delta`.
 

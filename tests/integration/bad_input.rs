@@ -1,4 +1,4 @@
-//! DESIGN section 9: each bad input gives one clear error naming the file and the problem, a
+//! docs/architecture.md, "Errors": each bad input gives one clear error naming the file and the problem, a
 //! non-zero exit, no panic, and no output file.
 
 use std::path::Path;

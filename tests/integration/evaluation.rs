@@ -5,7 +5,7 @@ use image::GrayImage;
 
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{project_scans, DepthRange, Sequence};
-use commonrep_eval::evaluate::{gt_errors, EvalFrame, PairResult, Row};
+use commonrep_eval::evaluation::pairs::{gt_errors, EvalFrame, PairResult, Row};
 use commonrep_eval::matching::{detect, match_features, ransac, Detector, Geometry};
 use commonrep_eval::report::summarise;
 
@@ -226,10 +226,24 @@ fn end_to_end_report_and_bad_input() {
             .count(),
         1 + 3 * 12
     );
-    // More pairs than the 6 validation frames give: a clear error, no report folder.
+    // `--pairs` is "at most N": 9 asked of the 5 pairs that 6 validation frames give evaluates
+    // the 5, and the report says so.
+    let out_all = dir.path().join("report_all");
+    assert_ok(&report_cli("eval", &run, &out_all, &["--pairs", "9"]));
+    let json = read_json(&out_all.join("report.json"));
+    assert_eq!(
+        (json["pairs"].as_u64(), json["pairs_asked"].as_u64()),
+        (Some(5), Some(9))
+    );
+    let md = std::fs::read_to_string(out_all.join("report.md")).unwrap();
+    assert!(
+        md.contains("5 pairs") && md.contains("9 asked, 5 available"),
+        "{md}"
+    );
+    // A gap that leaves no pair: a clear error, no report folder.
     let out2 = dir.path().join("report2");
-    let o = report_cli("eval", &run, &out2, &["--pairs", "9"]);
-    assert_fails_with(&o, &["give 5 pairs", "9 asked"]);
+    let o = report_cli("eval", &run, &out2, &["--gap", "6"]);
+    assert_fails_with(&o, &["give no pair at gap 6"]);
     assert!(!out2.exists());
     // No weights.
     std::fs::remove_dir_all(run.join("checkpoint")).unwrap();

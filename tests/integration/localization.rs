@@ -8,8 +8,8 @@ use commonrep_data::preprocess::{encode_depth, CannyParams, DepthEncoding};
 use commonrep_data::sampler::SplitMix64;
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{Camera, DepthRange, ImageF32, Sequence};
-use commonrep_eval::localization::{frames_csv, summarise, FrameResult};
-use commonrep_eval::localize::{
+use commonrep_eval::localization::command::{frames_csv, summarise, FrameResult};
+use commonrep_eval::localization::pnp::{
     build_map, draw_perturbation, ground_truth_correspondences, lift, lift_densified,
     localize_frame, perturbed_prior, pose_error, render, solve_pnp, Failure, Lifting, LocalMap,
     LocalizeInput, Method, PlausibilityGate,
@@ -312,6 +312,10 @@ fn the_plausibility_gate_rejects_answers_beyond_the_prior_bounds() {
     assert_eq!(tight.failure_after(2), Some(Failure::Implausible));
     let wide = gated(PlausibilityGate::for_priors(2.0, 10.0, 1.25, 10));
     assert!(wide.error_after(1).unwrap().translation_m < 0.02);
+    // The true pose explains every ground-truth correspondence: the "correct" diagnostic.
+    let first = &wide.iterations[0];
+    assert!(first.correspondences > 100);
+    assert_eq!(first.correct, first.correspondences);
     let few = gated(PlausibilityGate {
         max_translation_m: 10.0,
         max_rotation_deg: 90.0,
@@ -337,6 +341,10 @@ fn frames_without_matches_are_failures_not_zero_error() {
     let prior = perturbed_prior(&map.camera_from_map, &known_perturbation());
     let r = localize_frame(&inp, Method::Cr, &prior, 2).unwrap();
     assert_eq!(r.iterations[0].failure, Some(Failure::TooFewMatches));
+    assert_eq!(
+        (r.iterations[0].correspondences, r.iterations[0].correct),
+        (0, 0)
+    );
     assert_eq!(r.error_after(2), None);
     assert_eq!(r.failure_after(2), Some(Failure::TooFewMatches));
     let frames = vec![FrameResult {
@@ -428,7 +436,7 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
     let bad = dir.path().join("bad");
     for (args, needle) in [
         (vec!["--iterations", "0"], "at least 1"),
-        (vec!["--frames", "99"], "99 asked"),
+        (vec!["--frames", "0"], "--frames must be at least 1"),
         (vec!["--max-rotation", "200"], "[0, 180)"),
         (vec!["--detector", "surf"], "orb or sift"),
     ] {

@@ -3,6 +3,7 @@
 
 mod backends;
 mod bad_input;
+mod defaults;
 mod evaluation;
 mod helpers;
 mod kitti_drives;

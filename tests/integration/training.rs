@@ -628,7 +628,7 @@ fn overrides_enter_lists_of_sources_by_index() {
     }
 }
 
-/// The shipped synthetic-pretrained KITTI weights (README, "Weights to start from").
+/// The shipped synthetic-pretrained KITTI weights (weights/README.md).
 const SHIPPED_WEIGHTS: &str = "weights/synth_pretrain_kitti";
 
 #[test]

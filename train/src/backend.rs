@@ -1,4 +1,4 @@
-//! The backend, chosen at run time (DESIGN section 1).
+//! The backend, chosen at run time (docs/architecture.md, "Workspace").
 
 use burn::prelude::Device;
 

@@ -20,6 +20,8 @@ pub enum TrainError {
     Checkpoint { path: PathBuf, message: String },
     #[error("{0}")]
     Model(String),
+    #[error("figure: {0}")]
+    Plot(String),
 }
 
 impl TrainError {

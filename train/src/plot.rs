@@ -1,41 +1,158 @@
-//! The loss-curve figure of a run: training loss (blue) and validation loss (orange) against
-//! the step, linear axes from 0, with tick marks at tenths of each axis. It carries no text (no
-//! font dependency); the numbers are in `metrics.csv` and the log.
+//! Figures with text: line charts (title, labelled axes with numbers, a legend) and captioned
+//! image panels. Text is drawn with DejaVu Sans compiled into the binary
+//! (`assets/DejaVuSans.ttf`, licence beside it), so no system font is needed.
 
-use image::{Rgb, RgbImage};
+use std::ops::Range;
+use std::sync::OnceLock;
 
-const WIDTH: u32 = 640;
-const HEIGHT: u32 = 360;
-const MARGIN: u32 = 30;
-const TRAIN: Rgb<u8> = Rgb([40, 90, 200]);
-const VALIDATION: Rgb<u8> = Rgb([240, 130, 20]);
-const AXIS: Rgb<u8> = Rgb([60, 60, 60]);
+use image::{imageops, Rgb, RgbImage};
+use plotters::prelude::*;
+use plotters::style::FontStyle;
 
-/// A line about two pixels wide, clipped to the image.
-pub fn line(img: &mut RgbImage, (x0, y0): (f32, f32), (x1, y1): (f32, f32), colour: Rgb<u8>) {
-    let steps = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as usize).max(1);
-    for i in 0..=steps {
-        let t = i as f32 / steps as f32;
-        let (x, y) = (x0 + (x1 - x0) * t, y0 + (y1 - y0) * t);
-        for (dx, dy) in [(0, 0), (1, 0), (0, 1)] {
-            let (px, py) = (x.round() as i64 + dx, y.round() as i64 + dy);
-            if px >= 0 && py >= 0 && (px as u32) < img.width() && (py as u32) < img.height() {
-                img.put_pixel(px as u32, py as u32, colour);
-            }
-        }
+use crate::{Result, TrainError};
+
+const FONT_NAME: &str = "sans-serif";
+const FONT_BYTES: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+/// Height of the strip above each captioned tile, pixels.
+const CAPTION_HEIGHT: u32 = 24;
+const CAPTION_SIZE: u32 = 16;
+const GAP: u32 = 4;
+const WHITE: Rgb<u8> = Rgb([255, 255, 255]);
+
+/// Figures are at least this wide: a 160x80 CR is upscaled to it without smoothing.
+pub const MIN_PANEL_WIDTH: u32 = 496;
+/// Training loss (blue) and validation loss (orange), as in every loss figure.
+pub const TRAIN_COLOUR: Rgb<u8> = Rgb([40, 90, 200]);
+pub const VALIDATION_COLOUR: Rgb<u8> = Rgb([240, 130, 20]);
+
+fn font_registered() -> Result<()> {
+    static REGISTERED: OnceLock<bool> = OnceLock::new();
+    let ok = *REGISTERED.get_or_init(|| {
+        plotters::style::register_font(FONT_NAME, FontStyle::Normal, FONT_BYTES).is_ok()
+    });
+    if ok {
+        Ok(())
+    } else {
+        Err(TrainError::Plot("the bundled font did not load".into()))
     }
 }
 
-/// `train` and `validation` are (step, loss) series.
-pub fn loss_curve(train: &[(usize, f32)], validation: &[(usize, f32)]) -> RgbImage {
-    let mut img = RgbImage::from_pixel(WIDTH, HEIGHT, Rgb([255, 255, 255]));
+fn plot_error(e: impl std::fmt::Display) -> TrainError {
+    TrainError::Plot(e.to_string())
+}
+
+fn colour(c: Rgb<u8>) -> RGBColor {
+    RGBColor(c[0], c[1], c[2])
+}
+
+/// One curve of a chart.
+#[derive(Debug, Clone)]
+pub struct Series {
+    pub label: String,
+    pub colour: Rgb<u8>,
+    pub points: Vec<(f64, f64)>,
+}
+
+/// A line chart: every field is drawn, so a figure explains itself without the README.
+#[derive(Debug, Clone)]
+pub struct Chart {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    pub x_range: Range<f64>,
+    pub y_range: Range<f64>,
+    pub series: Vec<Series>,
+}
+
+impl Chart {
+    fn draw<DB: DrawingBackend>(&self, area: &DrawingArea<DB, plotters::coord::Shift>) -> Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        let x = self.x_range.start..finite_end(&self.x_range);
+        let y = self.y_range.start..finite_end(&self.y_range);
+        let mut chart = ChartBuilder::on(area)
+            .caption(&self.title, (FONT_NAME, 18))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(56)
+            .build_cartesian_2d(x, y)
+            .map_err(plot_error)?;
+        chart
+            .configure_mesh()
+            .x_desc(self.x_label.as_str())
+            .y_desc(self.y_label.as_str())
+            .label_style((FONT_NAME, 13))
+            .axis_desc_style((FONT_NAME, 14))
+            .light_line_style(RGBColor(235, 235, 235))
+            .draw()
+            .map_err(plot_error)?;
+        for s in &self.series {
+            let c = colour(s.colour);
+            let style = c.stroke_width(2);
+            let points = s
+                .points
+                .iter()
+                .copied()
+                .filter(|(a, b)| a.is_finite() && b.is_finite());
+            chart
+                .draw_series(LineSeries::new(points, style))
+                .map_err(plot_error)?
+                .label(s.label.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+        }
+        if self.series.iter().any(|s| !s.label.is_empty()) {
+            chart
+                .configure_series_labels()
+                .label_font((FONT_NAME, 13))
+                .background_style(WHITE_RGBA)
+                .border_style(RGBColor(160, 160, 160))
+                .position(SeriesLabelPosition::UpperRight)
+                .draw()
+                .map_err(plot_error)?;
+        }
+        Ok(())
+    }
+}
+
+const WHITE_RGBA: RGBAColor = RGBAColor(255, 255, 255, 0.85);
+
+/// An axis end that is finite and past its start (plotters needs a non-empty range).
+fn finite_end(range: &Range<f64>) -> f64 {
+    if range.end.is_finite() && range.end > range.start {
+        range.end
+    } else {
+        range.start + 1.0
+    }
+}
+
+/// Charts side by side, each `panel` pixels.
+pub fn charts_figure(charts: &[Chart], panel: (u32, u32)) -> Result<RgbImage> {
+    font_registered()?;
+    let (w, h) = (panel.0 * charts.len().max(1) as u32, panel.1);
+    let mut buffer = vec![255u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buffer, (w, h)).into_drawing_area();
+        let areas = root.split_evenly((1, charts.len().max(1)));
+        for (chart, area) in charts.iter().zip(&areas) {
+            chart.draw(area)?;
+        }
+        root.present().map_err(plot_error)?;
+    }
+    RgbImage::from_raw(w, h, buffer).ok_or_else(|| TrainError::Plot("figure buffer size".into()))
+}
+
+/// The loss figure of a run: `train` and `validation` are (step, loss) series.
+pub fn loss_curve(train: &[(usize, f32)], validation: &[(usize, f32)]) -> Result<RgbImage> {
     let max_step = train
         .iter()
         .chain(validation)
         .map(|p| p.0)
         .max()
         .unwrap_or(1)
-        .max(1) as f32;
+        .max(1);
     let max_loss = train
         .iter()
         .chain(validation)
@@ -44,30 +161,125 @@ pub fn loss_curve(train: &[(usize, f32)], validation: &[(usize, f32)]) -> RgbIma
         .fold(0f32, f32::max)
         .max(1e-6)
         * 1.05;
-    let (x0, y0) = (MARGIN as f32, (HEIGHT - MARGIN) as f32);
-    let (x1, y1) = ((WIDTH - MARGIN) as f32, MARGIN as f32);
-    let to_px = |(s, l): (usize, f32)| {
-        (
-            x0 + (x1 - x0) * s as f32 / max_step,
-            y0 - (y0 - y1) * l / max_loss,
-        )
+    let series = |label: &str, colour, points: &[(usize, f32)]| Series {
+        label: label.into(),
+        colour,
+        points: points.iter().map(|&(s, l)| (s as f64, l as f64)).collect(),
     };
-    line(&mut img, (x0, y0), (x1, y0), AXIS);
-    line(&mut img, (x0, y0), (x0, y1), AXIS);
-    for k in 0..=10 {
-        let x = x0 + (x1 - x0) * k as f32 / 10.0;
-        let y = y0 - (y0 - y1) * k as f32 / 10.0;
-        line(&mut img, (x, y0), (x, y0 + 5.0), AXIS);
-        line(&mut img, (x0 - 5.0, y), (x0, y), AXIS);
+    let chart = Chart {
+        title: "Loss per step".into(),
+        x_label: "training step".into(),
+        y_label: "loss".into(),
+        x_range: 0.0..max_step as f64,
+        y_range: 0.0..max_loss as f64,
+        series: vec![
+            series("training (per step)", TRAIN_COLOUR, train),
+            series("validation", VALIDATION_COLOUR, validation),
+        ],
+    };
+    charts_figure(&[chart], (720, 420))
+}
+
+/// Draws `text` onto `image` at (x, y) (top left), in black.
+pub fn draw_text(image: RgbImage, text: &str, (x, y): (i32, i32), size: u32) -> Result<RgbImage> {
+    font_registered()?;
+    let (w, h) = image.dimensions();
+    let mut buffer = image.into_raw();
+    {
+        let root = BitMapBackend::with_buffer(&mut buffer, (w, h)).into_drawing_area();
+        root.draw_text(text, &(FONT_NAME, size).into_font().color(&BLACK), (x, y))
+            .map_err(plot_error)?;
+        root.present().map_err(plot_error)?;
     }
-    for (series, colour) in [(train, TRAIN), (validation, VALIDATION)] {
-        for w in series.windows(2) {
-            line(&mut img, to_px(w[0]), to_px(w[1]), colour);
-        }
-        if series.len() == 1 {
-            let p = to_px(series[0]);
-            line(&mut img, (p.0 - 2.0, p.1), (p.0 + 2.0, p.1), colour);
-        }
+    RgbImage::from_raw(w, h, buffer).ok_or_else(|| TrainError::Plot("figure buffer size".into()))
+}
+
+/// The integer factor that makes `width` at least [`MIN_PANEL_WIDTH`].
+pub fn upscale_factor(width: u32) -> u32 {
+    MIN_PANEL_WIDTH.div_ceil(width.max(1)).max(1)
+}
+
+/// `image` scaled by an integer factor without smoothing, so that pixels stay pixels.
+pub fn upscaled(image: &RgbImage, factor: u32) -> RgbImage {
+    if factor <= 1 {
+        return image.clone();
     }
-    img
+    let (w, h) = image.dimensions();
+    imageops::resize(image, w * factor, h * factor, imageops::FilterType::Nearest)
+}
+
+/// Tiles in a grid of `columns`, each upscaled to at least [`MIN_PANEL_WIDTH`] wide and under a
+/// caption; tiles of one figure share a size.
+pub fn captioned_grid(tiles: &[(RgbImage, String)], columns: usize) -> Result<RgbImage> {
+    let Some((first, _)) = tiles.first() else {
+        return Err(TrainError::Plot("a figure without tiles".into()));
+    };
+    let factor = upscale_factor(first.width());
+    let (tw, th) = (first.width() * factor, first.height() * factor);
+    let columns = columns.clamp(1, tiles.len()) as u32;
+    let rows = (tiles.len() as u32).div_ceil(columns);
+    let (cell_w, cell_h) = (tw + GAP, th + CAPTION_HEIGHT + GAP);
+    let mut out = RgbImage::from_pixel(columns * cell_w - GAP, rows * cell_h - GAP, WHITE);
+    for (i, (tile, _)) in tiles.iter().enumerate() {
+        let (cx, cy) = ((i as u32 % columns) * cell_w, (i as u32 / columns) * cell_h);
+        let big = upscaled(tile, factor);
+        imageops::replace(&mut out, &big, cx as i64, (cy + CAPTION_HEIGHT) as i64);
+    }
+    for (i, (_, caption)) in tiles.iter().enumerate() {
+        let (cx, cy) = ((i as u32 % columns) * cell_w, (i as u32 / columns) * cell_h);
+        out = draw_text(out, caption, (cx as i32 + 4, cy as i32 + 3), CAPTION_SIZE)?;
+    }
+    Ok(out)
+}
+
+/// A picture under a one-line title strip (for drawings that are one image already).
+pub fn titled(image: &RgbImage, title: &str) -> Result<RgbImage> {
+    captioned_grid(&[(image.clone(), title.to_string())], 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn dark_pixels(img: &RgbImage, rows: Range<u32>) -> usize {
+        rows.flat_map(|y| (0..img.width()).map(move |x| (x, y)))
+            .filter(|&(x, y)| img.get_pixel(x, y)[0] < 100)
+            .count()
+    }
+
+    #[test]
+    fn text_is_drawn_with_the_bundled_font() {
+        let blank = RgbImage::from_pixel(200, 40, WHITE);
+        let img = draw_text(blank, "validation 0.5", (4, 4), 16).unwrap();
+        assert!(dark_pixels(&img, 0..40) > 50, "no text pixels");
+    }
+
+    #[test]
+    fn a_loss_figure_has_its_title_and_both_curves() {
+        let train: Vec<_> = (1..=10).map(|s| (s * 10, 1.0 / s as f32)).collect();
+        let img = loss_curve(&train, &[(50, 0.4), (100, 0.3)]).unwrap();
+        assert_eq!(img.dimensions(), (720, 420));
+        assert!(dark_pixels(&img, 0..30) > 50, "no title");
+        let has = |c: Rgb<u8>| img.pixels().filter(|p| **p == c).count() > 20;
+        assert!(has(TRAIN_COLOUR) && has(VALIDATION_COLOUR));
+    }
+
+    #[test]
+    fn small_tiles_are_upscaled_without_smoothing_under_captions() {
+        let mut tile = RgbImage::from_pixel(160, 80, Rgb([0, 0, 0]));
+        tile.put_pixel(1, 1, Rgb([255, 0, 0]));
+        let grid = captioned_grid(&[(tile.clone(), "a".into()), (tile, "b".into())], 2).unwrap();
+        let factor = upscale_factor(160);
+        assert_eq!(factor, 4);
+        assert_eq!(grid.width(), 2 * 640 + GAP);
+        assert_eq!(grid.height(), 320 + CAPTION_HEIGHT);
+        // The red pixel becomes a 4x4 block of pure red.
+        for dy in 0..4 {
+            for dx in 0..4 {
+                let p = grid.get_pixel(4 + dx, CAPTION_HEIGHT + 4 + dy);
+                assert_eq!(*p, Rgb([255, 0, 0]));
+            }
+        }
+        assert!(dark_pixels(&grid, 0..CAPTION_HEIGHT) > 5, "no caption");
+    }
 }

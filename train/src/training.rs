@@ -1,4 +1,4 @@
-//! The training loop (DESIGN section 5): run directory, metrics, validation, checkpoints,
+//! The training loop (docs/architecture.md, "Runs"): run directory, metrics, validation, checkpoints,
 //! resume, progress.
 
 use std::io::{IsTerminal, Write};
@@ -392,7 +392,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
             let (train_curve, val_curve) = read_curves(&metrics);
             save_rgb(
                 &run_dir.join(CURVE_FILE),
-                &loss_curve(&train_curve, &val_curve),
+                &loss_curve(&train_curve, &val_curve)?,
             )?;
         }
         if abort_after == Some(done) {

@@ -1,4 +1,4 @@
-//! Synthetic street scenes (DESIGN section 8): the embedded default data set. A procedural
+//! Synthetic street scenes (docs/architecture.md, "Synthetic streets"): the embedded default data set. A procedural
 //! street is ray cast into camera images and HDL-64E-like LiDAR scans along a driven trajectory
 //! and written in KITTI raw layout with ground-truth poses, deterministically for a seed.
 

@@ -3,24 +3,26 @@
 
 use std::path::{Path, PathBuf};
 
-use image::{Rgb, RgbImage};
+use image::RgbImage;
 use opencv::prelude::*;
 
 use commonrep_data::image_io::{check_new_folder, colorize_depth, save_rgb, write_folder_atomic};
 use commonrep_data::FrameRange;
-use commonrep_train::config::{DataConfig, DataSource};
+use commonrep_train::config::DataSource;
 use commonrep_train::data::{network_camera, open_source, prepare};
 use commonrep_train::inference::Run;
+use commonrep_train::plot::{captioned_grid, titled};
 use commonrep_train::Backend;
 
-use crate::evaluate::{evaluate_pairs, EvalFrame, PairResult};
+use crate::evaluation::pairs::{evaluate_pairs, EvalFrame, PairResult};
 use crate::matching::{detect, match_features, Detector};
 use crate::report::{json_rows, markdown_table, pairs_csv, summarise, RowSummary};
+use crate::run_data::{commit, grey_rgb, test_data, TestSplit};
 use crate::{EvalError, Result};
 
 #[derive(Debug, Clone)]
 pub struct EvalOptions {
-    /// Pairs to evaluate (the first N of the split); `None`: all.
+    /// At most this many pairs (the first of the split); `None`: all.
     pub pairs: Option<usize>,
     /// Frame gap k of the t vs t+k rows.
     pub gap: usize,
@@ -67,33 +69,28 @@ fn io(path: &Path) -> impl Fn(std::io::Error) -> EvalError + '_ {
     }
 }
 
-/// A [0, 1] grey image as an RGB image, for figures.
-pub fn grey_rgb(image: &commonrep_data::ImageF32) -> RgbImage {
-    let g = image.to_gray8();
-    RgbImage::from_fn(g.width(), g.height(), |x, y| {
-        let v = g.get_pixel(x, y)[0];
-        Rgb([v, v, v])
-    })
-}
-
-/// Input image, colour-mapped depth, CR from the image, CR from the depth (paper fig. 6).
-fn panel(frame: &EvalFrame, max_depth: f32) -> RgbImage {
-    let (w, h) = (frame.grey.width, frame.grey.height);
-    let mut out = RgbImage::new(2 * w + 4, 2 * h + 4);
-    for p in out.pixels_mut() {
-        *p = Rgb([255, 255, 255]);
-    }
+/// Input image, colour-mapped depth, CR from the image, CR from the depth (paper fig. 6), each
+/// at least 496 pixels wide under a caption.
+fn panel(frame: &EvalFrame, max_depth: f32) -> Result<RgbImage> {
     let tiles = [
-        grey_rgb(&frame.grey),
-        colorize_depth(&frame.depth, max_depth),
-        grey_rgb(&frame.cr_image),
-        grey_rgb(&frame.cr_depth),
+        (
+            grey_rgb(&frame.grey),
+            format!("frame {}: camera image (grey)", frame.index),
+        ),
+        (
+            colorize_depth(&frame.depth, max_depth),
+            format!("projected LiDAR depth (0 to {max_depth} m, black: no return)"),
+        ),
+        (
+            grey_rgb(&frame.cr_image),
+            "CR of the camera image".to_string(),
+        ),
+        (
+            grey_rgb(&frame.cr_depth),
+            "CR of the LiDAR depth".to_string(),
+        ),
     ];
-    for (i, tile) in tiles.iter().enumerate() {
-        let (ox, oy) = ((i as u32 % 2) * (w + 4), (i as u32 / 2) * (h + 4));
-        image::imageops::replace(&mut out, tile, ox as i64, oy as i64);
-    }
-    out
+    Ok(captioned_grid(&tiles, 2)?)
 }
 
 /// The matches of a row on a pair drawn side by side (paper fig. 7).
@@ -101,7 +98,7 @@ fn match_drawing(
     detector: Detector,
     a: &image::GrayImage,
     b: &image::GrayImage,
-) -> Result<RgbImage> {
+) -> Result<(RgbImage, usize)> {
     let (fa, fb) = (detect(detector, a)?, detect(detector, b)?);
     let (dmatches, _) = match_features(detector, &fa, &fb)?;
     let mut out = opencv::core::Mat::default();
@@ -121,78 +118,9 @@ fn match_drawing(
         .chunks_exact(3)
         .flat_map(|p| [p[2], p[1], p[0]])
         .collect();
-    RgbImage::from_raw(w, h, rgb)
-        .ok_or_else(|| EvalError::Mat("match drawing has an unexpected layout".into()))
-}
-
-/// The commit of the working tree, for reports ("unknown" outside a git checkout).
-pub fn commit() -> String {
-    std::process::Command::new("git")
-        .args(["rev-parse", "HEAD"])
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_else(|| "unknown".into())
-}
-
-/// Which frames a run is tested on.
-#[derive(Debug, Clone, Copy)]
-pub enum TestSplit<'a> {
-    /// The run's validation split, or with a data override that source (frames: `range` or
-    /// all of them).
-    Validation(Option<&'a DataSource>),
-    /// The frames of the run's training source with this index, exactly its training range.
-    Training(usize),
-}
-
-/// The data an evaluation or localisation tests on: the run's data settings (network size,
-/// depth encoding, edges), the test source and its frames. A run that validates on several
-/// sources names none of them by default.
-pub fn test_data(
-    run: &Run,
-    split: TestSplit,
-    range: Option<FrameRange>,
-) -> Result<(DataConfig, DataSource, FrameRange)> {
-    let data = run.config.data.clone();
-    let (splits, which) = match split {
-        TestSplit::Validation(Some(source)) => {
-            let range = range.unwrap_or(FrameRange {
-                start: 0,
-                end: None,
-            });
-            return Ok((data, source.clone(), range));
-        }
-        TestSplit::Validation(None) => (data.validation_splits(), None),
-        TestSplit::Training(k) => {
-            if range.is_some() {
-                return Err(EvalError::Input(
-                    "--training-source evaluates exactly the frames the run trained on; drop --frames".into(),
-                ));
-            }
-            (data.train_splits(), Some(k))
-        }
-    };
-    let chosen = match (which, splits.as_slice()) {
-        (None, [split]) => split,
-        (None, _) => {
-            return Err(EvalError::Input(format!(
-                "the run validates on {} sources; name the test data with --kitti-raw, --kitti-odometry or --manifest (and --range)",
-                splits.len()
-            )))
-        }
-        (Some(k), _) => splits.get(k).ok_or_else(|| {
-            EvalError::Input(format!(
-                "--training-source {k}: the run trains on {} source(s), numbered from 0",
-                splits.len()
-            ))
-        })?,
-    };
-    let range = match range {
-        Some(r) => r,
-        None => chosen.range()?,
-    };
-    Ok((data, chosen.source.clone(), range))
+    let drawing = RgbImage::from_raw(w, h, rgb)
+        .ok_or_else(|| EvalError::Mat("match drawing has an unexpected layout".into()))?;
+    Ok((drawing, dmatches.len()))
 }
 
 /// Evaluates `run_dir` and writes the report into `out` (which must not exist or be empty).
@@ -222,13 +150,13 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     let camera = network_camera(&seq, data, &source)?;
     let prepared = prepare(&seq, data, &source, range)?;
     let available = prepared.len().saturating_sub(options.gap);
-    let pairs = options.pairs.unwrap_or(available);
-    if pairs == 0 || pairs > available {
+    // `pairs` is "at most N": a short split is evaluated whole, and the report says how many.
+    let pairs = options.pairs.map_or(available, |n| n.min(available));
+    if pairs == 0 {
         return Err(EvalError::Input(format!(
-            "{} test frames ({range}) give {available} pairs at gap {}, {} asked",
+            "{} test frames ({range}) give no pair at gap {}",
             prepared.len(),
             options.gap,
-            pairs
         )));
     }
     let mut frames = Vec::with_capacity(prepared.len());
@@ -246,11 +174,16 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     let canny = data.canny.params();
     let results = evaluate_pairs(&frames, pairs, options.gap, &camera, &canny)?;
     let rows = summarise(&results);
+    let pairs_asked = match options.pairs {
+        Some(n) if n > available => format!("{n} asked, {available} available"),
+        Some(n) => format!("the first {n} of {available}"),
+        None => format!("all {available}"),
+    };
     let commit = commit();
     let table = markdown_table(&rows);
     let m = &run.config.model;
     let markdown = format!(
-        "# commonrep evaluation\n\nRun `{}` ({} network, channels {:?}, {}x{}), {pairs} pairs of frames t and t+{} from {} frames {range} ({split_label}), on {}.\n\n{table}\n\
+        "# commonrep evaluation\n\nRun `{}` ({} network, channels {:?}, {}x{}), {pairs} pairs of frames t and t+{} ({pairs_asked}) from {} frames {range} ({split_label}), on {}.\n\n{table}\n\
          Distances are mean descriptor distances of the cross-checked matches divided by the image-vs-image row's (paper table 1). \
          Reprojection error: mean over RANSAC inliers under the fitted model (homography for t vs t, fundamental matrix for t vs t+k), 3 px threshold. \
          Ground-truth error: pixel distance for t vs t; for t vs t+k the depth-side keypoint lifted with its depth, moved with the relative pose and projected (only where poses are known). \
@@ -273,6 +206,8 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         "frames": range.to_string(),
         "split": split_label,
         "pairs": pairs,
+        "pairs_asked": options.pairs,
+        "pairs_available": available,
         "gap": options.gap,
         "backend": options.backend.to_string(),
         "rows": json_rows(&rows),
@@ -282,12 +217,19 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         for (i, f) in frames.iter().take(options.panels).enumerate() {
             save_rgb(
                 &tmp.join(format!("cr_panel_{i}.png")),
-                &panel(f, data.max_depth),
+                &panel(f, data.max_depth)?,
             )?;
         }
         let (a, b) = (&frames[0], &frames[options.gap]);
         for detector in [Detector::Orb, Detector::Sift] {
-            let img = match_drawing(detector, &a.cr_image.to_gray8(), &b.cr_depth.to_gray8())?;
+            let (img, n) = match_drawing(detector, &a.cr_image.to_gray8(), &b.cr_depth.to_gray8())?;
+            let title = format!(
+                "{} on the CRs: image of frame {} (left) vs. depth of frame {} (right), {n} cross-checked matches",
+                detector.name(),
+                a.index,
+                b.index
+            );
+            let img = titled(&img, &title)?;
             save_rgb(
                 &tmp.join(format!("matches_{}.png", detector.name().to_lowercase())),
                 &img,

@@ -1,4 +1,4 @@
-//! The evaluation of DESIGN section 6: pairs of test frames, every row with ORB and SIFT,
+//! The evaluation of docs/architecture.md, "Evaluation metrics": pairs of test frames, every row with ORB and SIFT,
 //! matches, RANSAC, descriptor distances, reprojection and ground-truth errors.
 
 use image::GrayImage;

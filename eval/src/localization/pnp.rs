@@ -1,4 +1,4 @@
-//! Camera localisation in a LiDAR map (DESIGN section 7): from a perturbed prior of
+//! Camera localisation in a LiDAR map (docs/architecture.md, "Localisation metrics"): from a perturbed prior of
 //! `camera_from_map`, render the map's depth at the prior, match the camera side against the
 //! rendered side, lift the rendered side's keypoints to their 3-D map points through the
 //! projection's index map, solve PnP with RANSAC and refine, and iterate by re-rendering at
@@ -21,7 +21,7 @@ use commonrep_data::sampler::SplitMix64;
 use commonrep_data::{project_scans, Camera, DepthRange, ImageF32, LidarScan, PointCloud};
 use commonrep_data::{Projection, Sequence};
 
-use crate::evaluate::nearest_filled;
+use crate::evaluation::pairs::nearest_filled;
 use crate::matching::{detect, match_features, Detector, Features};
 use crate::{EvalError, Result};
 use commonrep_train::data::network_depth;
@@ -72,6 +72,16 @@ impl Method {
         }
     }
 
+    /// A figure legend's name.
+    pub fn short_label(&self) -> &'static str {
+        match self {
+            Method::Cr => "CR",
+            Method::GreyVsDepth => "grey vs. depth",
+            Method::EdgesVsDepthEdges => "Canny vs. depth edges",
+            Method::GroundTruth => "ground-truth check",
+        }
+    }
+
     pub fn label(&self) -> &'static str {
         match self {
             Method::Cr => "image CR vs. rendered depth CR",
@@ -113,7 +123,7 @@ pub fn pose_error(
 
 /// Draws a perturbation `true_camera_from_prior_camera`: a translation uniform in
 /// `[-max_translation, max_translation]` m per camera axis and a rotation with roll, pitch and
-/// yaw uniform in `[-max_rotation_deg, max_rotation_deg]` (DESIGN section 7).
+/// yaw uniform in `[-max_rotation_deg, max_rotation_deg]` (docs/architecture.md, "Localisation metrics").
 pub fn draw_perturbation(
     rng: &mut SplitMix64,
     max_translation: f64,
@@ -591,6 +601,9 @@ impl PlausibilityGate {
 pub struct Iteration {
     pub matches: usize,
     pub correspondences: usize,
+    /// Correspondences that the true pose projects within the PnP threshold of their image
+    /// point: how many right ones PnP had to find (a diagnostic; the method never sees it).
+    pub correct: usize,
     pub inliers: usize,
     /// Why this iteration gave no pose; the estimate then stays where it was (as it does when
     /// the new pose explains fewer of all iterations' correspondences than the current one).
@@ -747,6 +760,7 @@ pub fn localize_frame(
         out.push(Iteration {
             matches,
             correspondences: correspondences.len(),
+            correct: supporting(input.camera, &correspondences, truth),
             inliers,
             failure,
             taken,

@@ -15,20 +15,20 @@ use commonrep_data::{DepthRange, FrameRange, ImageF32};
 use commonrep_train::config::DataSource;
 use commonrep_train::data::{network_camera, open_source, prepare};
 use commonrep_train::inference::Run;
-use commonrep_train::plot::line;
+use commonrep_train::plot::{captioned_grid, charts_figure, Chart, Series};
 use commonrep_train::Backend;
 
-use crate::localize::{
-    build_map, draw_perturbation, localize_frame, perturbed_prior, render, Failure,
-    FrameLocalization, Lifting, LocalizeInput, Method, PlausibilityGate, WITHIN_ROTATION_DEG,
-    WITHIN_TRANSLATION_M,
+use crate::localization::pnp::{
+    build_map, draw_perturbation, localize_frame, perturbed_prior, pose_error, render, Failure,
+    FrameLocalization, Iteration, Lifting, LocalizeInput, Method, PlausibilityGate, PoseError,
+    WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
 };
 use crate::matching::Detector;
-use crate::pipeline::{commit, grey_rgb, test_data, TestSplit};
 use crate::report::{mean, median};
+use crate::run_data::{commit, grey_rgb, test_data, TestSplit};
 use crate::{EvalError, Result};
 
-/// DESIGN section 7's default perturbation limits, per axis.
+/// docs/architecture.md, "Localisation metrics"'s default perturbation limits, per axis.
 pub const DEFAULT_MAX_TRANSLATION_M: f64 = 2.0;
 pub const DEFAULT_MAX_ROTATION_DEG: f64 = 10.0;
 
@@ -98,6 +98,9 @@ pub struct StageSummary {
     pub rotation_mean: Option<f64>,
     /// Share of all frames (failures count as outside) within 0.5 m and 2 degrees.
     pub share_within: f64,
+    /// Per-frame means of this iteration's matches, lifted correspondences, correct ones (the
+    /// true pose within 3 px) and PnP inliers; `None` for the prior.
+    pub stages: Option<[f64; 4]>,
 }
 
 /// One localised frame: its index and every method's result.
@@ -162,10 +165,48 @@ pub fn summarise(frames: &[FrameResult], iterations: usize) -> Vec<StageSummary>
                 rotation_median: median(r),
                 share_within: errors.iter().filter(|e| e.within()).count() as f64
                     / results.len() as f64,
+                stages: stage_means(&results, stage),
             });
         }
     }
     out
+}
+
+fn stage_means(results: &[&FrameLocalization], stage: usize) -> Option<[f64; 4]> {
+    let its: Vec<_> = results
+        .iter()
+        .filter_map(|r| r.iterations.get(stage.checked_sub(1)?))
+        .collect();
+    if its.is_empty() {
+        return None;
+    }
+    let m =
+        |f: fn(&&Iteration) -> usize| its.iter().map(f).sum::<usize>() as f64 / its.len() as f64;
+    Some([
+        m(|i| i.matches),
+        m(|i| i.correspondences),
+        m(|i| i.correct),
+        m(|i| i.inliers),
+    ])
+}
+
+/// What each stage keeps, per frame: matches, lifted correspondences, correct ones, inliers.
+pub fn stages_table(summaries: &[StageSummary]) -> String {
+    let mut s = String::from(
+        "| method | after | matches | lifted correspondences | correct (true pose within 3 px) | PnP inliers |\n\
+         |---|---|---|---|---|---|\n",
+    );
+    for r in summaries {
+        if let Some([matches, lifted, correct, inliers]) = r.stages {
+            let _ = writeln!(
+                s,
+                "| {} | iteration {} | {matches:.1} | {lifted:.1} | {correct:.1} | {inliers:.1} |",
+                r.method.label(),
+                r.stage
+            );
+        }
+    }
+    s
 }
 
 fn opt(v: Option<f64>, digits: usize) -> String {
@@ -211,13 +252,13 @@ pub fn markdown_table(summaries: &[StageSummary]) -> String {
 
 pub fn frames_csv(frames: &[FrameResult]) -> String {
     let mut s = String::from(
-        "frame,method,after_iteration,translation_error_m,rotation_error_deg,matches,correspondences,pnp_inliers,pose_taken,failure\n",
+        "frame,method,after_iteration,translation_error_m,rotation_error_deg,matches,correspondences,correct_correspondences,pnp_inliers,pose_taken,failure\n",
     );
     for f in frames {
         for r in &f.results {
             let _ = writeln!(
                 s,
-                "{},{},0,{:.6},{:.6},,,,,",
+                "{},{},0,{:.6},{:.6},,,,,,",
                 f.frame,
                 r.method.key(),
                 r.prior_error.translation_m,
@@ -232,12 +273,13 @@ pub fn frames_csv(frames: &[FrameResult]) -> String {
                 });
                 let _ = writeln!(
                     s,
-                    "{},{},{},{t},{rot},{},{},{},{},{}",
+                    "{},{},{},{t},{rot},{},{},{},{},{},{}",
                     f.frame,
                     r.method.key(),
                     k + 1,
                     it.matches,
                     it.correspondences,
+                    it.correct,
                     it.inliers,
                     it.taken,
                     it.failure.map_or("", |f| f.key())
@@ -266,16 +308,18 @@ fn json_summaries(summaries: &[StageSummary]) -> serde_json::Value {
                     "rotation_median_deg": r.rotation_median,
                     "rotation_mean_deg": r.rotation_mean,
                     "share_within_0_5m_2deg": r.share_within,
+                    "per_frame_matches": r.stages.map(|m| m[0]),
+                    "per_frame_correspondences": r.stages.map(|m| m[1]),
+                    "per_frame_correct_correspondences": r.stages.map(|m| m[2]),
+                    "per_frame_pnp_inliers": r.stages.map(|m| m[3]),
                 })
             })
             .collect(),
     )
 }
 
-const FIGURE_PANEL: (u32, u32) = (360, 240);
-const FIGURE_MARGIN: f32 = 24.0;
+const FIGURE_PANEL: (u32, u32) = (560, 400);
 const PRIOR_COLOUR: Rgb<u8> = Rgb([150, 150, 150]);
-const AXIS_COLOUR: Rgb<u8> = Rgb([60, 60, 60]);
 
 fn method_colour(method: Method) -> Rgb<u8> {
     match method {
@@ -286,50 +330,20 @@ fn method_colour(method: Method) -> Rgb<u8> {
     }
 }
 
-/// One cumulative-distribution panel: the share of frames (y, 0..1) with an error up to x
-/// (0..`max`); frames without an estimate never arrive, so a curve ends below 1 by the share
-/// of failures.
-fn cdf_panel(img: &mut RgbImage, x_offset: u32, series: &[(Vec<f64>, usize, Rgb<u8>)], max: f64) {
-    let (w, h) = (FIGURE_PANEL.0 as f32, FIGURE_PANEL.1 as f32);
-    let ox = x_offset as f32;
-    let (x0, y0, x1, y1) = (
-        ox + FIGURE_MARGIN,
-        h - FIGURE_MARGIN,
-        ox + w - FIGURE_MARGIN / 2.0,
-        FIGURE_MARGIN / 2.0,
-    );
-    line(img, (x0, y0), (x1, y0), AXIS_COLOUR);
-    line(img, (x0, y0), (x0, y1), AXIS_COLOUR);
-    for k in 0..=10 {
-        let x = x0 + (x1 - x0) * k as f32 / 10.0;
-        let y = y0 - (y0 - y1) * k as f32 / 10.0;
-        line(img, (x, y0), (x, y0 + 4.0), AXIS_COLOUR);
-        line(img, (x0 - 4.0, y), (x0, y), AXIS_COLOUR);
+/// The staircase of a cumulative distribution: the share of all `total` frames (0..1) with an
+/// error up to x (0..`max`). Frames without an estimate never arrive, so a curve ends below 1
+/// by the share of failures.
+fn cdf_points(values: &[f64], total: usize, max: f64) -> Vec<(f64, f64)> {
+    let mut v: Vec<f64> = values.iter().map(|e| e.min(max)).collect();
+    v.sort_by(f64::total_cmp);
+    let total = total.max(1) as f64;
+    let mut points = vec![(0.0, 0.0)];
+    for (i, e) in v.iter().enumerate() {
+        points.push((*e, i as f64 / total));
+        points.push((*e, (i + 1) as f64 / total));
     }
-    for (values, total, colour) in series {
-        let mut v = values.clone();
-        v.sort_by(f64::total_cmp);
-        let to_px = |e: f64, share: f64| {
-            (
-                x0 + (x1 - x0) * (e.min(max) / max) as f32,
-                y0 - (y0 - y1) * share as f32,
-            )
-        };
-        let mut last = to_px(0.0, 0.0);
-        for (i, e) in v.iter().enumerate() {
-            let step = to_px(*e, i as f64 / *total as f64);
-            let up = to_px(*e, (i + 1) as f64 / *total as f64);
-            line(img, last, step, *colour);
-            line(img, step, up, *colour);
-            last = up;
-        }
-        line(
-            img,
-            last,
-            to_px(max, v.len() as f64 / *total as f64),
-            *colour,
-        );
-    }
+    points.push((max, v.len() as f64 / total));
+    points
 }
 
 /// Error distributions before (grey) and after the last iteration (a colour per method):
@@ -339,43 +353,54 @@ fn error_figure(
     iterations: usize,
     max_translation: f64,
     max_rotation: f64,
-) -> RgbImage {
-    let mut img = RgbImage::from_pixel(2 * FIGURE_PANEL.0, FIGURE_PANEL.1, Rgb([255, 255, 255]));
-    let total = frames.len().max(1);
+) -> Result<RgbImage> {
+    let total = frames.len();
     let prior: Vec<_> = frames
         .iter()
         .filter_map(|f| f.results.first().map(|r| r.prior_error))
         .collect();
-    let mut translation = vec![(
-        prior.iter().map(|e| e.translation_m).collect::<Vec<_>>(),
-        total,
-        PRIOR_COLOUR,
-    )];
-    let mut rotation = vec![(
-        prior.iter().map(|e| e.rotation_deg).collect::<Vec<_>>(),
-        total,
-        PRIOR_COLOUR,
-    )];
-    for method in Method::ALL {
-        let errors: Vec<_> = frames
-            .iter()
-            .flat_map(|f| f.results.iter().filter(|r| r.method == method))
-            .filter_map(|r| r.error_after(iterations))
-            .collect();
-        translation.push((
-            errors.iter().map(|e| e.translation_m).collect(),
-            total,
-            method_colour(method),
-        ));
-        rotation.push((
-            errors.iter().map(|e| e.rotation_deg).collect(),
-            total,
-            method_colour(method),
-        ));
+    let mut charts = Vec::new();
+    let axes: [(&str, &str, f64, fn(&PoseError) -> f64); 2] = [
+        (
+            "Translation",
+            "translation error (m)",
+            max_translation,
+            |e| e.translation_m,
+        ),
+        ("Rotation", "rotation error (deg)", max_rotation, |e| {
+            e.rotation_deg
+        }),
+    ];
+    for (name, axis, max, pick) in axes {
+        let prior_values: Vec<f64> = prior.iter().map(pick).collect();
+        let mut series = vec![Series {
+            label: "prior (no correction)".into(),
+            colour: PRIOR_COLOUR,
+            points: cdf_points(&prior_values, total, max),
+        }];
+        for method in Method::ALL {
+            let errors: Vec<f64> = frames
+                .iter()
+                .flat_map(|f| f.results.iter().filter(|r| r.method == method))
+                .filter_map(|r| r.error_after(iterations))
+                .map(|e| pick(&e))
+                .collect();
+            series.push(Series {
+                label: format!("{} ({} of {total})", method.short_label(), errors.len()),
+                colour: method_colour(method),
+                points: cdf_points(&errors, total, max),
+            });
+        }
+        charts.push(Chart {
+            title: format!("{name} error after iteration {iterations}, {total} frames"),
+            x_label: axis.into(),
+            y_label: "share of frames with at most this error".into(),
+            x_range: 0.0..max,
+            y_range: 0.0..1.02,
+            series,
+        });
     }
-    cdf_panel(&mut img, 0, &translation, max_translation);
-    cdf_panel(&mut img, FIGURE_PANEL.0, &rotation, max_rotation);
-    img
+    Ok(charts_figure(&charts, FIGURE_PANEL)?)
 }
 
 fn check_options(options: &LocalizeOptions) -> Result<()> {
@@ -424,10 +449,11 @@ pub fn localize_run(
     let seq = open_source(&source)?;
     let camera = network_camera(&seq, &data, &source)?;
     let available = seq.split(range)?.len();
-    let count = options.frames.unwrap_or(available);
-    if count > available {
+    // `frames` is "at most N", like the evaluation's pairs.
+    let count = options.frames.map_or(available, |n| n.min(available));
+    if count == 0 {
         return Err(EvalError::Input(format!(
-            "{available} test frames ({range}) in {}, {count} asked",
+            "no test frame ({range}) in {}",
             seq.source.display()
         )));
     }
@@ -482,11 +508,7 @@ pub fn localize_run(
                 &map,
                 &p.image,
                 &prior,
-                results[0]
-                    .iterations
-                    .last()
-                    .and_then(|it| it.estimate)
-                    .unwrap_or(prior),
+                results[0].iterations.last().and_then(|it| it.estimate),
                 &depth_range,
             )?);
         }
@@ -501,6 +523,7 @@ pub fn localize_run(
     let summaries = summarise(&frames, options.iterations);
     let commit = commit();
     let table = markdown_table(&summaries);
+    let stages = stages_table(&summaries);
     let mean_points =
         frames.iter().map(|f| f.map_points).sum::<usize>() as f64 / frames.len().max(1) as f64;
     let agreements: Vec<f64> = frames.iter().filter_map(|f| f.map_agreement_m).collect();
@@ -514,8 +537,8 @@ pub fn localize_run(
             2 * options.map_radius + 1,
             options.map_radius,
             mean_agreement.map_or("-".to_string(), |a| format!("{a:.3}")),
-            crate::localize::MAP_AGREEMENT_RADIUS,
-            crate::localize::MAP_AGREEMENT_RADIUS,
+            crate::localization::pnp::MAP_AGREEMENT_RADIUS,
+            crate::localization::pnp::MAP_AGREEMENT_RADIUS,
         )
     };
     let gate_text = match gate {
@@ -540,6 +563,7 @@ pub fn localize_run(
          Each iteration renders the map at the current estimate, matches with {} (cross-checked), lifts the rendered keypoints to map points through the index map \
          ({lift_text}), and solves PnP with RANSAC (OpenCV solvePnPRansac, {} px, from the current estimate) and Levenberg-Marquardt refinement; \
          {} iterations. {gate_text}\n\n{table}\n\
+         What each stage keeps, per frame (means; \"correct\": the true pose projects the map point within 3 px of the image keypoint, a diagnostic the method never sees):\n\n{stages}\n\
          Translation error: distance between the estimated and the true camera centre; rotation error: angle of the rotation between them. \
          Medians and means are over the localised frames; a frame that has not been localised (too few matches lifted to map points, or no PnP pose) is counted as a failure, \
          and counts as outside the 0.5 m / 2 deg share. A later iteration that fails keeps the previous estimate. \
@@ -560,7 +584,7 @@ pub fn localize_run(
         options.max_rotation_deg,
         options.seed,
         options.detector.name(),
-        crate::localize::PNP_REPROJECTION_PX,
+        crate::localization::pnp::PNP_REPROJECTION_PX,
         options.iterations,
         figure_limit(options.max_translation),
         figure_limit(options.max_rotation_deg),
@@ -592,7 +616,7 @@ pub fn localize_run(
         options.iterations,
         figure_limit(options.max_translation),
         figure_limit(options.max_rotation_deg),
-    );
+    )?;
     write_folder_atomic(out, |tmp| -> Result<()> {
         crate::report::write_texts(tmp, &markdown, &json, "frames.csv", &frames_csv(&frames))?;
         save_rgb(&tmp.join("errors.png"), &figure)?;
@@ -614,22 +638,40 @@ fn figure_limit(max_per_axis: f64) -> f64 {
     (2.0 * max_per_axis * 3f64.sqrt()).max(1.0).ceil()
 }
 
-/// The map rendered over the image at the prior, at the estimate and at the truth.
+/// The map rendered over the image at the prior, at the CR's estimate (`None`: it failed) and
+/// at the truth, each under a caption with its error.
 fn localisation_panel(
     camera: &commonrep_data::Camera,
-    map: &crate::localize::LocalMap,
+    map: &crate::localization::pnp::LocalMap,
     grey: &ImageF32,
     prior: &Isometry3<f64>,
-    estimate: Isometry3<f64>,
+    estimate: Option<Isometry3<f64>>,
     range: &DepthRange,
 ) -> Result<RgbImage> {
     let base = grey_rgb(grey);
-    let (w, h) = (base.width(), base.height());
-    let mut out = RgbImage::from_pixel(w, 3 * h + 8, Rgb([255, 255, 255]));
-    for (i, pose) in [*prior, estimate, map.camera_from_map].iter().enumerate() {
-        let depth = render(camera, map, pose, range)?.depth;
-        let tile = overlay_depth(&base, &depth, range.max_depth)?;
-        image::imageops::replace(&mut out, &tile, 0, (i as u32 * (h + 4)) as i64);
+    let truth = map.camera_from_map;
+    let error = |pose: &Isometry3<f64>| {
+        let e = pose_error(&truth, pose);
+        format!(
+            "{:.2} m, {:.1} deg from the truth",
+            e.translation_m, e.rotation_deg
+        )
+    };
+    let (cr_pose, cr_caption) = match estimate {
+        Some(pose) => (pose, format!("map at the CR estimate: {}", error(&pose))),
+        None => (
+            *prior,
+            "map at the CR estimate: failed, the prior is kept".to_string(),
+        ),
+    };
+    let mut tiles = Vec::new();
+    for (pose, caption) in [
+        (*prior, format!("map at the prior: {}", error(prior))),
+        (cr_pose, cr_caption),
+        (truth, "map at the true pose".to_string()),
+    ] {
+        let depth = render(camera, map, &pose, range)?.depth;
+        tiles.push((overlay_depth(&base, &depth, range.max_depth)?, caption));
     }
-    Ok(out)
+    Ok(captioned_grid(&tiles, 1)?)
 }

@@ -1,0 +1,6 @@
+//! `commonrep localize`: a camera's pose in a LiDAR map from a perturbed prior.
+
+/// The command: priors, methods, the report folder and its figures.
+pub mod command;
+/// The algorithm: priors, local maps, rendering, lifting, PnP, the gate and the iterations.
+pub mod pnp;
