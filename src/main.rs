@@ -549,18 +549,25 @@ fn train_command(args: &TrainArgs) -> Result<()> {
     };
     let summary = train(&config, &run_dir, &options)
         .with_context(|| format!("training into {}", run_dir.display()))?;
-    println!(
-        "trained steps {}..{} in {:.1} s ({:.1} pairs/s on {backend}); final loss {:.5}{}",
-        summary.first_step,
-        summary.first_step + summary.steps,
-        summary.seconds,
-        summary.pairs_per_second,
-        summary.final_loss,
-        summary
-            .validation_loss
-            .map(|v| format!(", validation loss {v:.5}"))
-            .unwrap_or_default()
-    );
+    if summary.steps == 0 {
+        println!(
+            "nothing to train: the run is complete at step {}",
+            summary.first_step
+        );
+    } else {
+        println!(
+            "trained steps {}..{} in {:.1} s ({:.1} pairs/s on {backend}); final loss {:.5}{}",
+            summary.first_step,
+            summary.first_step + summary.steps,
+            summary.seconds,
+            summary.pairs_per_second,
+            summary.final_loss,
+            summary
+                .validation_loss
+                .map(|v| format!(", validation loss {v:.5}"))
+                .unwrap_or_default()
+        );
+    }
     println!(
         "data: {} frames prepared or found in the cache in {:.1} s ({:.1} frames/s); {:.2} ms per batch read from the cache{}",
         summary.frames_prepared,

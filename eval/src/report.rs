@@ -107,9 +107,9 @@ fn csv_opt(v: Option<f64>) -> String {
     v.map(|x| format!("{x:.3}")).unwrap_or_default()
 }
 
-fn opt(v: Option<f64>, digits: usize) -> String {
-    v.map(|x| format!("{x:.digits$}"))
-        .unwrap_or_else(|| "-".into())
+/// A table cell: the value with `digits` decimals, or "-" when there is none.
+pub fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or_else(|| "-".into(), |v| format!("{v:.digits$}"))
 }
 
 /// The headline table in the paper's layout (normalised distance, matches, reprojection error)

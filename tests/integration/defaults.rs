@@ -153,12 +153,10 @@ fn eval_with_its_defaults() {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     // Panels are upscaled to at least 496 pixels per tile.
-    assert!(
-        image::image_dimensions(out.join("cr_panel_0.png"))
-            .unwrap()
-            .0
-            >= 2 * 496
-    );
+    for figure in ["cr_panel_0.png", "matches_orb.png", "matches_sift.png"] {
+        let (width, _) = image::image_dimensions(out.join(figure)).unwrap();
+        assert!(width >= 2 * 496, "{figure}: {width} px wide");
+    }
 }
 
 #[test]

@@ -74,6 +74,7 @@ impl Chart {
         let mut chart = ChartBuilder::on(area)
             .caption(&self.title, (FONT_NAME, 18))
             .margin(10)
+            .margin_right(24)
             .x_label_area_size(40)
             .y_label_area_size(56)
             .build_cartesian_2d(x, y)
@@ -85,6 +86,8 @@ impl Chart {
             .label_style((FONT_NAME, 13))
             .axis_desc_style((FONT_NAME, 14))
             .light_line_style(RGBColor(235, 235, 235))
+            .x_label_formatter(&|v| tick_label(*v))
+            .y_label_formatter(&|v| tick_label(*v))
             .draw()
             .map_err(plot_error)?;
         for s in &self.series {
@@ -114,6 +117,17 @@ impl Chart {
                 .map_err(plot_error)?;
         }
         Ok(())
+    }
+}
+
+/// A tick's number with at most three decimals and no trailing zeros ("50", "0.25").
+fn tick_label(v: f64) -> String {
+    let text = format!("{v:.3}");
+    let text = text.trim_end_matches('0').trim_end_matches('.');
+    if text == "-0" {
+        "0".into()
+    } else {
+        text.into()
     }
 }
 
@@ -214,7 +228,13 @@ pub fn captioned_grid(tiles: &[(RgbImage, String)], columns: usize) -> Result<Rg
     let Some((first, _)) = tiles.first() else {
         return Err(TrainError::Plot("a figure without tiles".into()));
     };
-    let factor = upscale_factor(first.width());
+    grid(tiles, columns, upscale_factor(first.width()))
+}
+
+fn grid(tiles: &[(RgbImage, String)], columns: usize, factor: u32) -> Result<RgbImage> {
+    let Some((first, _)) = tiles.first() else {
+        return Err(TrainError::Plot("a figure without tiles".into()));
+    };
     let (tw, th) = (first.width() * factor, first.height() * factor);
     let columns = columns.clamp(1, tiles.len()) as u32;
     let rows = (tiles.len() as u32).div_ceil(columns);
@@ -232,9 +252,14 @@ pub fn captioned_grid(tiles: &[(RgbImage, String)], columns: usize) -> Result<Rg
     Ok(out)
 }
 
-/// A picture under a one-line title strip (for drawings that are one image already).
-pub fn titled(image: &RgbImage, title: &str) -> Result<RgbImage> {
-    captioned_grid(&[(image.clone(), title.to_string())], 1)
+/// A drawing of several images side by side (each `part_width` pixels wide) under a one-line
+/// title, upscaled so that each part is at least [`MIN_PANEL_WIDTH`] wide.
+pub fn titled(image: &RgbImage, title: &str, part_width: u32) -> Result<RgbImage> {
+    grid(
+        &[(image.clone(), title.to_string())],
+        1,
+        upscale_factor(part_width),
+    )
 }
 
 #[cfg(test)]
@@ -245,6 +270,15 @@ mod tests {
         rows.flat_map(|y| (0..img.width()).map(move |x| (x, y)))
             .filter(|&(x, y)| img.get_pixel(x, y)[0] < 100)
             .count()
+    }
+
+    #[test]
+    fn tick_labels_drop_trailing_zeros() {
+        assert_eq!(tick_label(50.0), "50");
+        assert_eq!(tick_label(0.25), "0.25");
+        assert_eq!(tick_label(0.0), "0");
+        assert_eq!(tick_label(-0.0), "0");
+        assert_eq!(tick_label(1.5), "1.5");
     }
 
     #[test]

@@ -224,12 +224,12 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         for detector in [Detector::Orb, Detector::Sift] {
             let (img, n) = match_drawing(detector, &a.cr_image.to_gray8(), &b.cr_depth.to_gray8())?;
             let title = format!(
-                "{} on the CRs: image of frame {} (left) vs. depth of frame {} (right), {n} cross-checked matches",
+                "{} on the CRs: image of frame {} (left), depth of frame {} (right): {n} cross-checked matches",
                 detector.name(),
                 a.index,
                 b.index
             );
-            let img = titled(&img, &title)?;
+            let img = titled(&img, &title, a.cr_image.width)?;
             save_rgb(
                 &tmp.join(format!("matches_{}.png", detector.name().to_lowercase())),
                 &img,

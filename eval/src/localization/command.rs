@@ -24,7 +24,7 @@ use crate::localization::pnp::{
     WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
 };
 use crate::matching::Detector;
-use crate::report::{mean, median};
+use crate::report::{mean, median, opt};
 use crate::run_data::{commit, grey_rgb, test_data, TestSplit};
 use crate::{EvalError, Result};
 
@@ -207,10 +207,6 @@ pub fn stages_table(summaries: &[StageSummary]) -> String {
         }
     }
     s
-}
-
-fn opt(v: Option<f64>, digits: usize) -> String {
-    v.map_or_else(|| "-".into(), |v| format!("{v:.digits$}"))
 }
 
 /// The summary table: the prior once, then every method after each iteration.
