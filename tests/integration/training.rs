@@ -216,6 +216,17 @@ fn resume_after_kill_equals_an_uninterrupted_run() {
     for (ra, rb) in ma.iter().zip(&mb).skip(1) {
         assert_eq!(ra[..9], rb[..9], "metrics rows differ"); // all but the throughput
     }
+    // Resuming a finished run trains nothing, says so, and redraws the loss figure.
+    std::fs::remove_file(killed.join("loss.png")).unwrap();
+    let o = train_cli(&killed.join("config.toml"), &killed, &["--resume"]);
+    assert_ok(&o);
+    assert!(
+        stdout(&o).contains("nothing to train: the run is complete at step 10"),
+        "{}",
+        stdout(&o)
+    );
+    assert!(killed.join("loss.png").is_file());
+    assert_eq!(metrics(&killed).len(), mb.len());
 }
 
 #[test]

@@ -405,6 +405,15 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
     if terminal {
         eprintln!();
     }
+    if first_step >= steps {
+        // A resume of a finished run trains nothing; it redraws the figure from metrics.csv,
+        // so a run trained with an older build gets the current figure.
+        let (train_curve, val_curve) = read_curves(&metrics);
+        save_rgb(
+            &run_dir.join(CURVE_FILE),
+            &loss_curve(&train_curve, &val_curve)?,
+        )?;
+    }
     let seconds = start.elapsed().as_secs_f64();
     let run_steps = steps.saturating_sub(first_step);
     let batch_ms = 1000.0 * batch_seconds / run_steps.max(1) as f64;
