@@ -11,8 +11,8 @@ use commonrep_data::{Camera, DepthRange, ImageF32, Sequence};
 use commonrep_eval::localization::command::{frames_csv, summarise, FrameResult};
 use commonrep_eval::localization::pnp::{
     build_map, draw_perturbation, ground_truth_correspondences, lift, lift_densified,
-    localize_frame, perturbed_prior, pose_error, render, solve_pnp, Failure, Lifting, LocalMap,
-    LocalizeInput, Method, PlausibilityGate,
+    localize_frame, perturbed_prior, pose_error, render, solve_pnp, Correspondence, Failure,
+    Lifting, LocalMap, LocalizeInput, Method, PlausibilityGate, PnpFailure,
 };
 use commonrep_eval::matching::Detector;
 
@@ -106,10 +106,32 @@ fn ground_truth_correspondences_recover_a_known_perturbation() {
     assert!(correspondences.len() > 200, "{}", correspondences.len());
     let solution = solve_pnp(&camera, &correspondences, &prior)
         .unwrap()
-        .unwrap();
+        .expect("a pose from ground-truth correspondences");
     let e = pose_error(&map.camera_from_map, &solution.camera_from_map);
     assert!(e.translation_m < 0.02 && e.rotation_deg < 0.1, "{e:?}");
     assert!(solution.inliers * 10 >= correspondences.len() * 9);
+    // Typed failures: too few correspondences, with the count; scrambled pairs give no pose.
+    assert_eq!(
+        solve_pnp(&camera, &correspondences[..5], &prior).unwrap(),
+        Err(PnpFailure::TooFewCorrespondences { usable: 5 })
+    );
+    let n = correspondences.len();
+    let scrambled: Vec<Correspondence> = (0..n)
+        .map(|i| Correspondence {
+            image: correspondences[(i * 7919 + 13) % n].image,
+            map: correspondences[i].map,
+        })
+        .collect();
+    let failure = solve_pnp(&camera, &scrambled, &prior).unwrap();
+    assert!(
+        matches!(
+            failure,
+            Err(PnpFailure::NoConsensus
+                | PnpFailure::TooFewInliers { .. }
+                | PnpFailure::BehindCamera { .. })
+        ) || failure.is_ok_and(|s| s.inliers * 4 < n),
+        "{failure:?}"
+    );
     // A sign error in the prior (the inverse perturbation) is visibly wrong, so the test above
     // can fail.
     let wrong = perturbation * map.camera_from_map;
@@ -132,7 +154,7 @@ fn ground_truth_correspondences_recover_a_perturbation_on_the_kitti_sample() {
     assert!(correspondences.len() > 500, "{}", correspondences.len());
     let solution = solve_pnp(&camera, &correspondences, &prior)
         .unwrap()
-        .unwrap();
+        .expect("a pose from ground-truth correspondences");
     let e = pose_error(&map.camera_from_map, &solution.camera_from_map);
     assert!(e.translation_m < 0.02 && e.rotation_deg < 0.1, "{e:?}");
 }
@@ -364,7 +386,7 @@ fn frames_without_matches_are_failures_not_zero_error() {
     let csv = frames_csv(&frames);
     assert!(
         csv.lines()
-            .any(|l| l.ends_with(",too_few_matches") && l.contains(",cr,2,,,")),
+            .any(|l| l.ends_with(",too_few_matches,") && l.contains(",cr,2,,,")),
         "{csv}"
     );
 }

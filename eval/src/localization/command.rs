@@ -20,8 +20,8 @@ use commonrep_train::Backend;
 
 use crate::localization::pnp::{
     build_map, draw_perturbation, localize_frame, perturbed_prior, pose_error, render, Failure,
-    FrameLocalization, Iteration, Lifting, LocalizeInput, Method, PlausibilityGate, PoseError,
-    WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
+    FrameLocalization, Iteration, Lifting, LocalizeInput, Method, PlausibilityGate, PnpFailure,
+    PoseError, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
 };
 use crate::matching::Detector;
 use crate::report::{mean, median, opt};
@@ -92,6 +92,8 @@ pub struct StageSummary {
     pub pnp_failed: usize,
     /// PnP answers the plausibility gate rejected.
     pub rejected: usize,
+    /// The PnP failures by cause, in the order of [`PnpFailure::KEYS`].
+    pub pnp_causes: [usize; 5],
     pub translation_median: Option<f64>,
     pub translation_mean: Option<f64>,
     pub rotation_median: Option<f64>,
@@ -153,12 +155,18 @@ pub fn summarise(frames: &[FrameResult], iterations: usize) -> Vec<StageSummary>
                     .count(),
                 pnp_failed: failures
                     .iter()
-                    .filter(|&&f| f == Failure::PnpFailed)
+                    .filter(|f| matches!(f, Failure::PnpFailed(_)))
                     .count(),
                 rejected: failures
                     .iter()
                     .filter(|&&f| f == Failure::Implausible)
                     .count(),
+                pnp_causes: PnpFailure::KEYS.map(|key| {
+                    failures
+                        .iter()
+                        .filter(|f| f.pnp_cause().is_some_and(|c| c.key() == key))
+                        .count()
+                }),
                 translation_mean: mean(t.iter().copied()),
                 translation_median: median(t),
                 rotation_mean: mean(r.iter().copied()),
@@ -188,6 +196,26 @@ fn stage_means(results: &[&FrameLocalization], stage: usize) -> Option<[f64; 4]>
         m(|i| i.correct),
         m(|i| i.inliers),
     ])
+}
+
+/// The PnP failures of the last iteration by cause, per method.
+pub fn pnp_causes_table(summaries: &[StageSummary], iterations: usize) -> String {
+    let mut s = format!(
+        "| method | PnP failures after iteration {iterations} | {} |\n|---|---|{}\n",
+        PnpFailure::KEYS.join(" | ").replace('_', " "),
+        "---|".repeat(PnpFailure::KEYS.len())
+    );
+    for r in summaries.iter().filter(|r| r.stage == iterations) {
+        let causes: Vec<String> = r.pnp_causes.iter().map(|n| n.to_string()).collect();
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} |",
+            r.method.label(),
+            r.pnp_failed,
+            causes.join(" | ")
+        );
+    }
+    s
 }
 
 /// What each stage keeps, per frame: matches, lifted correspondences, correct ones, inliers.
@@ -248,13 +276,13 @@ pub fn markdown_table(summaries: &[StageSummary]) -> String {
 
 pub fn frames_csv(frames: &[FrameResult]) -> String {
     let mut s = String::from(
-        "frame,method,after_iteration,translation_error_m,rotation_error_deg,matches,correspondences,correct_correspondences,pnp_inliers,pose_taken,failure\n",
+        "frame,method,after_iteration,translation_error_m,rotation_error_deg,matches,correspondences,correct_correspondences,pnp_inliers,pose_taken,failure,pnp_cause\n",
     );
     for f in frames {
         for r in &f.results {
             let _ = writeln!(
                 s,
-                "{},{},0,{:.6},{:.6},,,,,,",
+                "{},{},0,{:.6},{:.6},,,,,,,",
                 f.frame,
                 r.method.key(),
                 r.prior_error.translation_m,
@@ -269,7 +297,7 @@ pub fn frames_csv(frames: &[FrameResult]) -> String {
                 });
                 let _ = writeln!(
                     s,
-                    "{},{},{},{t},{rot},{},{},{},{},{},{}",
+                    "{},{},{},{t},{rot},{},{},{},{},{},{},{}",
                     f.frame,
                     r.method.key(),
                     k + 1,
@@ -278,7 +306,10 @@ pub fn frames_csv(frames: &[FrameResult]) -> String {
                     it.correct,
                     it.inliers,
                     it.taken,
-                    it.failure.map_or("", |f| f.key())
+                    it.failure.map_or("", |f| f.key()),
+                    it.failure
+                        .and_then(|f| f.pnp_cause())
+                        .map_or("", |c| c.key())
                 );
             }
         }
@@ -299,6 +330,11 @@ fn json_summaries(summaries: &[StageSummary]) -> serde_json::Value {
                     "too_few_matches": r.too_few_matches,
                     "pnp_failed": r.pnp_failed,
                     "rejected_by_gate": r.rejected,
+                    "pnp_failures_by_cause": PnpFailure::KEYS
+                        .iter()
+                        .zip(r.pnp_causes)
+                        .map(|(k, n)| (k.to_string(), serde_json::json!(n)))
+                        .collect::<serde_json::Map<_, _>>(),
                     "translation_median_m": r.translation_median,
                     "translation_mean_m": r.translation_mean,
                     "rotation_median_deg": r.rotation_median,
@@ -520,6 +556,7 @@ pub fn localize_run(
     let commit = commit();
     let table = markdown_table(&summaries);
     let stages = stages_table(&summaries);
+    let causes = pnp_causes_table(&summaries, options.iterations);
     let mean_points =
         frames.iter().map(|f| f.map_points).sum::<usize>() as f64 / frames.len().max(1) as f64;
     let agreements: Vec<f64> = frames.iter().filter_map(|f| f.map_agreement_m).collect();
@@ -560,6 +597,7 @@ pub fn localize_run(
          ({lift_text}), and solves PnP with RANSAC (OpenCV solvePnPRansac, {} px, from the current estimate) and Levenberg-Marquardt refinement; \
          {} iterations. {gate_text}\n\n{table}\n\
          What each stage keeps, per frame (means; \"correct\": the true pose projects the map point within 3 px of the image keypoint, a diagnostic the method never sees):\n\n{stages}\n\
+         Why PnP gave no pose (OpenCV's RANSAC found none; or fewer than 6 inliers; or the refinement was not finite; or the pose put inliers behind the camera):\n\n{causes}\n\
          Translation error: distance between the estimated and the true camera centre; rotation error: angle of the rotation between them. \
          Medians and means are over the localised frames; a frame that has not been localised (too few matches lifted to map points, or no PnP pose) is counted as a failure, \
          and counts as outside the 0.5 m / 2 deg share. A later iteration that fails keeps the previous estimate. \

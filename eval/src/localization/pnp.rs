@@ -423,8 +423,9 @@ fn vec3_mat(m: &Mat) -> Result<Vector3<f64>> {
 }
 
 /// PnP with RANSAC (OpenCV `solvePnPRansac`, starting from `guess`), then Levenberg-Marquardt
-/// refinement on the inliers. `None` when there are fewer than [`MIN_CORRESPONDENCES`], RANSAC
-/// finds no pose, fewer inliers than that agree, or the pose puts an inlier behind the camera.
+/// refinement on the inliers. A typed [`PnpFailure`] when there are fewer than
+/// [`MIN_CORRESPONDENCES`], RANSAC finds no pose, fewer inliers than that agree, the refinement
+/// leaves non-finite values, or the pose puts an inlier behind the camera.
 ///
 /// Image points go through the camera model to the pinhole with the same K, so fisheye network
 /// views work as well as pinhole ones.
@@ -432,7 +433,7 @@ pub fn solve_pnp(
     camera: &Camera,
     correspondences: &[Correspondence],
     guess: &Isometry3<f64>,
-) -> Result<Option<PnpSolution>> {
+) -> Result<Result<PnpSolution, PnpFailure>> {
     let k = camera.intrinsics();
     let mut object = Vector::<Point3f>::new();
     let mut image = Vector::<Point2f>::new();
@@ -447,7 +448,9 @@ pub fn solve_pnp(
         object.push(Point3f::new(c.map.x as f32, c.map.y as f32, c.map.z as f32));
     }
     if object.len() < MIN_CORRESPONDENCES {
-        return Ok(None);
+        return Ok(Err(PnpFailure::TooFewCorrespondences {
+            usable: object.len(),
+        }));
     }
     let k_mat = Mat::from_slice_2d(&[[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])?;
     let no_distortion = Mat::default();
@@ -477,8 +480,13 @@ pub fn solve_pnp(
             .map(|&i| i as usize)
             .collect()
     };
-    if !found || inlier_idx.len() < MIN_CORRESPONDENCES {
-        return Ok(None);
+    if !found {
+        return Ok(Err(PnpFailure::NoConsensus));
+    }
+    if inlier_idx.len() < MIN_CORRESPONDENCES {
+        return Ok(Err(PnpFailure::TooFewInliers {
+            inliers: inlier_idx.len(),
+        }));
     }
     let obj_in: Vector<Point3f> = inlier_idx
         .iter()
@@ -503,7 +511,7 @@ pub fn solve_pnp(
     )?;
     let (r, t) = (vec3_mat(&rvec)?, vec3_mat(&tvec)?);
     if !r.iter().chain(t.iter()).all(|v| v.is_finite()) {
-        return Ok(None);
+        return Ok(Err(PnpFailure::NotFinite));
     }
     let camera_from_map = Isometry3::from_parts(
         Translation3::from(t),
@@ -513,10 +521,51 @@ pub fn solve_pnp(
     let in_front = obj_in
         .iter()
         .all(|p| (camera_from_map * Point3::new(p.x as f64, p.y as f64, p.z as f64)).z > 0.0);
-    Ok(in_front.then_some(PnpSolution {
-        camera_from_map,
-        inliers: inlier_idx.len(),
-    }))
+    Ok(if in_front {
+        Ok(PnpSolution {
+            camera_from_map,
+            inliers: inlier_idx.len(),
+        })
+    } else {
+        Err(PnpFailure::BehindCamera {
+            inliers: inlier_idx.len(),
+        })
+    })
+}
+
+/// Why PnP gave no pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PnpFailure {
+    /// Fewer than [`MIN_CORRESPONDENCES`] correspondences the camera model can unproject.
+    TooFewCorrespondences { usable: usize },
+    /// RANSAC found no pose at all.
+    NoConsensus,
+    /// RANSAC's best pose is supported by fewer than [`MIN_CORRESPONDENCES`] inliers.
+    TooFewInliers { inliers: usize },
+    /// The refinement left a non-finite rotation or translation.
+    NotFinite,
+    /// The refined pose puts some of its own inliers behind the camera: a degenerate fit.
+    BehindCamera { inliers: usize },
+}
+
+impl PnpFailure {
+    pub const KEYS: [&'static str; 5] = [
+        "too_few_correspondences",
+        "no_consensus",
+        "too_few_inliers",
+        "not_finite",
+        "behind_camera",
+    ];
+
+    pub fn key(&self) -> &'static str {
+        match self {
+            PnpFailure::TooFewCorrespondences { .. } => Self::KEYS[0],
+            PnpFailure::NoConsensus => Self::KEYS[1],
+            PnpFailure::TooFewInliers { .. } => Self::KEYS[2],
+            PnpFailure::NotFinite => Self::KEYS[3],
+            PnpFailure::BehindCamera { .. } => Self::KEYS[4],
+        }
+    }
 }
 
 /// How many correspondences `camera_from_map` projects within [`PNP_REPROJECTION_PX`] of their
@@ -542,18 +591,26 @@ pub fn supporting(
 pub enum Failure {
     /// Fewer than [`MIN_CORRESPONDENCES`] matches could be lifted to map points.
     TooFewMatches,
-    /// RANSAC found no pose that enough correspondences agree with.
-    PnpFailed,
+    /// PnP gave no pose; the cause is kept.
+    PnpFailed(PnpFailure),
     /// PnP answered, but the plausibility gate rejected the answer (too far from the prior, or
     /// explained by too few inliers).
     Implausible,
 }
 
 impl Failure {
+    /// PnP's reason, when PnP was what failed.
+    pub fn pnp_cause(&self) -> Option<PnpFailure> {
+        match self {
+            Failure::PnpFailed(cause) => Some(*cause),
+            _ => None,
+        }
+    }
+
     pub fn key(&self) -> &'static str {
         match self {
             Failure::TooFewMatches => "too_few_matches",
-            Failure::PnpFailed => "pnp_failed",
+            Failure::PnpFailed(_) => "pnp_failed",
             Failure::Implausible => "rejected_by_gate",
         }
     }
@@ -733,14 +790,14 @@ pub fn localize_frame(
             (Some(Failure::TooFewMatches), 0)
         } else {
             match solve_pnp(input.camera, &correspondences, &current)? {
-                Some(s)
+                Ok(s)
                     if input
                         .gate
                         .is_some_and(|g| !g.admits(prior, &s.camera_from_map, s.inliers)) =>
                 {
                     (Some(Failure::Implausible), s.inliers)
                 }
-                Some(s) => {
+                Ok(s) => {
                     // A correspondence (image pixel, map point) holds whatever pose it was
                     // found from, so every iteration's are evidence for every pose: a
                     // re-estimate that explains fewer of all correspondences so far than the
@@ -754,7 +811,7 @@ pub fn localize_frame(
                     localised = true;
                     (None, s.inliers)
                 }
-                None => (Some(Failure::PnpFailed), 0),
+                Err(cause) => (Some(Failure::PnpFailed(cause)), 0),
             }
         };
         out.push(Iteration {
