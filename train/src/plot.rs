@@ -208,9 +208,16 @@ pub fn draw_text(image: RgbImage, text: &str, (x, y): (i32, i32), size: u32) -> 
     RgbImage::from_raw(w, h, buffer).ok_or_else(|| TrainError::Plot("figure buffer size".into()))
 }
 
-/// The integer factor that makes `width` at least [`MIN_PANEL_WIDTH`].
-pub fn upscale_factor(width: u32) -> u32 {
-    MIN_PANEL_WIDTH.div_ceil(width.max(1)).max(1)
+/// Upscaling stops before a tile's side passes this, so a tall network size cannot make a
+/// figure of gigabytes.
+pub const MAX_UPSCALED_SIDE: u32 = 4096;
+
+/// The integer factor that makes a `width` x `height` tile at least [`MIN_PANEL_WIDTH`] wide,
+/// unless that would take a side past [`MAX_UPSCALED_SIDE`] (never below 1).
+pub fn upscale_factor(width: u32, height: u32) -> u32 {
+    let wanted = MIN_PANEL_WIDTH.div_ceil(width.max(1));
+    let allowed = MAX_UPSCALED_SIDE / width.max(height).max(1);
+    wanted.min(allowed).max(1)
 }
 
 /// `image` scaled by an integer factor without smoothing, so that pixels stay pixels.
@@ -228,7 +235,11 @@ pub fn captioned_grid(tiles: &[(RgbImage, String)], columns: usize) -> Result<Rg
     let Some((first, _)) = tiles.first() else {
         return Err(TrainError::Plot("a figure without tiles".into()));
     };
-    grid(tiles, columns, upscale_factor(first.width()))
+    grid(
+        tiles,
+        columns,
+        upscale_factor(first.width(), first.height()),
+    )
 }
 
 fn grid(tiles: &[(RgbImage, String)], columns: usize, factor: u32) -> Result<RgbImage> {
@@ -258,7 +269,7 @@ pub fn titled(image: &RgbImage, title: &str, part_width: u32) -> Result<RgbImage
     grid(
         &[(image.clone(), title.to_string())],
         1,
-        upscale_factor(part_width),
+        upscale_factor(part_width, image.height()),
     )
 }
 
@@ -303,8 +314,15 @@ mod tests {
         let mut tile = RgbImage::from_pixel(160, 80, Rgb([0, 0, 0]));
         tile.put_pixel(1, 1, Rgb([255, 0, 0]));
         let grid = captioned_grid(&[(tile.clone(), "a".into()), (tile, "b".into())], 2).unwrap();
-        let factor = upscale_factor(160);
+        let factor = upscale_factor(160, 80);
         assert_eq!(factor, 4);
+        assert_eq!(upscale_factor(496, 144), 1);
+        assert_eq!(
+            upscale_factor(16, 4096),
+            1,
+            "a tall tile is not upscaled past the cap"
+        );
+        assert_eq!(upscale_factor(16, 1024), 4);
         assert_eq!(grid.width(), 2 * 640 + GAP);
         assert_eq!(grid.height(), 320 + CAPTION_HEIGHT);
         // The red pixel becomes a 4x4 block of pure red.
