@@ -194,15 +194,18 @@ pub fn loss_curve(train: &[(usize, f32)], validation: &[(usize, f32)]) -> Result
     charts_figure(&[chart], (720, 420))
 }
 
-/// Draws `text` onto `image` at (x, y) (top left), in black.
-pub fn draw_text(image: RgbImage, text: &str, (x, y): (i32, i32), size: u32) -> Result<RgbImage> {
+/// Draws each `(text, (x, y))` onto `image` (top left of the text), in black, in one pass.
+pub fn draw_texts(image: RgbImage, texts: &[(&str, (i32, i32))], size: u32) -> Result<RgbImage> {
     font_registered()?;
     let (w, h) = image.dimensions();
     let mut buffer = image.into_raw();
     {
         let root = BitMapBackend::with_buffer(&mut buffer, (w, h)).into_drawing_area();
-        root.draw_text(text, &(FONT_NAME, size).into_font().color(&BLACK), (x, y))
-            .map_err(plot_error)?;
+        let style = (FONT_NAME, size).into_font().color(&BLACK);
+        for (text, position) in texts {
+            root.draw_text(text, &style, *position)
+                .map_err(plot_error)?;
+        }
         root.present().map_err(plot_error)?;
     }
     RgbImage::from_raw(w, h, buffer).ok_or_else(|| TrainError::Plot("figure buffer size".into()))
@@ -232,14 +235,10 @@ pub fn upscaled(image: &RgbImage, factor: u32) -> RgbImage {
 /// Tiles in a grid of `columns`, each upscaled to at least [`MIN_PANEL_WIDTH`] wide and under a
 /// caption; tiles of one figure share a size.
 pub fn captioned_grid(tiles: &[(RgbImage, String)], columns: usize) -> Result<RgbImage> {
-    let Some((first, _)) = tiles.first() else {
-        return Err(TrainError::Plot("a figure without tiles".into()));
-    };
-    grid(
-        tiles,
-        columns,
-        upscale_factor(first.width(), first.height()),
-    )
+    let factor = tiles.first().map_or(1, |(first, _)| {
+        upscale_factor(first.width(), first.height())
+    });
+    grid(tiles, columns, factor)
 }
 
 fn grid(tiles: &[(RgbImage, String)], columns: usize, factor: u32) -> Result<RgbImage> {
@@ -251,16 +250,18 @@ fn grid(tiles: &[(RgbImage, String)], columns: usize, factor: u32) -> Result<Rgb
     let rows = (tiles.len() as u32).div_ceil(columns);
     let (cell_w, cell_h) = (tw + GAP, th + CAPTION_HEIGHT + GAP);
     let mut out = RgbImage::from_pixel(columns * cell_w - GAP, rows * cell_h - GAP, WHITE);
-    for (i, (tile, _)) in tiles.iter().enumerate() {
+    let mut captions = Vec::with_capacity(tiles.len());
+    for (i, (tile, caption)) in tiles.iter().enumerate() {
         let (cx, cy) = ((i as u32 % columns) * cell_w, (i as u32 / columns) * cell_h);
-        let big = upscaled(tile, factor);
-        imageops::replace(&mut out, &big, cx as i64, (cy + CAPTION_HEIGHT) as i64);
+        imageops::replace(
+            &mut out,
+            &upscaled(tile, factor),
+            cx as i64,
+            (cy + CAPTION_HEIGHT) as i64,
+        );
+        captions.push((caption.as_str(), (cx as i32 + 4, cy as i32 + 3)));
     }
-    for (i, (_, caption)) in tiles.iter().enumerate() {
-        let (cx, cy) = ((i as u32 % columns) * cell_w, (i as u32 / columns) * cell_h);
-        out = draw_text(out, caption, (cx as i32 + 4, cy as i32 + 3), CAPTION_SIZE)?;
-    }
-    Ok(out)
+    draw_texts(out, &captions, CAPTION_SIZE)
 }
 
 /// A drawing of several images side by side (each `part_width` pixels wide) under a one-line
@@ -295,7 +296,7 @@ mod tests {
     #[test]
     fn text_is_drawn_with_the_bundled_font() {
         let blank = RgbImage::from_pixel(200, 40, WHITE);
-        let img = draw_text(blank, "validation 0.5", (4, 4), 16).unwrap();
+        let img = draw_texts(blank, &[("validation 0.5", (4, 4))], 16).unwrap();
         assert!(dark_pixels(&img, 0..40) > 50, "no text pixels");
     }
 
