@@ -181,6 +181,16 @@ fn truncate_metrics(path: &Path, step: usize) -> Result<()> {
 }
 
 /// (step, loss) and (step, validation loss) series from `metrics.csv`.
+/// Draws the run's loss figure from its metrics file.
+fn write_curve(run_dir: &Path, metrics: &Path) -> Result<()> {
+    let (train_curve, val_curve) = read_curves(metrics);
+    save_rgb(
+        &run_dir.join(CURVE_FILE),
+        &loss_curve(&train_curve, &val_curve)?,
+    )?;
+    Ok(())
+}
+
 fn read_curves(path: &Path) -> (Vec<(usize, f32)>, Vec<(usize, f32)>) {
     let text = std::fs::read_to_string(path).unwrap_or_default();
     let (mut train, mut validation) = (Vec::new(), Vec::new());
@@ -389,11 +399,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
                     model: config.model.clone(),
                 },
             )?;
-            let (train_curve, val_curve) = read_curves(&metrics);
-            save_rgb(
-                &run_dir.join(CURVE_FILE),
-                &loss_curve(&train_curve, &val_curve)?,
-            )?;
+            write_curve(run_dir, &metrics)?;
         }
         if abort_after == Some(done) {
             metrics_out
@@ -408,11 +414,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
     if first_step >= steps {
         // A resume of a finished run trains nothing; it redraws the figure from metrics.csv,
         // so a run trained with an older build gets the current figure.
-        let (train_curve, val_curve) = read_curves(&metrics);
-        save_rgb(
-            &run_dir.join(CURVE_FILE),
-            &loss_curve(&train_curve, &val_curve)?,
-        )?;
+        write_curve(run_dir, &metrics)?;
     }
     let seconds = start.elapsed().as_secs_f64();
     let run_steps = steps.saturating_sub(first_step);
