@@ -89,11 +89,10 @@ pub struct StageSummary {
     pub frames: usize,
     pub localised: usize,
     pub too_few_matches: usize,
-    pub pnp_failed: usize,
     /// PnP answers the plausibility gate rejected.
     pub rejected: usize,
     /// The PnP failures by cause, in the order of [`PnpFailure::KEYS`].
-    pub pnp_causes: [usize; 5],
+    pub pnp_causes: [usize; PnpFailure::KEYS.len()],
     pub translation_median: Option<f64>,
     pub translation_mean: Option<f64>,
     pub rotation_median: Option<f64>,
@@ -120,6 +119,13 @@ pub struct LocalizeReport {
     pub frames: Vec<FrameResult>,
     pub summaries: Vec<StageSummary>,
     pub markdown: String,
+}
+
+impl StageSummary {
+    /// All PnP failures, whatever their cause.
+    pub fn pnp_failed(&self) -> usize {
+        self.pnp_causes.iter().sum()
+    }
 }
 
 /// Summaries of every method and stage (the prior once, under the first method's results).
@@ -153,20 +159,11 @@ pub fn summarise(frames: &[FrameResult], iterations: usize) -> Vec<StageSummary>
                     .iter()
                     .filter(|&&f| f == Failure::TooFewMatches)
                     .count(),
-                pnp_failed: failures
-                    .iter()
-                    .filter(|f| matches!(f, Failure::PnpFailed(_)))
-                    .count(),
                 rejected: failures
                     .iter()
                     .filter(|&&f| f == Failure::Implausible)
                     .count(),
-                pnp_causes: PnpFailure::KEYS.map(|key| {
-                    failures
-                        .iter()
-                        .filter(|f| f.pnp_cause().is_some_and(|c| c.key() == key))
-                        .count()
-                }),
+                pnp_causes: pnp_causes(&failures),
                 translation_mean: mean(t.iter().copied()),
                 translation_median: median(t),
                 rotation_mean: mean(r.iter().copied()),
@@ -178,6 +175,14 @@ pub fn summarise(frames: &[FrameResult], iterations: usize) -> Vec<StageSummary>
         }
     }
     out
+}
+
+fn pnp_causes(failures: &[Failure]) -> [usize; PnpFailure::KEYS.len()] {
+    let mut counts = [0; PnpFailure::KEYS.len()];
+    for cause in failures.iter().filter_map(Failure::pnp_cause) {
+        counts[cause.index()] += 1;
+    }
+    counts
 }
 
 fn stage_means(results: &[&FrameLocalization], stage: usize) -> Option<[f64; 4]> {
@@ -211,7 +216,7 @@ pub fn pnp_causes_table(summaries: &[StageSummary], iterations: usize) -> String
             s,
             "| {} | {} | {} |",
             r.method.label(),
-            r.pnp_failed,
+            r.pnp_failed(),
             causes.join(" | ")
         );
     }
@@ -262,7 +267,7 @@ pub fn markdown_table(summaries: &[StageSummary]) -> String {
             r.localised,
             r.frames,
             r.too_few_matches,
-            r.pnp_failed,
+            r.pnp_failed(),
             r.rejected,
             opt(r.translation_median, 3),
             opt(r.translation_mean, 3),
@@ -328,7 +333,7 @@ fn json_summaries(summaries: &[StageSummary]) -> serde_json::Value {
                     "frames": r.frames,
                     "localised": r.localised,
                     "too_few_matches": r.too_few_matches,
-                    "pnp_failed": r.pnp_failed,
+                    "pnp_failed": r.pnp_failed(),
                     "rejected_by_gate": r.rejected,
                     "pnp_failures_by_cause": PnpFailure::KEYS
                         .iter()
@@ -540,7 +545,11 @@ pub fn localize_run(
                 &map,
                 &p.image,
                 &prior,
-                results[0].iterations.last().and_then(|it| it.estimate),
+                results
+                    .iter()
+                    .find(|r| r.method == Method::Cr)
+                    .and_then(|r| r.iterations.last())
+                    .and_then(|it| it.estimate),
                 &depth_range,
             )?);
         }

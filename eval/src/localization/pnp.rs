@@ -557,14 +557,19 @@ impl PnpFailure {
         "behind_camera",
     ];
 
-    pub fn key(&self) -> &'static str {
+    /// The cause's position in [`Self::KEYS`].
+    pub fn index(&self) -> usize {
         match self {
-            PnpFailure::TooFewCorrespondences { .. } => Self::KEYS[0],
-            PnpFailure::NoConsensus => Self::KEYS[1],
-            PnpFailure::TooFewInliers { .. } => Self::KEYS[2],
-            PnpFailure::NotFinite => Self::KEYS[3],
-            PnpFailure::BehindCamera { .. } => Self::KEYS[4],
+            PnpFailure::TooFewCorrespondences { .. } => 0,
+            PnpFailure::NoConsensus => 1,
+            PnpFailure::TooFewInliers { .. } => 2,
+            PnpFailure::NotFinite => 3,
+            PnpFailure::BehindCamera { .. } => 4,
         }
+    }
+
+    pub fn key(&self) -> &'static str {
+        Self::KEYS[self.index()]
     }
 }
 
