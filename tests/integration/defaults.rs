@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use crate::helpers::{assert_ok, commonrep, files_in, read_json, stdout};
+use crate::helpers::{assert_ok, commonrep, files_in, read_json, report_cli, stdout, train_cli};
 
 struct Demo {
     _dir: tempfile::TempDir,
@@ -29,19 +29,18 @@ fn demo() -> &'static Demo {
             "data.prepared_cache=\"{}\"",
             root.join("prepared").display()
         );
-        assert_ok(&commonrep(&[
-            "train",
-            "--config",
-            QUICKSTART,
-            "--out",
-            run.to_str().unwrap(),
-            "--set",
-            "training.steps=2",
-            "--set",
-            &cache,
-            "--set",
-            &prepared,
-        ]));
+        assert_ok(&train_cli(
+            Path::new(QUICKSTART),
+            &run,
+            &[
+                "--set",
+                "training.steps=2",
+                "--set",
+                &cache,
+                "--set",
+                &prepared,
+            ],
+        ));
         Demo {
             drive: synth.join("synth_drive_0000"),
             _dir: dir,
@@ -133,13 +132,7 @@ fn bench_with_its_defaults() {
 fn eval_with_its_defaults() {
     // `--pairs` defaults to 100, "at most": the 16 validation frames give 15.
     let out = fresh("report");
-    assert_ok(&commonrep(&[
-        "eval",
-        "--run",
-        s(&demo().run),
-        "--out",
-        s(&out),
-    ]));
+    assert_ok(&report_cli("eval", &demo().run, &out, &[]));
     let json = read_json(&out.join("report.json"));
     assert_eq!(json["pairs"], 15);
     assert_eq!(json["pairs_asked"], 100);
@@ -162,13 +155,7 @@ fn eval_with_its_defaults() {
 #[test]
 fn localize_with_its_defaults() {
     let out = fresh("localize");
-    assert_ok(&commonrep(&[
-        "localize",
-        "--run",
-        s(&demo().run),
-        "--out",
-        s(&out),
-    ]));
+    assert_ok(&report_cli("localize", &demo().run, &out, &[]));
     let json = read_json(&out.join("report.json"));
     assert!(json.to_string().contains("ground_truth_correspondences"));
     for f in [

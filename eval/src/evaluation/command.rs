@@ -130,19 +130,24 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         return Err(EvalError::Input("--gap must be at least 1".into()));
     }
     let run = Run::open(run_dir, options.backend)?;
-    let split_label = match (options.training_source, &options.data) {
-        (Some(k), _) => format!("training source {k}: frames the run trained on"),
-        (None, Some(_)) => "a data override".to_string(),
-        (None, None) => "the run's validation split".to_string(),
-    };
-    let split = match (options.training_source, &options.data) {
+    let (split, split_label) = match (options.training_source, &options.data) {
         (Some(_), Some(_)) => {
             return Err(EvalError::Input(
                 "give either --training-source or another data source, not both".into(),
             ))
         }
-        (Some(k), None) => TestSplit::Training(k),
-        (None, data) => TestSplit::Validation(data.as_ref()),
+        (Some(k), None) => (
+            TestSplit::Training(k),
+            format!("training source {k}: frames the run trained on"),
+        ),
+        (None, Some(data)) => (
+            TestSplit::Validation(Some(data)),
+            "a data override".to_string(),
+        ),
+        (None, None) => (
+            TestSplit::Validation(None),
+            "the run's validation split".to_string(),
+        ),
     };
     let (data, source, range) = test_data(&run, split, options.frames)?;
     let data = &data;
