@@ -242,9 +242,7 @@ impl KittiRawCalibration {
 
     fn check_camera(&self, camera: usize) -> Result<()> {
         if camera > 3 {
-            return Err(DataError::Argument(format!(
-                "KITTI has cameras 0..3, not {camera}"
-            )));
+            return Err(DataError::KittiCamera { camera });
         }
         Ok(())
     }
@@ -316,9 +314,7 @@ impl KittiOdometryCalibration {
     /// Camera `c` for images of `width` x `height` (the odometry calibration holds no size).
     pub fn camera(&self, camera: usize, width: u32, height: u32) -> Result<Pinhole> {
         if camera > 3 {
-            return Err(DataError::Argument(format!(
-                "KITTI has cameras 0..3, not {camera}"
-            )));
+            return Err(DataError::KittiCamera { camera });
         }
         Ok(rectified_camera(
             &self.path,
@@ -333,9 +329,7 @@ impl KittiOdometryCalibration {
     /// `camera_from_lidar = [I | K^-1 P_c[:, 3]] * Tr`.
     pub fn camera_from_lidar(&self, camera: usize) -> Result<Isometry3<f64>> {
         if camera > 3 {
-            return Err(DataError::Argument(format!(
-                "KITTI has cameras 0..3, not {camera}"
-            )));
+            return Err(DataError::KittiCamera { camera });
         }
         let (_, t) = rectified_camera(&self.path, &format!("P{camera}"), &self.p[camera], 1, 1)?;
         let tr = isometry_from_3x4(&self.path, "Tr", &self.tr)?;

@@ -192,9 +192,10 @@ pub struct FitToSize {
 impl FitToSize {
     pub fn new(source_width: u32, source_height: u32, width: u32, height: u32) -> Result<Self> {
         if source_width == 0 || source_height == 0 || width == 0 || height == 0 {
-            return Err(DataError::Argument(format!(
-                "cannot fit a {source_width}x{source_height} image to {width}x{height}"
-            )));
+            return Err(DataError::ImageSize {
+                text: format!("{source_width}x{source_height} to {width}x{height}"),
+                why: "cannot fit an empty image, or to an empty size".into(),
+            });
         }
         let sw = width as f64 / source_width as f64;
         let sh = height as f64 / source_height as f64;
@@ -310,9 +311,48 @@ pub fn image_size_problem(width: u64, height: u64) -> Option<String> {
     }
 }
 
+/// An image size written `WxH` (e.g. `496x144`), each side at most [`MAX_IMAGE_SIDE`]: the
+/// `--size` of the commands and `image_size` of synthetic sources.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct ImageSize {
+    pub width: u32,
+    pub height: u32,
+}
+
+impl std::str::FromStr for ImageSize {
+    type Err = DataError;
+    fn from_str(text: &str) -> Result<Self> {
+        let (width, height) = parse_size(text)?;
+        Ok(ImageSize { width, height })
+    }
+}
+
+impl TryFrom<String> for ImageSize {
+    type Error = DataError;
+    fn try_from(text: String) -> Result<Self> {
+        text.parse()
+    }
+}
+
+impl From<ImageSize> for String {
+    fn from(size: ImageSize) -> String {
+        size.to_string()
+    }
+}
+
+impl std::fmt::Display for ImageSize {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}x{}", self.width, self.height)
+    }
+}
+
 /// Parses `WxH` (e.g. `496x144`), each side at most [`MAX_IMAGE_SIDE`].
 pub fn parse_size(text: &str) -> Result<(u32, u32)> {
-    let bad = || DataError::Argument(format!("size `{text}` is not of the form WIDTHxHEIGHT"));
+    let bad = || DataError::ImageSize {
+        text: text.into(),
+        why: "not of the form WIDTHxHEIGHT".into(),
+    };
     let (w, h) = text.split_once(['x', 'X']).ok_or_else(bad)?;
     // An absurd number is reported as too large, not as malformed: all-digit sides saturate.
     let side = |t: &str| {
@@ -328,9 +368,28 @@ pub fn parse_size(text: &str) -> Result<(u32, u32)> {
         return Err(bad());
     }
     if let Some(why) = image_size_problem(w, h) {
-        return Err(DataError::Argument(format!("`{text}`: {why}")));
+        return Err(DataError::ImageSize {
+            text: text.into(),
+            why,
+        });
     }
     Ok((w as u32, h as u32))
+}
+
+/// `WxH model, fx fy cx cy`, as `commonrep info` and `project` print a camera.
+impl std::fmt::Display for Camera {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let k = self.intrinsics();
+        let model = match self {
+            Camera::Pinhole(_) => "pinhole".to_string(),
+            Camera::Fisheye(fisheye) => format!("fisheye k = {:?}", fisheye.k),
+        };
+        write!(
+            f,
+            "{}x{} {model}, fx {:.4} fy {:.4} cx {:.4} cy {:.4}",
+            k.width, k.height, k.fx, k.fy, k.cx, k.cy
+        )
+    }
 }
 
 #[cfg(test)]

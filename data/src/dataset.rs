@@ -80,8 +80,10 @@ impl std::fmt::Display for PoseSource {
     }
 }
 
-/// A half-open range of frame indices, written `START..END` (`START..` for "to the end").
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// A half-open range of frame indices, written `START..END` (`START..` for "to the end"), in
+/// configs and on the command line alike.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "String", into = "String")]
 pub struct FrameRange {
     pub start: usize,
     pub end: Option<usize>,
@@ -90,7 +92,10 @@ pub struct FrameRange {
 impl std::str::FromStr for FrameRange {
     type Err = DataError;
     fn from_str(text: &str) -> Result<Self> {
-        let bad = || DataError::Argument(format!("frame range `{text}` is not START..END"));
+        let bad = || DataError::FrameRange {
+            text: text.into(),
+            why: "is not START..END",
+        };
         let (a, b) = text.split_once("..").ok_or_else(bad)?;
         let start = if a.trim().is_empty() {
             0
@@ -103,11 +108,33 @@ impl std::str::FromStr for FrameRange {
             Some(b.trim().parse().map_err(|_| bad())?)
         };
         if end.is_some_and(|e| e <= start) {
-            return Err(DataError::Argument(format!(
-                "frame range `{text}` is empty"
-            )));
+            return Err(DataError::FrameRange {
+                text: text.into(),
+                why: "is empty",
+            });
         }
         Ok(FrameRange { start, end })
+    }
+}
+
+impl FrameRange {
+    /// Every frame.
+    pub const ALL: FrameRange = FrameRange {
+        start: 0,
+        end: None,
+    };
+}
+
+impl TryFrom<String> for FrameRange {
+    type Error = DataError;
+    fn try_from(text: String) -> Result<Self> {
+        text.parse()
+    }
+}
+
+impl From<FrameRange> for String {
+    fn from(range: FrameRange) -> String {
+        range.to_string()
     }
 }
 
@@ -117,6 +144,57 @@ impl std::fmt::Display for FrameRange {
             Some(e) => write!(f, "{}..{}", self.start, e),
             None => write!(f, "{}..", self.start),
         }
+    }
+}
+
+/// What `commonrep info` prints of a sequence: source, frames, camera and K, every LiDAR's
+/// `camera_from_lidar`, timestamps, poses and the camera's path.
+impl std::fmt::Display for Sequence {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "sequence: {} ({})", self.name, self.source.display())?;
+        writeln!(f, "frames: {}", self.len())?;
+        writeln!(f, "camera: {}", self.camera)?;
+        let k = self.camera.intrinsics().k_matrix();
+        writeln!(f, "K:")?;
+        for r in 0..3 {
+            writeln!(f, "  {:12.6} {:12.6} {:12.6}", k[(r, 0)], k[(r, 1)], k[(r, 2)])?;
+        }
+        for mount in &self.lidars {
+            writeln!(f, "lidar {}: camera_from_lidar:", mount.name)?;
+            let m = mount.camera_from_lidar.to_homogeneous();
+            for r in 0..4 {
+                writeln!(
+                    f,
+                    "  {:12.8} {:12.8} {:12.8} {:12.6}",
+                    m[(r, 0)],
+                    m[(r, 1)],
+                    m[(r, 2)],
+                    m[(r, 3)]
+                )?;
+            }
+        }
+        let timed = self.frames.iter().filter(|r| r.timestamp.is_some()).count();
+        let posed = self.frames.iter().filter(|r| r.world_from_camera.is_some()).count();
+        let n = self.len();
+        writeln!(f, "timestamps: {timed} of {n} frames; poses: {posed} of {n}")?;
+        write!(f, "pose source: {}", self.pose_source)?;
+        if let (Some(first), Some(last)) = (
+            self.frames.first().and_then(|r| r.world_from_camera),
+            self.frames.last().and_then(|r| r.world_from_camera),
+        ) {
+            let path: f64 = self
+                .frames
+                .windows(2)
+                .filter_map(|w| Some((w[0].world_from_camera?, w[1].world_from_camera?)))
+                .map(|(a, b)| (b.translation.vector - a.translation.vector).norm())
+                .sum();
+            write!(
+                f,
+                "\ncamera path: {path:.2} m, first to last frame {:.2} m",
+                (last.translation.vector - first.translation.vector).norm()
+            )?;
+        }
+        Ok(())
     }
 }
 

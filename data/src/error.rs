@@ -30,8 +30,39 @@ pub enum DataError {
     },
     #[error("{path}: {message}")]
     Manifest { path: PathBuf, message: String },
-    #[error("invalid argument: {0}")]
-    Argument(String),
+    #[error("frame range `{text}` {why}")]
+    FrameRange { text: String, why: &'static str },
+    #[error("image size `{text}`: {why}")]
+    ImageSize { text: String, why: String },
+    #[error("depth range needs 0 < min_depth < max_depth, got {min_depth}..{max_depth}")]
+    DepthRange { min_depth: f32, max_depth: f32 },
+    #[error("KITTI has cameras 0..3, not {camera}")]
+    KittiCamera { camera: usize },
+    #[error("{what}: expected {}x{}, got {}x{}", expected.0, expected.1, found.0, found.1)]
+    SizeMismatch {
+        what: &'static str,
+        expected: (u32, u32),
+        found: (u32, u32),
+    },
+    #[error("{what}: {len} values where {expected} are needed")]
+    BufferLength {
+        what: &'static str,
+        len: usize,
+        expected: usize,
+    },
+    #[error("{points} points are more than an index map can number")]
+    TooManyPoints { points: usize },
+    #[error("{what} `{value}`: expected {choices}")]
+    UnknownChoice {
+        what: &'static str,
+        value: String,
+        choices: &'static str,
+    },
+    #[error("pair sampler: {0}")]
+    Sampler(String),
+    /// A setting of the synthetic generator out of range, named as `SynthConfig` names it.
+    #[error("synthetic streets: `{option}` {why}")]
+    Synth { option: &'static str, why: String },
 }
 
 impl DataError {

@@ -355,13 +355,11 @@ pub fn colorize_depth(depth: &DepthMap, max_depth: f32) -> RgbImage {
 /// point-over-image overlays of paper fig. 2 a/b.
 pub fn overlay_depth(image: &RgbImage, depth: &DepthMap, max_depth: f32) -> Result<RgbImage> {
     if (image.width(), image.height()) != (depth.width, depth.height) {
-        return Err(DataError::Argument(format!(
-            "overlay: image is {}x{}, depth map {}x{}",
-            image.width(),
-            image.height(),
-            depth.width,
-            depth.height
-        )));
+        return Err(DataError::SizeMismatch {
+            what: "overlay: the depth map has the image's size",
+            expected: (image.width(), image.height()),
+            found: (depth.width, depth.height),
+        });
     }
     // Dim the image so the points stand out.
     let mut out = RgbImage::from_fn(image.width(), image.height(), |x, y| {

@@ -27,4 +27,4 @@ pub use error::{DataError, Result};
 pub use pointcloud::PointCloud;
 pub use projection::{project_scans, DepthRange, LidarScan, Projection};
 pub use raster::{DepthMap, ImageF32};
-pub use view::NetworkView;
+pub use view::{project_frame, FrameProjection, NetworkView};

@@ -9,7 +9,8 @@ use crate::projection::DepthRange;
 use crate::raster::{unit_to_u8, DepthMap, ImageF32};
 
 /// How a metric depth map becomes a network input in [0, 1]; empty pixels stay 0.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum DepthEncoding {
     /// `depth / max_depth`.
     #[default]
@@ -18,16 +19,13 @@ pub enum DepthEncoding {
     Inverse,
 }
 
-impl std::str::FromStr for DepthEncoding {
-    type Err = DataError;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "linear" => Ok(DepthEncoding::Linear),
-            "inverse" => Ok(DepthEncoding::Inverse),
-            _ => Err(DataError::Argument(format!(
-                "depth encoding `{s}` is not `linear` or `inverse`"
-            ))),
-        }
+/// The config's names, which also key the prepared-frame cache.
+impl std::fmt::Display for DepthEncoding {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            DepthEncoding::Linear => "linear",
+            DepthEncoding::Inverse => "inverse",
+        })
     }
 }
 
@@ -254,9 +252,11 @@ pub fn canny_edges(image: &ImageF32, params: &CannyParams) -> ImageF32 {
 /// Mean over `factor` x `factor` blocks; blocks cut by the border average what they hold.
 pub fn box_downsample(image: &ImageF32, factor: u32) -> Result<ImageF32> {
     if factor == 0 {
-        return Err(DataError::Argument(
-            "downsampling factor must be at least 1".into(),
-        ));
+        return Err(DataError::BufferLength {
+            what: "box downsampling: pixels per block side",
+            len: 0,
+            expected: 1,
+        });
     }
     if factor == 1 {
         return Ok(image.clone());
@@ -280,10 +280,11 @@ pub fn box_downsample(image: &ImageF32, factor: u32) -> Result<ImageF32> {
 /// 1 is the paper's raw per-pixel distance).
 pub fn chebyshev_distance(a: &ImageF32, b: &ImageF32, downsample: u32) -> Result<f32> {
     if (a.width, a.height) != (b.width, b.height) {
-        return Err(DataError::Argument(format!(
-            "Chebyshev distance of a {}x{} and a {}x{} image",
-            a.width, a.height, b.width, b.height
-        )));
+        return Err(DataError::SizeMismatch {
+            what: "Chebyshev distance: both images of one size",
+            expected: (a.width, a.height),
+            found: (b.width, b.height),
+        });
     }
     let a = box_downsample(a, downsample)?;
     let b = box_downsample(b, downsample)?;
@@ -310,7 +311,10 @@ mod tests {
             encode_depth(&d, DepthEncoding::Inverse, &r).data,
             vec![0.0, 0.5, 0.025]
         );
-        assert!("log".parse::<DepthEncoding>().is_err());
+        use serde::de::{value::StrDeserializer, Deserialize};
+        let name = |s| DepthEncoding::deserialize(StrDeserializer::<serde::de::value::Error>::new(s));
+        assert!(name("log").is_err());
+        assert_eq!(name("inverse").unwrap(), DepthEncoding::Inverse);
     }
 
     #[test]

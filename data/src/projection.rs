@@ -38,9 +38,10 @@ impl Default for DepthRange {
 impl DepthRange {
     pub fn new(min_depth: f32, max_depth: f32) -> Result<Self> {
         if !(min_depth > 0.0 && max_depth > min_depth && max_depth.is_finite()) {
-            return Err(DataError::Argument(format!(
-                "depth range needs 0 < min_depth < max_depth, got {min_depth}..{max_depth}"
-            )));
+            return Err(DataError::DepthRange {
+                min_depth,
+                max_depth,
+            });
         }
         Ok(DepthRange {
             min_depth,
@@ -149,9 +150,7 @@ pub fn project_scans(
 ) -> Result<Projection> {
     let total: usize = scans.iter().map(|s| s.cloud.len()).sum();
     if total >= NO_POINT as usize {
-        return Err(DataError::Argument(format!(
-            "{total} points are more than an index map can number"
-        )));
+        return Err(DataError::TooManyPoints { points: total });
     }
     let (w, h) = (camera.width(), camera.height());
     let pixels = w as usize * h as usize;

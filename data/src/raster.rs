@@ -30,10 +30,11 @@ impl ImageF32 {
 
     pub fn from_vec(width: u32, height: u32, data: Vec<f32>) -> Result<Self> {
         if data.len() != width as usize * height as usize {
-            return Err(DataError::Argument(format!(
-                "{} values do not make a {width}x{height} image",
-                data.len()
-            )));
+            return Err(DataError::BufferLength {
+                what: "an image's pixels",
+                len: data.len(),
+                expected: width as usize * height as usize,
+            });
         }
         Ok(ImageF32 {
             width,
@@ -149,10 +150,11 @@ fn fit_planar(src: &[f32], channels: usize, fit: &FitToSize) -> Vec<f32> {
 
 fn check_fit_source(width: u32, height: u32, fit: &FitToSize) -> Result<()> {
     if (width, height) != (fit.source_width, fit.source_height) {
-        return Err(DataError::Argument(format!(
-            "image is {width}x{height}, the fit expects {}x{}",
-            fit.source_width, fit.source_height
-        )));
+        return Err(DataError::SizeMismatch {
+            what: "fitting an image to the network size",
+            expected: (fit.source_width, fit.source_height),
+            found: (width, height),
+        });
     }
     Ok(())
 }
@@ -212,12 +214,11 @@ impl RemapTable {
     pub fn apply_u8(&self, src: &[u8], channels: usize) -> Result<Vec<u8>> {
         let (sw, sh) = (self.source_width as i64, self.source_height as i64);
         if src.len() != (sw * sh) as usize * channels {
-            return Err(DataError::Argument(format!(
-                "remap source has {} bytes, expected {}x{}x{channels}",
-                src.len(),
-                sw,
-                sh
-            )));
+            return Err(DataError::BufferLength {
+                what: "the remap source's bytes",
+                len: src.len(),
+                expected: (sw * sh) as usize * channels,
+            });
         }
         let mut out = vec![0u8; self.coords.len() * channels];
         for (i, &[x, y]) in self.coords.iter().enumerate() {

@@ -121,29 +121,29 @@ impl PairSampler {
     pub fn new(config: PairSamplerConfig, lengths: &[usize], seed: u64) -> Result<Self> {
         let (lo, hi) = config.similar_window;
         if !(0.0..=1.0).contains(&config.p_similar) {
-            return Err(DataError::Argument(format!(
+            return Err(DataError::Sampler(format!(
                 "p_similar {} is not in [0, 1]",
                 config.p_similar
             )));
         }
         if lo == 0 || hi < lo {
-            return Err(DataError::Argument(format!(
+            return Err(DataError::Sampler(format!(
                 "similar_window {lo}..={hi} must be a non-empty range of at least 1 frame"
             )));
         }
         let total: usize = lengths.iter().sum();
         if total == 0 {
-            return Err(DataError::Argument("the pair sampler has no frames".into()));
+            return Err(DataError::Sampler("the pair sampler has no frames".into()));
         }
         let longest = lengths.iter().copied().max().unwrap_or(0);
         if config.p_similar > 0.0 && longest <= lo {
-            return Err(DataError::Argument(format!(
+            return Err(DataError::Sampler(format!(
                 "similar pairs need a sequence of more than {lo} frames, the longest has {longest}"
             )));
         }
         let dissimilar_possible = longest > config.dissimilar_gap.max(1);
         if config.p_similar < 1.0 && !dissimilar_possible {
-            return Err(DataError::Argument(format!(
+            return Err(DataError::Sampler(format!(
                 "dissimilar pairs need a sequence of more than {} frames (dissimilar_gap), the longest has {longest}",
                 config.dissimilar_gap
             )));

@@ -8,9 +8,11 @@ use crate::preprocess::gaussian_blur;
 use crate::raster::{DepthMap, ImageF32};
 
 /// Which edges the networks are trained to draw.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum EdgeTarget {
     /// Canny edges of the grey image (the paper).
+    #[default]
     Canny,
     /// Depth discontinuities of the (densified) depth.
     Depth,
@@ -20,17 +22,14 @@ pub enum EdgeTarget {
     Union,
 }
 
-impl std::str::FromStr for EdgeTarget {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "canny" => Ok(EdgeTarget::Canny),
-            "depth" => Ok(EdgeTarget::Depth),
-            "common" => Ok(EdgeTarget::Common),
-            "union" => Ok(EdgeTarget::Union),
-            _ => Err(format!(
-                "edge target `{s}` is not `canny`, `depth`, `common` or `union`"
-            )),
+impl EdgeTarget {
+    /// The config's name.
+    pub fn key(&self) -> &'static str {
+        match self {
+            EdgeTarget::Canny => "canny",
+            EdgeTarget::Depth => "depth",
+            EdgeTarget::Common => "common",
+            EdgeTarget::Union => "union",
         }
     }
 }

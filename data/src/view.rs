@@ -2,11 +2,16 @@
 //! camera image becomes that view (fisheye undistortion into a virtual pinhole, then
 //! fit-to-size). Depth maps are rendered directly in this view, never downsampled.
 
+use std::borrow::Cow;
+
 use image::RgbImage;
 
 use crate::camera::{Camera, FitToSize};
+use crate::dataset::Sequence;
+use crate::densify::densify_depth;
 use crate::error::Result;
-use crate::raster::{fit_rgb, RemapTable};
+use crate::projection::{project_scans, DepthRange, Projection};
+use crate::raster::{fit_rgb, DepthMap, RemapTable};
 
 #[derive(Debug, Clone)]
 pub struct NetworkView {
@@ -42,5 +47,85 @@ impl NetworkView {
             Some(table) => fit_rgb(&table.apply_rgb(image)?, &self.fit),
             None => fit_rgb(image, &self.fit),
         }
+    }
+}
+
+/// The network's depth view of a projected depth map: densified when the run densifies (the
+/// same function for training, evaluation and localisation's rendered depth).
+pub fn network_depth(depth: &DepthMap, densify: bool) -> Cow<'_, DepthMap> {
+    if densify {
+        Cow::Owned(densify_depth(depth))
+    } else {
+        Cow::Borrowed(depth)
+    }
+}
+
+/// One frame's scans projected into a network view: what `project` writes and `infer` feeds
+/// the depth generator.
+#[derive(Debug, Clone)]
+pub struct FrameProjection {
+    pub projection: Projection,
+    /// The depth the network sees: the projection's, densified when asked.
+    pub depth: DepthMap,
+    pub densified: bool,
+    /// Points over all the frame's scans, and the number of scans.
+    pub points: usize,
+    pub scans: usize,
+    pub range: DepthRange,
+}
+
+/// Projects the scans of `frame` of `seq` into `view`.
+pub fn project_frame(
+    seq: &Sequence,
+    frame: usize,
+    view: &NetworkView,
+    range: &DepthRange,
+    densify: bool,
+) -> Result<FrameProjection> {
+    let clouds = seq.load_clouds(frame)?;
+    let projection = project_scans(&view.camera, &seq.scans(&clouds), range)?;
+    let depth = network_depth(&projection.depth, densify).into_owned();
+    Ok(FrameProjection {
+        depth,
+        densified: densify,
+        points: clouds.iter().map(|c| c.len()).sum(),
+        scans: clouds.len(),
+        range: *range,
+        projection,
+    })
+}
+
+impl std::fmt::Display for FrameProjection {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = &self.projection.stats;
+        let pixels = self.depth.width as usize * self.depth.height as usize;
+        let share = |n: usize| 100.0 * n as f64 / pixels.max(1) as f64;
+        writeln!(
+            f,
+            "points: {} in {} scan(s); filled pixels: {} of {pixels} ({:.1} %)",
+            self.points,
+            self.scans,
+            s.filled,
+            share(s.filled)
+        )?;
+        if self.densified {
+            let dense = self.depth.count_nonzero();
+            writeln!(
+                f,
+                "densified: {dense} of {pixels} pixels filled ({:.1} %), measured pixels kept",
+                share(dense)
+            )?;
+        }
+        write!(
+            f,
+            "rejected: behind camera {}, nearer than {} m {}, beyond {} m {}, outside image {}, occluded {}",
+            s.behind_camera,
+            self.range.min_depth,
+            s.too_near,
+            self.range.max_depth,
+            s.too_far,
+            s.outside_image,
+            s.occluded
+        )
     }
 }

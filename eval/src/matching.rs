@@ -22,6 +22,22 @@ pub enum Detector {
     Sift,
 }
 
+/// `orb` or `sift`, as the commands take them.
+impl std::str::FromStr for Detector {
+    type Err = crate::EvalError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "orb" => Ok(Detector::Orb),
+            "sift" => Ok(Detector::Sift),
+            _ => Err(crate::EvalError::UnknownChoice {
+                what: "detector",
+                value: s.into(),
+                choices: "orb or sift",
+            }),
+        }
+    }
+}
+
 impl Detector {
     pub fn name(&self) -> &'static str {
         match self {

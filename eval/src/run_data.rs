@@ -50,18 +50,13 @@ pub fn test_data(
     let data = run.config.data.clone();
     let (splits, which) = match split {
         TestSplit::Validation(Some(source)) => {
-            let range = range.unwrap_or(FrameRange {
-                start: 0,
-                end: None,
-            });
+            let range = range.unwrap_or(FrameRange::ALL);
             return Ok((data, source.clone(), range));
         }
         TestSplit::Validation(None) => (data.validation_splits(), None),
         TestSplit::Training(k) => {
             if range.is_some() {
-                return Err(EvalError::Input(
-                    "--training-source evaluates exactly the frames the run trained on; drop --frames".into(),
-                ));
+                return Err(EvalError::TrainingSourceRange);
             }
             (data.train_splits(), Some(k))
         }
@@ -69,21 +64,17 @@ pub fn test_data(
     let chosen = match (which, splits.as_slice()) {
         (None, [split]) => split,
         (None, _) => {
-            return Err(EvalError::Input(format!(
-                "the run validates on {} sources; name the test data with --kitti-raw, --kitti-odometry or --manifest (and --range)",
-                splits.len()
-            )))
+            return Err(EvalError::SeveralValidationSources {
+                count: splits.len(),
+            })
         }
         (Some(k), _) => splits.get(k).ok_or_else(|| {
-            EvalError::Input(format!(
-                "--training-source {k}: the run trains on {} source(s), numbered from 0",
-                splits.len()
-            ))
+            EvalError::NoTrainingSource {
+                index: k,
+                count: splits.len(),
+            }
         })?,
     };
-    let range = match range {
-        Some(r) => r,
-        None => chosen.range()?,
-    };
+    let range = range.unwrap_or(chosen.frames);
     Ok((data, chosen.source.clone(), range))
 }

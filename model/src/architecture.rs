@@ -2,8 +2,43 @@
 //! image generator and a depth generator that share no weights.
 
 use burn::prelude::*;
+use serde::{Deserialize, Serialize};
 
 use crate::generator::{Generator, GeneratorConfig};
+
+/// Which of the paper's two architectures a network is (config `model.architecture`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Architecture {
+    /// Double Siamese Networks: pairs of frames, Chebyshev-distance pair terms.
+    DoubleSiamese,
+    /// Common Edges: one frame, edge targets.
+    CommonEdges,
+}
+
+impl Architecture {
+    /// The name configs use.
+    pub fn key(&self) -> &'static str {
+        match self {
+            Architecture::DoubleSiamese => "double_siamese",
+            Architecture::CommonEdges => "common_edges",
+        }
+    }
+
+    /// The names of the loss terms, in log order.
+    pub fn term_names(&self) -> &'static [&'static str] {
+        match self {
+            Architecture::CommonEdges => &["cross", "image_edge", "depth_edge"],
+            Architecture::DoubleSiamese => &["cross_1", "cross_2", "image_pair", "depth_pair"],
+        }
+    }
+}
+
+impl std::fmt::Display for Architecture {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.key())
+    }
+}
 
 #[derive(Config, Debug)]
 pub struct DoubleSiameseConfig {

@@ -13,31 +13,53 @@ use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::prelude::*;
 use burn::tensor::activation::{relu, sigmoid};
+use serde::{Deserialize, Serialize};
 
-#[derive(Config, Debug)]
+/// The generator's settings, read straight from a config's `[model]` table: a serde struct
+/// rather than Burn's `Config` derive, because Burn's derived `Deserialize` requires every field
+/// while configs and checkpoints written before a field existed must keep loading with its
+/// default (and unknown keys must still be rejected).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct GeneratorConfig {
     /// Channels per level, e.g. `[16, 32, 64, 128]`; the level count is their number.
     pub channels: Vec<usize>,
-    #[config(default = 3)]
+    #[serde(default = "default_kernel_size")]
     pub kernel_size: usize,
-    #[config(default = false)]
+    #[serde(default)]
     pub batch_norm: bool,
-    #[config(default = false)]
+    #[serde(default)]
     pub skip_connections: bool,
-    #[config(default = false)]
+    #[serde(default)]
     pub transposed_convolution: bool,
+    /// Convolutions (each with its batch norm and ReLU) in every encoder and decoder block; the
+    /// paper's generator has one. A second one per level widens each level's receptive field at
+    /// the same resolution.
+    #[serde(default = "default_convolutions_per_level")]
+    pub convolutions_per_level: usize,
 }
 
-/// Convolution, optional batch norm; the ReLU is applied in `forward`.
+/// The paper's kernel.
+pub const DEFAULT_KERNEL_SIZE: usize = 3;
+
+fn default_kernel_size() -> usize {
+    DEFAULT_KERNEL_SIZE
+}
+
+fn default_convolutions_per_level() -> usize {
+    1
+}
+
+/// Convolution, optional batch norm, ReLU.
 #[derive(Module, Debug)]
-pub struct ConvBlock {
+pub struct ConvLayer {
     conv: Conv2d,
     norm: Option<BatchNorm>,
 }
 
-impl ConvBlock {
+impl ConvLayer {
     fn new(input: usize, output: usize, kernel: usize, batch_norm: bool, device: &Device) -> Self {
-        ConvBlock {
+        ConvLayer {
             conv: Conv2dConfig::new([input, output], [kernel, kernel])
                 .with_padding(PaddingConfig2d::Same)
                 .init(device),
@@ -52,6 +74,36 @@ impl ConvBlock {
             None => x,
         };
         relu(x)
+    }
+}
+
+/// The convolutions of one level. The first layer's fields sit in the block itself so that the
+/// weight names of one-convolution networks (`encoder.0.conv.weight`, ...) stay those of the
+/// weights written before `convolutions_per_level` existed; further layers are `more`.
+#[derive(Module, Debug)]
+pub struct ConvBlock {
+    conv: Conv2d,
+    norm: Option<BatchNorm>,
+    more: Vec<ConvLayer>,
+}
+
+impl ConvBlock {
+    fn new(input: usize, output: usize, config: &GeneratorConfig, device: &Device) -> Self {
+        let (k, bn) = (config.kernel_size, config.batch_norm);
+        let ConvLayer { conv, norm } = ConvLayer::new(input, output, k, bn, device);
+        let more = (1..config.convolutions_per_level)
+            .map(|_| ConvLayer::new(output, output, k, bn, device))
+            .collect();
+        ConvBlock { conv, norm, more }
+    }
+
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let x = self.conv.forward(x);
+        let x = match &self.norm {
+            Some(n) => n.forward(x),
+            None => x,
+        };
+        self.more.iter().fold(relu(x), |x, layer| layer.forward(x))
     }
 }
 
@@ -74,6 +126,19 @@ pub struct Generator {
 }
 
 impl GeneratorConfig {
+    /// The paper's generator with these channels: 3x3 kernels, one convolution per level, no
+    /// batch norm, skips or transposed convolutions.
+    pub fn new(channels: Vec<usize>) -> Self {
+        GeneratorConfig {
+            channels,
+            kernel_size: DEFAULT_KERNEL_SIZE,
+            batch_norm: false,
+            skip_connections: false,
+            transposed_convolution: false,
+            convolutions_per_level: 1,
+        }
+    }
+
     pub fn levels(&self) -> usize {
         self.channels.len()
     }
@@ -85,17 +150,8 @@ impl GeneratorConfig {
 
     pub fn init(&self, device: &Device) -> Generator {
         let ch = &self.channels;
-        let k = self.kernel_size;
         let encoder = (0..ch.len())
-            .map(|i| {
-                ConvBlock::new(
-                    if i == 0 { 1 } else { ch[i - 1] },
-                    ch[i],
-                    k,
-                    self.batch_norm,
-                    device,
-                )
-            })
+            .map(|i| ConvBlock::new(if i == 0 { 1 } else { ch[i - 1] }, ch[i], self, device))
             .collect();
         // Decoder block j brings ch[j] channels from resolution 1/2^(j+1) to 1/2^j and hands
         // ch[j-1] (ch[0] for the last) to the next block.
@@ -114,7 +170,7 @@ impl GeneratorConfig {
                             .with_stride([2, 2])
                             .init(device)
                     }),
-                    block: ConvBlock::new(input, output, k, self.batch_norm, device),
+                    block: ConvBlock::new(input, output, self, device),
                 }
             })
             .collect();

@@ -3,30 +3,19 @@
 //! count, so it lives in [0, 1] like the Chebyshev `delta`.
 
 use burn::prelude::*;
+use serde::{Deserialize, Serialize};
 
-/// The image-comparison norm.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// The image-comparison norm (config `loss.norm`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Norm {
     /// Mean absolute difference over pixels (default).
+    #[default]
     L1Mean,
     /// Sum of absolute differences over pixels.
     L1Sum,
     /// Mean squared difference over pixels.
     L2Mean,
-}
-
-impl std::str::FromStr for Norm {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "l1_mean" => Ok(Norm::L1Mean),
-            "l1_sum" => Ok(Norm::L1Sum),
-            "l2_mean" => Ok(Norm::L2Mean),
-            _ => Err(format!(
-                "norm `{s}` is not `l1_mean`, `l1_sum` or `l2_mean`"
-            )),
-        }
-    }
 }
 
 /// Per-sample `||a - b||`: shape `[batch]`.
@@ -105,26 +94,17 @@ pub fn common_edges_loss(
     }
 }
 
-/// How the Common Edges edge terms compare a CR with the edge target.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// How the Common Edges edge terms compare a CR with the edge target (config `loss.edge_loss`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum EdgeLoss {
     /// The paper: the configured `Norm`.
+    #[default]
     Norm,
     /// Class-balanced binary cross-entropy (HED, Xie and Tu 2015), with the class weights
     /// rescaled to a mean of 1 per pixel: unscaled, the edge terms' gradients are about p(1-p)
     /// times the cross term's, and the cross term then holds both networks at one constant.
     BalancedBce,
-}
-
-impl std::str::FromStr for EdgeLoss {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "norm" => Ok(EdgeLoss::Norm),
-            "balanced_bce" => Ok(EdgeLoss::BalancedBce),
-            _ => Err(format!("edge loss `{s}` is not `norm` or `balanced_bce`")),
-        }
-    }
 }
 
 /// Keeps `ln` finite on saturated sigmoid outputs.

@@ -26,17 +26,21 @@ fn shapes_for_every_level_count_and_option() {
     let dev = device();
     for levels in 1..=4 {
         let channels: Vec<usize> = (0..levels).map(|i| 4 << i).collect();
-        for (bn, skip, transposed) in [
-            (false, false, false),
-            (true, false, false),
-            (false, true, false),
-            (false, false, true),
-            (true, true, true),
+        for (bn, skip, transposed, convolutions) in [
+            (false, false, false, 1),
+            (true, false, false, 1),
+            (false, true, false, 1),
+            (false, false, true, 1),
+            (true, true, true, 1),
+            (true, true, false, 2),
         ] {
-            let config = GeneratorConfig::new(channels.clone())
-                .with_batch_norm(bn)
-                .with_skip_connections(skip)
-                .with_transposed_convolution(transposed);
+            let config = GeneratorConfig {
+                batch_norm: bn,
+                skip_connections: skip,
+                transposed_convolution: transposed,
+                convolutions_per_level: convolutions,
+                ..GeneratorConfig::new(channels.clone())
+            };
             let g = config.init(&dev);
             let m = config.size_multiple();
             let (h, w) = (2 * m, 3 * m);
@@ -171,6 +175,30 @@ fn balanced_bce_by_hand() {
     let l = common_edges_loss_with(pred, k, e, Norm::L1Mean, EdgeLoss::BalancedBce, 0.0);
     assert!((scalar(l.total) - scalar(l.image_edge) - scalar(l.depth_edge)).abs() < 1e-6);
     assert!(scalar(l.cross) > 0.0);
+}
+
+#[test]
+fn a_second_convolution_per_level_adds_one_same_width_layer_per_block() {
+    let dev = device();
+    let channels = vec![4, 8, 16];
+    let one = GeneratorConfig {
+        batch_norm: true,
+        ..GeneratorConfig::new(channels.clone())
+    };
+    let two = GeneratorConfig {
+        convolutions_per_level: 2,
+        ..one.clone()
+    };
+    // Per extra layer of width c: a 3x3 c->c convolution with bias, and batch norm's gamma and
+    // beta. Encoder blocks end at c = channels[i]; decoder block j ends at channels[j - 1]
+    // (channels[0] for the last).
+    let extra = |c: usize| 9 * c * c + c + 2 * c;
+    let encoder: usize = channels.iter().map(|&c| extra(c)).sum();
+    let decoder = extra(4) + extra(4) + extra(8);
+    assert_eq!(
+        two.init(&dev).num_params(),
+        one.init(&dev).num_params() + encoder + decoder
+    );
 }
 
 fn small_config() -> GeneratorConfig {

@@ -3,17 +3,19 @@
 
 use burn::prelude::*;
 
-use commonrep_train::config::ModelConfig;
+use commonrep_train::config::{Architecture, GeneratorConfig, ModelConfig};
 use commonrep_train::{Backend, Network};
 
 fn model(batch_norm: bool, skip: bool) -> ModelConfig {
     ModelConfig {
-        architecture: "double_siamese".into(),
-        channels: vec![4, 8, 16],
-        kernel_size: 3,
-        batch_norm,
-        skip_connections: skip,
-        transposed_convolution: skip,
+        architecture: Architecture::DoubleSiamese,
+        generator: GeneratorConfig {
+            batch_norm,
+            skip_connections: skip,
+            transposed_convolution: skip,
+            convolutions_per_level: if skip { 2 } else { 1 },
+            ..GeneratorConfig::new(vec![4, 8, 16])
+        },
     }
 }
 

@@ -7,7 +7,7 @@ use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{project_scans, DepthRange, Sequence};
 use commonrep_eval::evaluation::pairs::{gt_errors, EvalFrame, PairResult, Row};
 use commonrep_eval::matching::{detect, match_features, ransac, Detector, Geometry};
-use commonrep_eval::report::summarise;
+use commonrep_eval::evaluation::report::summarise;
 
 use crate::helpers::*;
 

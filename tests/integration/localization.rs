@@ -8,7 +8,7 @@ use commonrep_data::preprocess::{encode_depth, CannyParams, DepthEncoding};
 use commonrep_data::sampler::SplitMix64;
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{Camera, DepthRange, ImageF32, Sequence};
-use commonrep_eval::localization::command::{frames_csv, summarise, FrameResult};
+use commonrep_eval::localization::report::{frames_csv, summarise, FrameResult};
 use commonrep_eval::localization::pnp::{
     build_map, draw_perturbation, ground_truth_correspondences, lift, lift_densified,
     localize_frame, perturbed_prior, pose_error, render, solve_pnp, Correspondence, Failure,

@@ -51,8 +51,8 @@ fn config_errors_name_the_key() {
     )
     .unwrap();
     assert_eq!(
-        (c.training.steps, c.optimizer.schedule.as_str()),
-        (11, "cosine")
+        (c.training.steps, c.optimizer.schedule),
+        (11, commonrep_train::config::Schedule::Cosine)
     );
     let o = commonrep(&["train", "--config", bad.to_str().unwrap()]);
     assert_fails_with(&o, &["bad.toml", "smoothing"]);
@@ -391,12 +391,12 @@ fn several_sources_train_through_the_prepared_frame_cache() {
     let train = cfg.data.train_splits();
     assert_eq!(train.len(), 2);
     assert_eq!(
-        (train[0].frames.as_str(), train[1].frames.as_str()),
-        ("0..", "0..12")
+        (train[0].frames.to_string(), train[1].frames.to_string()),
+        ("0..".to_string(), "0..12".to_string())
     );
     // The saved config reads back equal (resume compares them).
     assert_eq!(
-        TrainConfig::from_toml_str(&cfg.to_toml(), &[]).unwrap(),
+        TrainConfig::from_toml_str(&cfg.to_toml().unwrap(), &[]).unwrap(),
         cfg
     );
 
@@ -469,7 +469,7 @@ fn source_lists_and_one_source_do_not_mix() {
     ];
     let c = TrainConfig::from_toml_str(&text, &set).unwrap();
     assert_eq!(
-        (c.data.target.kind.as_str(), c.data.target.common_radius),
+        (c.data.target.kind.key(), c.data.target.common_radius),
         ("common", 2)
     );
     assert_eq!((c.data.canny.low, c.data.canny.high), (30.0, 150.0));
@@ -622,8 +622,8 @@ fn overrides_enter_lists_of_sources_by_index() {
     let text = std::fs::read_to_string(two_drive_config(dir.path(), &prepared)).unwrap();
     let set = |s: &str| TrainConfig::from_toml_str(&text, &[s.to_string()]);
     let c = set("data.train.1.frames=\"3..9\"").unwrap();
-    assert_eq!(c.data.train_splits()[1].frames, "3..9");
-    assert_eq!(c.data.train_splits()[0].frames, "0..");
+    assert_eq!(c.data.train_splits()[1].frames.to_string(), "3..9");
+    assert_eq!(c.data.train_splits()[0].frames.to_string(), "0..");
     for (spec, needle) in [
         (
             "data.train.2.frames=\"0..\"",
@@ -647,7 +647,10 @@ fn the_shipped_weights_load_and_give_a_cr() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join(SHIPPED_WEIGHTS);
     let run = Run::open(&dir, Backend::Flex).unwrap();
     assert_eq!((run.config.data.width, run.config.data.height), (496, 144));
-    assert_eq!(run.config.model.architecture, "common_edges");
+    assert_eq!(
+        run.config.model.architecture,
+        commonrep_train::config::Architecture::CommonEdges
+    );
     // A vertical step in both inputs: the CRs are finite, in [0, 1], and not constant.
     let data = (0..144)
         .flat_map(|_| (0..496).map(|x| if x < 248 { 0.2 } else { 0.8 }))

@@ -35,14 +35,15 @@ fn bench(c: &mut Criterion) {
         let mut net = Some(Network::init(&cfg.model, &device));
         let mut optim = optimizer(&cfg);
         let batch = random_batch(&cfg);
-        let norm = commonrep_train::network::LossSettings::of(&cfg.loss);
+        let norm = cfg.loss;
         group.throughput(Throughput::Elements(cfg.training.batch_size as u64));
         group.bench_function(format!("train_step/{label}"), |b| {
             b.iter(|| {
                 let (next, terms) = net
                     .take()
                     .expect("network")
-                    .step(&batch, h, w, norm, 1e-3, &mut optim, &device);
+                    .step(&batch, h, w, norm, 1e-3, &mut optim, &device)
+                    .expect("a training step on random data");
                 net = Some(next);
                 terms.total
             })

@@ -49,7 +49,7 @@ pub fn random_batch(config: &TrainConfig) -> Batch {
     let b = config.training.batch_size;
     let (h, w) = config.train_size();
     let n = b * h * w;
-    if config.model.architecture == "common_edges" {
+    if config.model.architecture == commonrep_model::Architecture::CommonEdges {
         Batch::Edges(EdgeBatch {
             image: random(n, 1),
             depth: random(n, 2),
@@ -72,7 +72,7 @@ pub fn bench(config: &TrainConfig, backend: Backend, steps: usize) -> Result<Ben
     let device = backend.device().autodiff();
     device.seed(config.training.seed);
     let (h, w) = config.train_size();
-    let norm = crate::network::LossSettings::of(&config.loss);
+    let norm = config.loss;
     let mut net = Network::init(&config.model, &device);
     let mut optim = optimizer(config);
     let batch = random_batch(config);
@@ -87,7 +87,7 @@ pub fn bench(config: &TrainConfig, backend: Backend, steps: usize) -> Result<Ben
             config.optimizer.learning_rate,
             &mut optim,
             &device,
-        );
+        )?;
         net = next;
         // The loss read-back synchronises the device, so the time covers the whole step.
         let _ = terms.total;
@@ -120,7 +120,7 @@ pub fn bench(config: &TrainConfig, backend: Backend, steps: usize) -> Result<Ben
         height: config.data.height,
         train_width: w,
         train_height: h,
-        channels: config.model.channels.clone(),
+        channels: config.model.generator.channels.clone(),
         batch: config.training.batch_size,
         train_pairs_per_s,
         infer_ms_per_image: 1000.0 * infer / steps.max(1) as f64,

@@ -99,9 +99,8 @@ pub fn load_network(
         return Err(TrainError::Checkpoint {
             path: dir.join(STATE_FILE),
             message: format!(
-                "the checkpoint is a {} network with channels {:?} (batch norm {}, skips {}, transposed {}), the config asks for {} with {:?} (batch norm {}, skips {}, transposed {})",
-                state.model.architecture, state.model.channels, state.model.batch_norm, state.model.skip_connections, state.model.transposed_convolution,
-                model.architecture, model.channels, model.batch_norm, model.skip_connections, model.transposed_convolution
+                "the checkpoint is a {}; the config asks for a {model}",
+                state.model
             ),
         });
     }

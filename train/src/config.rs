@@ -6,7 +6,12 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+pub use commonrep_data::camera::ImageSize;
+pub use commonrep_data::preprocess::DepthEncoding;
 pub use commonrep_data::synth::Appearance;
+pub use commonrep_data::targets::EdgeTarget;
+pub use commonrep_data::FrameRange;
+pub use commonrep_model::{Architecture, EdgeLoss, GeneratorConfig, Norm};
 
 use crate::error::{Result, TrainError};
 
@@ -33,14 +38,14 @@ pub struct DataConfig {
     pub height: u32,
     /// Frame ranges `START..END` of `source`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub train_frames: Option<String>,
+    pub train_frames: Option<FrameRange>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub validation_frames: Option<String>,
+    pub validation_frames: Option<FrameRange>,
     /// Where prepared frames are cached on disk (keyed by everything that affects them).
     #[serde(default = "default_prepared_cache")]
     pub prepared_cache: PathBuf,
-    #[serde(default = "default_depth_encoding")]
-    pub depth_encoding: String,
+    #[serde(default)]
+    pub depth_encoding: DepthEncoding,
     #[serde(default = "default_min_depth")]
     pub min_depth: f32,
     #[serde(default = "default_max_depth")]
@@ -70,7 +75,7 @@ pub struct DataConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct TargetConfig {
     /// `canny` (the paper), `depth`, `common` or `union`.
-    pub kind: String,
+    pub kind: EdgeTarget,
     /// Relative depth step of a discontinuity.
     pub depth_step: f32,
     /// Pixels between a common Canny edge and its depth discontinuity.
@@ -83,7 +88,7 @@ impl Default for TargetConfig {
     fn default() -> Self {
         let d = commonrep_data::targets::EdgeTargetParams::default();
         TargetConfig {
-            kind: "canny".into(),
+            kind: d.kind,
             depth_step: d.depth_step,
             common_radius: d.common_radius,
             soft_sigma: d.soft_sigma,
@@ -92,16 +97,13 @@ impl Default for TargetConfig {
 }
 
 impl TargetConfig {
-    pub fn params(&self) -> Result<commonrep_data::targets::EdgeTargetParams> {
-        Ok(commonrep_data::targets::EdgeTargetParams {
-            kind: self
-                .kind
-                .parse()
-                .map_err(|e: String| TrainError::Config(format!("`data.target.kind`: {e}")))?,
+    pub fn params(&self) -> commonrep_data::targets::EdgeTargetParams {
+        commonrep_data::targets::EdgeTargetParams {
+            kind: self.kind,
             depth_step: self.depth_step,
             common_radius: self.common_radius,
             soft_sigma: self.soft_sigma,
-        })
+        }
     }
 }
 
@@ -134,21 +136,15 @@ pub struct SourceSplit {
     pub source: DataSource,
     /// `START..END` (`START..` to the end).
     #[serde(default = "default_all_frames")]
-    pub frames: String,
-}
-
-impl SourceSplit {
-    pub fn range(&self) -> Result<commonrep_data::FrameRange> {
-        Ok(self.frames.parse()?)
-    }
+    pub frames: FrameRange,
 }
 
 impl DataConfig {
-    fn splits(&self, frames: &Option<String>, list: &[SourceSplit]) -> Vec<SourceSplit> {
+    fn splits(&self, frames: &Option<FrameRange>, list: &[SourceSplit]) -> Vec<SourceSplit> {
         match (&self.source, frames) {
             (Some(source), Some(frames)) => vec![SourceSplit {
                 source: source.clone(),
-                frames: frames.clone(),
+                frames: *frames,
             }],
             _ => list.to_vec(),
         }
@@ -175,7 +171,7 @@ pub enum DataSource {
         frames: usize,
         seed: u64,
         #[serde(default = "default_synth_size")]
-        image_size: String,
+        image_size: ImageSize,
         cache_dir: PathBuf,
         #[serde(default = "default_synth_drives")]
         drives: usize,
@@ -255,31 +251,67 @@ impl Default for CannyConfig {
     }
 }
 
+/// The `[model]` table: the architecture and the model crate's generator settings, one flat
+/// table as configs have always written it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(try_from = "ModelTable")]
 pub struct ModelConfig {
-    /// `double_siamese` or `common_edges`.
-    pub architecture: String,
-    pub channels: Vec<usize>,
-    #[serde(default = "default_kernel")]
-    pub kernel_size: usize,
-    #[serde(default)]
-    pub batch_norm: bool,
-    #[serde(default)]
-    pub skip_connections: bool,
-    #[serde(default)]
-    pub transposed_convolution: bool,
+    pub architecture: Architecture,
+    #[serde(flatten)]
+    pub generator: GeneratorConfig,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// serde cannot reject unknown keys of a struct with a flattened member, so the table is read
+/// in two steps: `architecture` (an error names `model.architecture`), then every other key as
+/// the generator's, which rejects unknown ones.
+#[derive(Deserialize)]
+struct ModelTable {
+    architecture: Architecture,
+    #[serde(flatten)]
+    generator: toml::Table,
+}
+
+impl TryFrom<ModelTable> for ModelConfig {
+    type Error = String;
+    fn try_from(table: ModelTable) -> std::result::Result<Self, String> {
+        let generator = serde_path_to_error::deserialize(toml::Value::Table(table.generator))
+            .map_err(|e| e.to_string())?;
+        Ok(ModelConfig {
+            architecture: table.architecture,
+            generator,
+        })
+    }
+}
+
+impl std::fmt::Display for ModelConfig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let g = &self.generator;
+        write!(
+            f,
+            "{} network with channels {:?} (kernel {}, batch norm {}, skips {}, transposed {}, {} convolution(s) per level)",
+            self.architecture,
+            g.channels,
+            g.kernel_size,
+            g.batch_norm,
+            g.skip_connections,
+            g.transposed_convolution,
+            g.convolutions_per_level
+        )
+    }
+}
+
+/// More would only slow the networks past what these CPUs can train.
+pub const MAX_CONVOLUTIONS_PER_LEVEL: usize = 4;
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LossConfig {
     /// `l1_mean`, `l1_sum` or `l2_mean`.
-    #[serde(default = "default_norm")]
-    pub norm: String,
+    #[serde(default)]
+    pub norm: Norm,
     /// Common Edges edge terms: `norm` (the paper) or `balanced_bce`.
-    #[serde(default = "default_edge_loss")]
-    pub edge_loss: String,
+    #[serde(default)]
+    pub edge_loss: EdgeLoss,
     /// Weight of the Common Edges cross term (the paper: 1).
     #[serde(default = "default_cross_weight")]
     pub cross_weight: f32,
@@ -296,10 +328,21 @@ pub struct OptimizerConfig {
     #[serde(default)]
     pub weight_decay: f32,
     /// `constant` or `cosine` (to `learning_rate * final_lr_fraction` at the last step).
-    #[serde(default = "default_schedule")]
-    pub schedule: String,
+    #[serde(default)]
+    pub schedule: Schedule,
     #[serde(default = "default_final_fraction")]
     pub final_lr_fraction: f64,
+}
+
+/// The learning-rate schedule (`optimizer.schedule`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Schedule {
+    /// `learning_rate` throughout.
+    #[default]
+    Constant,
+    /// Half a cosine from `learning_rate` to `learning_rate * final_lr_fraction`.
+    Cosine,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -319,29 +362,26 @@ pub struct TrainingConfig {
     pub init_from: Option<PathBuf>,
 }
 
-fn default_depth_encoding() -> String {
-    "linear".into()
-}
 fn default_min_depth() -> f32 {
     commonrep_data::projection::DEFAULT_MIN_DEPTH
 }
 fn default_max_depth() -> f32 {
     commonrep_data::projection::DEFAULT_MAX_DEPTH
 }
-fn default_edge_loss() -> String {
-    "norm".into()
-}
 fn default_cross_weight() -> f32 {
     1.0
 }
-fn default_all_frames() -> String {
-    "0..".into()
+fn default_all_frames() -> FrameRange {
+    FrameRange::ALL
 }
 fn default_prepared_cache() -> PathBuf {
     PathBuf::from("out/cache/prepared")
 }
-fn default_synth_size() -> String {
-    "496x144".into()
+fn default_synth_size() -> ImageSize {
+    ImageSize {
+        width: 496,
+        height: 144,
+    }
 }
 fn default_synth_drives() -> usize {
     1
@@ -349,20 +389,11 @@ fn default_synth_drives() -> usize {
 fn default_kitti_camera() -> usize {
     2
 }
-fn default_kernel() -> usize {
-    3
-}
-fn default_norm() -> String {
-    "l1_mean".into()
-}
 fn default_beta1() -> f32 {
     0.9
 }
 fn default_beta2() -> f32 {
     0.999
-}
-fn default_schedule() -> String {
-    "constant".into()
 }
 fn default_final_fraction() -> f64 {
     0.1
@@ -476,33 +507,32 @@ impl TrainConfig {
         for o in overrides {
             apply_override(&mut table, o)?;
         }
-        let config: TrainConfig = toml::Value::Table(table)
-            .try_into()
-            .map_err(|e: toml::de::Error| TrainError::Config(e.to_string()))?;
+        let config: TrainConfig = serde_path_to_error::deserialize(toml::Value::Table(table))
+            .map_err(|e| TrainError::Config(e.to_string()))?;
         config.validate()?;
         Ok(config)
     }
 
-    pub fn to_toml(&self) -> String {
-        toml::to_string_pretty(self).expect("a validated config serialises")
+    pub fn to_toml(&self) -> Result<String> {
+        toml::to_string_pretty(self).map_err(|e| TrainError::Config(format!("the config does not serialise: {e}")))
     }
 
     pub fn validate(&self) -> Result<()> {
         let bad = |key: &str, why: String| Err(TrainError::Config(format!("`{key}`: {why}")));
-        let m = &self.model;
-        if !["double_siamese", "common_edges"].contains(&m.architecture.as_str()) {
-            return bad(
-                "model.architecture",
-                format!(
-                    "`{}` is not `double_siamese` or `common_edges`",
-                    m.architecture
-                ),
-            );
-        }
+        let m = &self.model.generator;
         if m.channels.is_empty() || m.channels.len() > 6 || m.channels.contains(&0) {
             return bad(
                 "model.channels",
                 "needs 1 to 6 positive channel counts".into(),
+            );
+        }
+        if !(1..=MAX_CONVOLUTIONS_PER_LEVEL).contains(&m.convolutions_per_level) {
+            return bad(
+                "model.convolutions_per_level",
+                format!(
+                    "{} is not 1 to {MAX_CONVOLUTIONS_PER_LEVEL}",
+                    m.convolutions_per_level
+                ),
             );
         }
         if m.kernel_size % 2 == 0 || m.kernel_size == 0 {
@@ -529,29 +559,6 @@ impl TrainConfig {
                     format!("{v} exceeds the limit of {limit} pixels (MAX_IMAGE_SIDE)"),
                 );
             }
-        }
-        if !["l1_mean", "l1_sum", "l2_mean"].contains(&self.loss.norm.as_str()) {
-            return bad(
-                "loss.norm",
-                format!(
-                    "`{}` is not `l1_mean`, `l1_sum` or `l2_mean`",
-                    self.loss.norm
-                ),
-            );
-        }
-        if self
-            .data
-            .depth_encoding
-            .parse::<commonrep_data::preprocess::DepthEncoding>()
-            .is_err()
-        {
-            return bad(
-                "data.depth_encoding",
-                format!(
-                    "`{}` is not `linear` or `inverse`",
-                    self.data.depth_encoding
-                ),
-            );
         }
         if commonrep_data::DepthRange::new(self.data.min_depth, self.data.max_depth).is_err() {
             return bad("data.min_depth", "needs 0 < min_depth < max_depth".into());
@@ -584,16 +591,7 @@ impl TrainConfig {
             if splits.is_empty() {
                 return bad(key, "no sources: give `source` with frame ranges, or at least one `[[data.train]]` and one `[[data.validation]]`".into());
             }
-            for (i, split) in splits.iter().enumerate() {
-                if split.frames.parse::<commonrep_data::FrameRange>().is_err() {
-                    return bad(
-                        &format!("{key}[{i}].frames"),
-                        format!("`{}` is not a frame range START..END", split.frames),
-                    );
-                }
-            }
         }
-        self.data.target.params()?;
         let t = &self.data.target;
         if !(t.depth_step > 0.0 && t.depth_step.is_finite()) {
             return bad(
@@ -613,17 +611,6 @@ impl TrainConfig {
                 format!("{} is more than 16", t.common_radius),
             );
         }
-        if self
-            .loss
-            .edge_loss
-            .parse::<commonrep_model::EdgeLoss>()
-            .is_err()
-        {
-            return bad(
-                "loss.edge_loss",
-                format!("`{}` is not `norm` or `balanced_bce`", self.loss.edge_loss),
-            );
-        }
         if !(self.loss.cross_weight >= 0.0 && self.loss.cross_weight.is_finite()) {
             return bad(
                 "loss.cross_weight",
@@ -631,7 +618,7 @@ impl TrainConfig {
             );
         }
         let a = &self.data.augment;
-        if a.is_active() && m.architecture != "common_edges" {
+        if a.is_active() && self.model.architecture != Architecture::CommonEdges {
             return bad(
                 "data.augment",
                 "augmentation applies to `common_edges` training only".into(),
@@ -683,12 +670,6 @@ impl TrainConfig {
                 format!("{} is not a positive number", o.learning_rate),
             );
         }
-        if !["constant", "cosine"].contains(&o.schedule.as_str()) {
-            return bad(
-                "optimizer.schedule",
-                format!("`{}` is not `constant` or `cosine`", o.schedule),
-            );
-        }
         if !(0.0..=1.0).contains(&o.final_lr_fraction) {
             return bad(
                 "optimizer.final_lr_fraction",
@@ -721,8 +702,8 @@ impl TrainConfig {
     /// Learning rate at `step` (0-based) of the schedule.
     pub fn learning_rate(&self, step: usize) -> f64 {
         let o = &self.optimizer;
-        match o.schedule.as_str() {
-            "cosine" => {
+        match o.schedule {
+            Schedule::Cosine => {
                 let progress = step as f64 / self.training.steps.max(1) as f64;
                 let floor = o.learning_rate * o.final_lr_fraction;
                 floor
@@ -730,7 +711,7 @@ impl TrainConfig {
                         * 0.5
                         * (1.0 + (std::f64::consts::PI * progress).cos())
             }
-            _ => o.learning_rate,
+            Schedule::Constant => o.learning_rate,
         }
     }
 }

@@ -3,20 +3,18 @@
 //! it for a step deterministically (the batch of step `s` depends only on the seed and `s`,
 //! which makes resuming exact without saving sampler state).
 
-use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 
-use commonrep_data::camera::parse_size;
-use commonrep_data::densify::densify_depth;
+use commonrep_data::camera::ImageSize;
 use commonrep_data::image_io::rgb_to_gray;
-use commonrep_data::preprocess::{canny_edges, chebyshev_distance, encode_depth, DepthEncoding};
+use commonrep_data::preprocess::{canny_edges, chebyshev_distance, encode_depth};
 use commonrep_data::sampler::{uniform_frame, PairSampler, PairSamplerConfig, SplitMix64};
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::targets::edge_target;
 use commonrep_data::{
-    project_scans, DepthMap, DepthRange, FrameRange, ImageF32, NetworkView, Sequence,
+    project_scans, DepthRange, FrameRange, ImageF32, NetworkView, Sequence,
 };
 
 use crate::cache::{prepare_cached, FrameSet};
@@ -57,7 +55,7 @@ fn open_sequences(source: &DataSource, limit: usize) -> Result<Vec<Sequence>> {
             appearance,
             crop_scans,
         } => {
-            let (width, height) = parse_size(image_size)?;
+            let ImageSize { width, height } = *image_size;
             let config = SynthConfig {
                 frames: *frames,
                 seed: *seed,
@@ -126,9 +124,19 @@ pub fn network_camera(
 }
 
 /// Everything besides the input files that changes a prepared frame (part of its cache key).
+/// The target is written as it was when its kind was a string, so caches prepared before the
+/// config became typed stay valid.
 fn preparation_settings(config: &DataConfig, source: &DataSource) -> String {
+    let t = &config.target;
+    let target = format!(
+        "TargetConfig {{ kind: {:?}, depth_step: {:?}, common_radius: {:?}, soft_sigma: {:?} }}",
+        t.kind.key(),
+        t.depth_step,
+        t.common_radius,
+        t.soft_sigma
+    );
     format!(
-        "{}x{} depth {} {}..{} m densify {} canny {:?} target {:?} undistort {}",
+        "{}x{} depth {} {}..{} m densify {} canny {:?} target {} undistort {}",
         config.width,
         config.height,
         config.depth_encoding,
@@ -136,20 +144,12 @@ fn preparation_settings(config: &DataConfig, source: &DataSource) -> String {
         config.max_depth,
         config.densify,
         config.canny,
-        config.target,
+        target,
         undistort(source)
     )
 }
 
-/// The network's depth view of a projected depth map: densified when the run densifies (the
-/// same function for training, evaluation and localisation's rendered depth).
-pub fn network_depth(depth: &DepthMap, densify: bool) -> Cow<'_, DepthMap> {
-    if densify {
-        Cow::Owned(densify_depth(depth))
-    } else {
-        Cow::Borrowed(depth)
-    }
-}
+pub use commonrep_data::view::network_depth;
 
 /// A frame preparer for one split of one source.
 fn preparer(
@@ -159,9 +159,9 @@ fn preparer(
 ) -> Result<impl Fn(&Sequence, usize) -> Result<PreparedFrame> + Sync> {
     let view = NetworkView::new(&seq.camera, undistort(source), config.width, config.height)?;
     let depth_range = DepthRange::new(config.min_depth, config.max_depth)?;
-    let encoding: DepthEncoding = config.depth_encoding.parse()?;
+    let encoding = config.depth_encoding;
     let canny = config.canny.params();
-    let target = config.target.params()?;
+    let target = config.target.params();
     let densify = config.densify;
     Ok(move |split: &Sequence, i: usize| -> Result<PreparedFrame> {
         let image = ImageF32::from_gray8(&rgb_to_gray(&view.image(&split.load_image(i)?)?));
@@ -209,7 +209,7 @@ pub fn prepare_splits(
             let prepare_one = preparer(config, &split.source, &seq)?;
             set.sequences.push(prepare_cached(
                 &seq,
-                split.range()?,
+                split.frames,
                 &preparation_settings(config, &split.source),
                 &config.prepared_cache,
                 progress,

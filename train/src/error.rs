@@ -22,6 +22,8 @@ pub enum TrainError {
     Model(String),
     #[error("figure: {0}")]
     Plot(String),
+    #[error("device: {0}")]
+    Device(String),
 }
 
 impl TrainError {

@@ -7,7 +7,7 @@ use burn::prelude::*;
 use image::RgbImage;
 
 use commonrep_data::image_io::rgb_to_gray;
-use commonrep_data::preprocess::{encode_depth, DepthEncoding};
+use commonrep_data::preprocess::encode_depth;
 use commonrep_data::raster::fit_gray;
 use commonrep_data::{DepthMap, DepthRange, FitToSize, ImageF32};
 
@@ -83,7 +83,6 @@ impl Run {
     pub fn depth_cr(&self, depth: &DepthMap) -> Result<ImageF32> {
         let d = &self.config.data;
         let range = DepthRange::new(d.min_depth, d.max_depth)?;
-        let encoding: DepthEncoding = d.depth_encoding.parse()?;
-        self.generate(&encode_depth(depth, encoding, &range), false)
+        self.generate(&encode_depth(depth, d.depth_encoding, &range), false)
     }
 }

@@ -15,6 +15,8 @@ pub mod error;
 pub mod inference;
 pub mod network;
 pub mod plot;
+pub mod progress;
+pub mod run_folder;
 pub mod training;
 
 pub use backend::Backend;

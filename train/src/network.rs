@@ -6,12 +6,13 @@ use burn::prelude::*;
 use burn::store::RecordError;
 
 use commonrep_model::{
-    common_edges_loss_with, double_siamese_loss, CommonEdges, CommonEdgesConfig, DoubleSiamese,
-    DoubleSiameseConfig, EdgeLoss, GeneratorConfig, Norm,
+    common_edges_loss_with, double_siamese_loss, Architecture, CommonEdges, CommonEdgesConfig,
+    DoubleSiamese, DoubleSiameseConfig,
 };
 
 use crate::config::{LossConfig, ModelConfig};
 use crate::data::{EdgeBatch, PairBatch};
+use crate::error::{Result, TrainError};
 
 #[derive(Debug, Clone)]
 pub enum Network {
@@ -25,25 +26,6 @@ pub enum Batch {
     Edges(EdgeBatch),
 }
 
-/// How a batch's loss is computed (from the config's `[loss]`).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LossSettings {
-    pub norm: Norm,
-    pub edge_loss: EdgeLoss,
-    pub cross_weight: f32,
-}
-
-impl LossSettings {
-    /// The settings of a validated config.
-    pub fn of(config: &LossConfig) -> Self {
-        LossSettings {
-            norm: config.norm.parse().unwrap_or(Norm::L1Mean),
-            edge_loss: config.edge_loss.parse().unwrap_or(EdgeLoss::Norm),
-            cross_weight: config.cross_weight,
-        }
-    }
-}
-
 /// Loss terms of one evaluation, named for the metrics log.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LossTerms {
@@ -51,55 +33,50 @@ pub struct LossTerms {
     pub terms: Vec<(&'static str, f32)>,
 }
 
-pub fn generator_config(m: &ModelConfig) -> GeneratorConfig {
-    GeneratorConfig::new(m.channels.clone())
-        .with_kernel_size(m.kernel_size)
-        .with_batch_norm(m.batch_norm)
-        .with_skip_connections(m.skip_connections)
-        .with_transposed_convolution(m.transposed_convolution)
-}
-
-/// The names of the loss terms of an architecture, in log order.
-pub fn term_names(architecture: &str) -> &'static [&'static str] {
-    if architecture == "common_edges" {
-        &["cross", "image_edge", "depth_edge"]
-    } else {
-        &["cross_1", "cross_2", "image_pair", "depth_pair"]
-    }
-}
-
 fn images(data: &[f32], n: usize, h: usize, w: usize, device: &Device) -> Tensor<4> {
     Tensor::<4>::from_data(TensorData::new(data.to_vec(), [n, 1, h, w]), device)
 }
 
 /// Reads the total and the terms back in one transfer (one device sync per step, which
-/// matters on wgpu), keeping the total as a graph for `backward`.
+/// matters on wgpu), keeping the total as a graph for `backward`. A failed read-back is an
+/// error, so no made-up number reaches `metrics.csv`.
 fn read_terms(
-    architecture: &str,
+    architecture: Architecture,
     total: Tensor<1>,
     terms: Vec<Tensor<1>>,
-) -> (Tensor<1>, LossTerms) {
+) -> Result<(Tensor<1>, LossTerms)> {
     let all = Tensor::cat(terms.into_iter().chain([total.clone()]).collect(), 0);
-    let values = all.try_into_vec_as::<f32>().unwrap_or_default();
-    let names = term_names(architecture);
-    let total_value = values.get(names.len()).copied().unwrap_or(f32::NAN);
+    let values = all
+        .try_into_vec_as::<f32>()
+        .map_err(|e| TrainError::Device(format!("reading the loss back: {e:?}")))?;
+    let names = architecture.term_names();
+    let total_value = *values.get(names.len()).ok_or_else(|| {
+        TrainError::Device(format!(
+            "the loss read back holds {} values, {} expected",
+            values.len(),
+            names.len() + 1
+        ))
+    })?;
     let terms = names.iter().copied().zip(values).collect();
-    (
+    Ok((
         total,
         LossTerms {
             total: total_value,
             terms,
         },
-    )
+    ))
 }
 
 impl Network {
     pub fn init(m: &ModelConfig, device: &Device) -> Network {
-        let g = generator_config(m);
-        let net = if m.architecture == "common_edges" {
-            Network::CommonEdges(CommonEdgesConfig::new(g).init(device))
-        } else {
-            Network::DoubleSiamese(DoubleSiameseConfig::new(g).init(device))
+        let g = m.generator.clone();
+        let net = match m.architecture {
+            Architecture::CommonEdges => {
+                Network::CommonEdges(CommonEdgesConfig::new(g).init(device))
+            }
+            Architecture::DoubleSiamese => {
+                Network::DoubleSiamese(DoubleSiameseConfig::new(g).init(device))
+            }
         };
         // Parameters initialise lazily at first use; draw them now, in a fixed order, so the
         // seed alone decides the weights.
@@ -107,7 +84,7 @@ impl Network {
         net
     }
 
-    pub fn to_bytes(&self) -> Result<Vec<u8>, RecordError> {
+    pub fn to_bytes(&self) -> std::result::Result<Vec<u8>, RecordError> {
         let bytes = match self {
             Network::DoubleSiamese(m) => m.clone().into_record().into_bytes()?,
             Network::CommonEdges(m) => m.clone().into_record().into_bytes()?,
@@ -116,7 +93,7 @@ impl Network {
     }
 
     /// Loads weights saved by `to_bytes`; an architecture mismatch is an error, not a panic.
-    pub fn load_bytes(self, bytes: Vec<u8>) -> Result<Network, RecordError> {
+    pub fn load_bytes(self, bytes: Vec<u8>) -> std::result::Result<Network, RecordError> {
         let record =
             burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))?;
         Ok(match self {
@@ -147,9 +124,9 @@ impl Network {
         batch: &Batch,
         h: usize,
         w: usize,
-        loss: LossSettings,
+        loss: LossConfig,
         device: &Device,
-    ) -> (Tensor<1>, LossTerms) {
+    ) -> Result<(Tensor<1>, LossTerms)> {
         let norm = loss.norm;
         match (self, batch) {
             (Network::DoubleSiamese(m), Batch::Pairs(b)) => {
@@ -163,7 +140,7 @@ impl Network {
                 let delta = Tensor::<1>::from_data(TensorData::new(b.delta.clone(), [n]), device);
                 let l = double_siamese_loss(out.k11, out.k12, out.k21, out.k22, delta, norm);
                 read_terms(
-                    "double_siamese",
+                    Architecture::DoubleSiamese,
                     l.total,
                     vec![l.cross_1, l.cross_2, l.image_pair, l.depth_pair],
                 )
@@ -183,12 +160,14 @@ impl Network {
                     loss.cross_weight,
                 );
                 read_terms(
-                    "common_edges",
+                    Architecture::CommonEdges,
                     l.total,
                     vec![l.cross, l.image_edge, l.depth_edge],
                 )
             }
-            _ => unreachable!("the batch kind follows the architecture"),
+            _ => Err(TrainError::Model(
+                "a batch of the other architecture's kind".into(),
+            )),
         }
     }
 
@@ -198,10 +177,10 @@ impl Network {
         batch: &Batch,
         h: usize,
         w: usize,
-        loss: LossSettings,
+        loss: LossConfig,
         device: &Device,
-    ) -> LossTerms {
-        self.loss(batch, h, w, loss, device).1
+    ) -> Result<LossTerms> {
+        Ok(self.loss(batch, h, w, loss, device)?.1)
     }
 
     /// One optimiser step on a batch.
@@ -210,12 +189,12 @@ impl Network {
         batch: &Batch,
         h: usize,
         w: usize,
-        loss: LossSettings,
+        loss: LossConfig,
         lr: f64,
         optim: &mut ModuleOptimizer,
         device: &Device,
-    ) -> (Network, LossTerms) {
-        let (loss, terms) = self.loss(batch, h, w, loss, device);
+    ) -> Result<(Network, LossTerms)> {
+        let (loss, terms) = self.loss(batch, h, w, loss, device)?;
         let grads = loss.backward();
         let net = match self {
             Network::DoubleSiamese(m) => {
@@ -227,6 +206,6 @@ impl Network {
                 Network::CommonEdges(optim.step(lr, m, g))
             }
         };
-        (net, terms)
+        Ok((net, terms))
     }
 }

@@ -1,7 +1,6 @@
 //! The training loop (docs/architecture.md, "Runs"): run directory, metrics, validation, checkpoints,
 //! resume, progress.
 
-use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -9,21 +8,18 @@ use burn::optim::decay::WeightDecayConfig;
 use burn::optim::{AdamConfig, ModuleOptimizer};
 use burn::prelude::Device;
 
-use commonrep_data::image_io::{save_rgb, write_atomic};
-
 use crate::backend::Backend;
 use crate::cache::FrameSet;
 use crate::checkpoint::{self, CheckpointState};
 use crate::config::TrainConfig;
 use crate::data::{edge_batch, pair_batch, prepare_splits, TRAIN_STREAM, VALIDATION_STREAM};
 use crate::error::{Result, TrainError};
-use crate::network::{term_names, Batch, LossSettings, LossTerms, Network};
-use crate::plot::loss_curve;
+use crate::network::{Batch, Network};
+use crate::progress::{StepRecord, StepReporter};
+use crate::run_folder::{self, RunFolder};
+use commonrep_model::Architecture;
 
-pub const CONFIG_FILE: &str = "config.toml";
-pub const METRICS_FILE: &str = "metrics.csv";
-pub const LOG_FILE: &str = "train.log";
-pub const CURVE_FILE: &str = "loss.png";
+pub use crate::run_folder::{CONFIG_FILE, CURVE_FILE, LOG_FILE, METRICS_FILE};
 /// Fault injection for the resume tests: abort the process (as `kill -9` would) right after
 /// this many steps have been logged.
 pub const ABORT_ENV: &str = "COMMONREP_ABORT_AFTER_STEP";
@@ -39,6 +35,7 @@ pub struct TrainOptions {
 #[derive(Debug, Clone)]
 pub struct TrainSummary {
     pub run_dir: PathBuf,
+    pub backend: Backend,
     pub first_step: usize,
     pub steps: usize,
     pub final_loss: f32,
@@ -53,6 +50,46 @@ pub struct TrainSummary {
     pub batch_ms: f64,
     /// The process's peak resident memory (Linux `VmHWM`), MiB.
     pub peak_resident_mib: Option<f64>,
+}
+
+/// What `commonrep train` prints when it finishes: the steps and their speed, the data's
+/// preparation, and the run folder.
+impl std::fmt::Display for TrainSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.steps == 0 {
+            writeln!(
+                f,
+                "nothing to train: the run is complete at step {}",
+                self.first_step
+            )?;
+        } else {
+            writeln!(
+                f,
+                "trained steps {}..{} in {:.1} s ({:.1} pairs/s on {}); final loss {:.5}{}",
+                self.first_step,
+                self.first_step + self.steps,
+                self.seconds,
+                self.pairs_per_second,
+                self.backend,
+                self.final_loss,
+                self.validation_loss
+                    .map(|v| format!(", validation loss {v:.5}"))
+                    .unwrap_or_default()
+            )?;
+        }
+        writeln!(
+            f,
+            "data: {} frames prepared or found in the cache in {:.1} s ({:.1} frames/s); {:.2} ms per batch read from the cache{}",
+            self.frames_prepared,
+            self.prepare_seconds,
+            self.frames_prepared as f64 / self.prepare_seconds.max(1e-9),
+            self.batch_ms,
+            self.peak_resident_mib
+                .map(|m| format!("; peak resident memory {m:.0} MiB"))
+                .unwrap_or_default()
+        )?;
+        write!(f, "run directory: {}", self.run_dir.display())
+    }
 }
 
 /// The process's peak resident set size from `/proc/self/status` (`None` off Linux).
@@ -96,7 +133,7 @@ pub fn batch(
     size: usize,
 ) -> Result<Batch> {
     let s = &config.data.sampler;
-    Ok(if config.model.architecture == "common_edges" {
+    Ok(if config.model.architecture == Architecture::CommonEdges {
         let augment = (stream == TRAIN_STREAM && config.data.augment.is_active())
             .then_some(&config.data.augment);
         Batch::Edges(edge_batch(
@@ -121,10 +158,6 @@ pub fn batch(
     })
 }
 
-fn loss(config: &TrainConfig) -> LossSettings {
-    LossSettings::of(&config.loss)
-}
-
 /// Mean validation loss over the configured number of fixed batches.
 pub fn validate(
     config: &TrainConfig,
@@ -144,169 +177,90 @@ pub fn validate(
             VALIDATION_STREAM,
             config.training.batch_size,
         )?;
-        sum += valid.evaluate(&b, h, w, loss(config), &device).total;
+        sum += valid.evaluate(&b, h, w, config.loss, &device)?.total;
     }
     Ok(sum / config.training.validation_batches as f32)
 }
 
-struct RunFiles {
-    metrics: PathBuf,
-    log: std::fs::File,
-}
-
-impl RunFiles {
-    fn log(&mut self, line: &str) -> Result<()> {
-        writeln!(self.log, "{line}").map_err(|e| TrainError::io(LOG_FILE, e))
+/// The network and optimiser a run starts from, and the steps already done: fresh from the
+/// seed, from another run's weights (`training.init_from`, a fine-tuning run's first start), or
+/// from the run's own checkpoint on a resume.
+fn starting_point(
+    config: &TrainConfig,
+    device: &Device,
+    resume_from: Option<&Path>,
+) -> Result<(Network, ModuleOptimizer, usize)> {
+    let net = Network::init(&config.model, device);
+    let optim = optimizer(config);
+    if let Some(dir) = resume_from {
+        let (net, state) = checkpoint::load_network(dir, &config.model, net)?;
+        // The optimiser's state is keyed by parameter ids, which the model record restores:
+        // model first, then optimiser.
+        let optim = checkpoint::load_optimizer(dir, optim)?;
+        return Ok((net, optim, state.step));
     }
-}
-
-fn metrics_header(config: &TrainConfig) -> String {
-    let terms = term_names(&config.model.architecture).join(",");
-    format!("step,epoch,learning_rate,loss,{terms},validation_loss,pairs_per_s")
-}
-
-/// Keeps the header and the rows of steps `<= step` (rows past a checkpoint belong to work the
-/// resumed run redoes).
-fn truncate_metrics(path: &Path, step: usize) -> Result<()> {
-    let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
-    let mut kept = String::new();
-    for (i, line) in text.lines().enumerate() {
-        let row_step = line.split(',').next().and_then(|s| s.parse::<usize>().ok());
-        if i == 0 || row_step.is_some_and(|s| s <= step) {
-            kept.push_str(line);
-            kept.push('\n');
-        }
-    }
-    Ok(write_atomic(path, kept.as_bytes())?)
-}
-
-/// (step, loss) and (step, validation loss) series from `metrics.csv`.
-/// Draws the run's loss figure from its metrics file.
-fn write_curve(run_dir: &Path, metrics: &Path) -> Result<()> {
-    let (train_curve, val_curve) = read_curves(metrics);
-    save_rgb(
-        &run_dir.join(CURVE_FILE),
-        &loss_curve(&train_curve, &val_curve)?,
-    )?;
-    Ok(())
-}
-
-fn read_curves(path: &Path) -> (Vec<(usize, f32)>, Vec<(usize, f32)>) {
-    let text = std::fs::read_to_string(path).unwrap_or_default();
-    let (mut train, mut validation) = (Vec::new(), Vec::new());
-    for line in text.lines().skip(1) {
-        let cols: Vec<&str> = line.split(',').collect();
-        let n = cols.len();
-        let Some(step) = cols.first().and_then(|s| s.parse().ok()) else {
-            continue;
-        };
-        if let Some(l) = cols.get(3).and_then(|s| s.parse().ok()) {
-            train.push((step, l));
-        }
-        if let Some(v) = n
-            .checked_sub(2)
-            .and_then(|i| cols.get(i))
-            .and_then(|s| s.parse().ok())
-        {
-            validation.push((step, v));
-        }
-    }
-    (train, validation)
-}
-
-fn progress_line(step: usize, steps: usize, loss: f32, elapsed: f64, done_here: usize) -> String {
-    const BAR: usize = 30;
-    let filled = BAR * step / steps.max(1);
-    let eta = if done_here > 0 {
-        elapsed / done_here as f64 * (steps - step) as f64
-    } else {
-        0.0
+    let Some(source) = &config.training.init_from else {
+        return Ok((net, optim, 0));
     };
-    format!(
-        "[{}{}] {step}/{steps} loss {loss:.4} eta {:.0}m{:02.0}s",
-        "=".repeat(filled),
-        " ".repeat(BAR - filled),
-        (eta / 60.0).floor(),
-        eta % 60.0
-    )
+    let dir = checkpoint::find(source).ok_or_else(|| TrainError::ConfigFile {
+        path: source.clone(),
+        message: "`training.init_from`: no complete checkpoint in this run folder".into(),
+    })?;
+    let (net, _) = checkpoint::load_network(&dir, &config.model, net).map_err(|e| {
+        TrainError::ConfigFile {
+            path: source.clone(),
+            message: format!("`training.init_from`: {e}"),
+        }
+    })?;
+    Ok((net, optim, 0))
+}
+
+/// Whether a checkpoint is written after `done` steps: every `checkpoint_interval` and at the end.
+fn checkpoint_due(config: &TrainConfig, done: usize) -> bool {
+    done % config.training.checkpoint_interval == 0 || done == config.training.steps
+}
+
+/// Writes the checkpoint of `done` steps, with the metrics it covers flushed first and the loss
+/// figure redrawn.
+fn save_checkpoint(
+    folder: &mut RunFolder,
+    config: &TrainConfig,
+    net: &Network,
+    optim: &ModuleOptimizer,
+    done: usize,
+) -> Result<()> {
+    folder.flush()?;
+    checkpoint::save(
+        folder.dir(),
+        net,
+        optim,
+        &CheckpointState {
+            step: done,
+            model: config.model.clone(),
+        },
+    )?;
+    folder.draw_curve()
 }
 
 /// Trains per `config` into `run_dir` (created; with `resume`, continued from its checkpoint).
 pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Result<TrainSummary> {
-    let config_path = run_dir.join(CONFIG_FILE);
-    let existing = checkpoint::find(run_dir);
-    if options.resume {
-        let saved = TrainConfig::load(&config_path, &[])?;
-        if &saved != config {
-            return Err(TrainError::ConfigFile {
-                path: config_path,
-                message: "--resume needs the run's own config; the given one differs (use the run's config.toml or a new --out)".into(),
-            });
-        }
-    } else if config_path.exists() || existing.is_some() {
-        return Err(TrainError::ConfigFile {
-            path: config_path,
-            message: "the output folder already holds a run; pass --resume to continue it or choose another --out".into(),
-        });
-    }
+    let resume_from = run_folder::check(run_dir, config, options.resume)?;
     let prepare_start = Instant::now();
     let prepared = prepare_data(config, options.progress)?;
     let prepare_seconds = prepare_start.elapsed().as_secs_f64();
     let frames_prepared = prepared.train.len() + prepared.validation.len();
-    std::fs::create_dir_all(run_dir).map_err(|e| TrainError::io(run_dir, e))?;
-    write_atomic(&config_path, config.to_toml().as_bytes())?;
 
     let device = options.backend.device().autodiff();
     device.seed(config.training.seed);
-    let mut net = Network::init(&config.model, &device);
-    let mut optim = optimizer(config);
-    let mut first_step = 0;
-    let metrics = run_dir.join(METRICS_FILE);
-    let resume_from = existing.as_ref().filter(|_| options.resume);
-    if let (None, Some(source)) = (resume_from, &config.training.init_from) {
-        let dir = checkpoint::find(source).ok_or_else(|| TrainError::ConfigFile {
-            path: source.clone(),
-            message: "`training.init_from`: no complete checkpoint in this run folder".into(),
-        })?;
-        net = checkpoint::load_network(&dir, &config.model, net)
-            .map_err(|e| TrainError::ConfigFile {
-                path: config_path.clone(),
-                message: format!("`training.init_from` = {}: {e}", source.display()),
-            })?
-            .0;
-    }
-    if let Some(dir) = resume_from {
-        let (loaded, state) = checkpoint::load_network(dir, &config.model, net)?;
-        net = loaded;
-        // The optimiser's state is keyed by parameter ids, which the model record restores:
-        // model first, then optimiser.
-        optim = checkpoint::load_optimizer(dir, optim)?;
-        first_step = state.step;
-        truncate_metrics(&metrics, first_step)?;
-    } else {
-        write_atomic(&metrics, format!("{}\n", metrics_header(config)).as_bytes())?;
-    }
-    let log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(run_dir.join(LOG_FILE))
-        .map_err(|e| TrainError::io(run_dir.join(LOG_FILE), e))?;
-    let mut files = RunFiles {
-        metrics: metrics.clone(),
-        log,
-    };
-    let mut metrics_out = std::fs::OpenOptions::new()
-        .append(true)
-        .open(&files.metrics)
-        .map_err(|e| TrainError::io(&metrics, e))?;
+    let (mut net, mut optim, first_step) =
+        starting_point(config, &device, resume_from.as_deref())?;
+    let mut folder = RunFolder::open(run_dir, config, resume_from.map(|_| first_step))?;
 
     let steps = config.training.steps;
     let abort_after: Option<usize> = std::env::var(ABORT_ENV).ok().and_then(|v| v.parse().ok());
-    let terminal = options.progress && std::io::stderr().is_terminal();
     let (h, w) = config.train_size();
-    let loss_settings = loss(config);
     let bs = config.training.batch_size;
-    files.log(&format!(
+    folder.log(&format!(
         "{} {} on {}: {} train / {} validation frames at {w}x{h}, steps {first_step}..{steps}, batch {bs}",
         if first_step > 0 { "resuming" } else { "training" },
         config.model.architecture,
@@ -314,34 +268,31 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
         prepared.train.len(),
         prepared.validation.len()
     ))?;
-    if config.model.architecture == "common_edges" {
+    if config.model.architecture == Architecture::CommonEdges {
         let share = prepared.train.edge_share();
         let line = format!(
             "edge target `{}`: {:.2} % of the training pixels on an edge",
-            config.data.target.kind,
+            config.data.target.kind.key(),
             100.0 * share
         );
-        files.log(&line)?;
+        folder.log(&line)?;
         if options.progress {
             eprintln!("{line}");
         }
     }
+    let reporter = StepReporter::new(first_step, steps, options.progress);
     let start = Instant::now();
-    let mut last = LossTerms {
-        total: f32::NAN,
-        terms: Vec::new(),
-    };
+    let mut last_loss = f32::NAN;
     let mut last_validation = None;
-    let plain_every = (steps / 20).max(1);
     let mut batch_seconds = 0.0;
     for step in first_step..steps {
         let t0 = Instant::now();
         let b = batch(config, &prepared.train, step as u64, TRAIN_STREAM, bs)?;
         batch_seconds += t0.elapsed().as_secs_f64();
         let lr = config.learning_rate(step);
-        let (next, terms) = net.step(&b, h, w, loss_settings, lr, &mut optim, &device);
+        let (next, terms) = net.step(&b, h, w, config.loss, lr, &mut optim, &device)?;
         net = next;
-        let pairs_per_s = bs as f64 / t0.elapsed().as_secs_f64();
+        let pairs_per_second = bs as f64 / t0.elapsed().as_secs_f64();
         let done = step + 1;
         let validation = if done % config.training.validation_interval == 0 || done == steps {
             let v = validate(config, &net, &prepared.validation, &device)?;
@@ -350,85 +301,46 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
         } else {
             None
         };
-        let epoch = done as f64 * bs as f64 / prepared.train.len() as f64;
-        let term_values: Vec<String> = terms.terms.iter().map(|(_, v)| format!("{v:.6}")).collect();
-        writeln!(
-            metrics_out,
-            "{done},{epoch:.3},{lr:.6e},{:.6},{},{},{pairs_per_s:.2}",
-            terms.total,
-            term_values.join(","),
-            validation.map(|v| format!("{v:.6}")).unwrap_or_default()
-        )
-        .map_err(|e| TrainError::io(&metrics, e))?;
-        let line = format!(
-            "step {done}/{steps} loss {:.5} ({}){} lr {lr:.2e} {pairs_per_s:.1} pairs/s",
-            terms.total,
-            terms
-                .terms
-                .iter()
-                .map(|(n, v)| format!("{n} {v:.4}"))
-                .collect::<Vec<_>>()
-                .join(", "),
-            validation
-                .map(|v| format!(" validation {v:.5}"))
-                .unwrap_or_default()
-        );
-        files.log(&line)?;
-        if terminal {
-            let elapsed = start.elapsed().as_secs_f64();
-            eprint!(
-                "\r{}",
-                progress_line(done, steps, terms.total, elapsed, done - first_step)
-            );
-        } else if options.progress
-            && (done % plain_every == 0 || validation.is_some() || done == steps)
-        {
-            eprintln!("{line}");
-        }
-        last = terms;
-        if done % config.training.checkpoint_interval == 0 || done == steps {
-            metrics_out
-                .flush()
-                .map_err(|e| TrainError::io(&metrics, e))?;
-            checkpoint::save(
-                run_dir,
-                &net,
-                &optim,
-                &CheckpointState {
-                    step: done,
-                    model: config.model.clone(),
-                },
-            )?;
-            write_curve(run_dir, &metrics)?;
+        reporter.report(
+            &mut folder,
+            &StepRecord {
+                done,
+                epoch: done as f64 * bs as f64 / prepared.train.len() as f64,
+                learning_rate: lr,
+                terms: &terms,
+                validation,
+                pairs_per_second,
+            },
+        )?;
+        last_loss = terms.total;
+        if checkpoint_due(config, done) {
+            save_checkpoint(&mut folder, config, &net, &optim, done)?;
         }
         if abort_after == Some(done) {
-            metrics_out
-                .flush()
-                .map_err(|e| TrainError::io(&metrics, e))?;
+            folder.flush()?;
             std::process::abort();
         }
     }
-    if terminal {
-        eprintln!();
-    }
+    reporter.finish();
     if first_step >= steps {
         // A resume of a finished run trains nothing; it redraws the figure from metrics.csv,
         // so a run trained with an older build gets the current figure.
-        write_curve(run_dir, &metrics)?;
+        folder.draw_curve()?;
     }
     let seconds = start.elapsed().as_secs_f64();
     let run_steps = steps.saturating_sub(first_step);
     let batch_ms = 1000.0 * batch_seconds / run_steps.max(1) as f64;
     let peak = peak_resident_mib();
-    files.log(&format!(
+    folder.log(&format!(
         "done in {seconds:.1} s; data: {frames_prepared} frames prepared in {prepare_seconds:.1} s, {batch_ms:.2} ms per batch; peak resident memory {}",
         peak.map_or("unknown".to_string(), |m| format!("{m:.0} MiB"))
     ))?;
     Ok(TrainSummary {
         run_dir: run_dir.to_path_buf(),
+        backend: options.backend,
         first_step,
         steps: run_steps,
-        final_loss: last.total,
+        final_loss: last_loss,
         validation_loss: last_validation,
         seconds,
         pairs_per_second: (run_steps * bs) as f64 / seconds.max(1e-9),

@@ -34,9 +34,11 @@ impl FromStr for Appearance {
         match s {
             "plain" => Ok(Appearance::Plain),
             "randomised" => Ok(Appearance::Randomised),
-            _ => Err(DataError::Argument(format!(
-                "appearance `{s}` is not `plain` or `randomised`"
-            ))),
+            _ => Err(DataError::UnknownChoice {
+                what: "appearance",
+                value: s.into(),
+                choices: "plain or randomised",
+            }),
         }
     }
 }

@@ -46,9 +46,32 @@ impl std::str::FromStr for SynthCamera {
         match s {
             "pinhole" => Ok(SynthCamera::Pinhole),
             "fisheye" => Ok(SynthCamera::Fisheye),
-            _ => Err(DataError::Argument(format!(
-                "camera `{s}` is not `pinhole` or `fisheye`"
-            ))),
+            _ => Err(DataError::UnknownChoice {
+                what: "camera model",
+                value: s.into(),
+                choices: "pinhole or fisheye",
+            }),
+        }
+    }
+}
+
+/// The kind of scene generated; streets are the only one so far.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SceneKind {
+    #[default]
+    Street,
+}
+
+impl std::str::FromStr for SceneKind {
+    type Err = DataError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "street" => Ok(SceneKind::Street),
+            _ => Err(DataError::UnknownChoice {
+                what: "scene kind",
+                value: s.into(),
+                choices: "street",
+            }),
         }
     }
 }
@@ -92,39 +115,46 @@ impl Default for SynthConfig {
 
 impl SynthConfig {
     pub fn validate(&self) -> Result<()> {
+        let bad = |option, why: String| Err(DataError::Synth { option, why });
         if self.frames == 0 {
-            return Err(DataError::Argument("--frames must be at least 1".into()));
+            return bad("frames", "must be at least 1".into());
         }
         if self.drives == 0 {
-            return Err(DataError::Argument("--drives must be at least 1".into()));
+            return bad("drives", "must be at least 1".into());
         }
         // A street is as long as its drive, and poses and manifests hold every frame: the
         // counts are bounded before anything is allocated from them.
         if self.frames > MAX_FRAMES_PER_DRIVE {
-            return Err(DataError::Argument(format!(
-                "--frames {} exceeds the limit of {MAX_FRAMES_PER_DRIVE} frames per drive",
-                self.frames
-            )));
+            return bad(
+                "frames",
+                format!(
+                    "{} exceeds the limit of {MAX_FRAMES_PER_DRIVE} frames per drive",
+                    self.frames
+                ),
+            );
         }
         if self.drives > MAX_DRIVES {
-            return Err(DataError::Argument(format!(
-                "--drives {} exceeds the limit of {MAX_DRIVES} drives",
-                self.drives
-            )));
+            return bad(
+                "drives",
+                format!("{} exceeds the limit of {MAX_DRIVES} drives", self.drives),
+            );
         }
         if self.width == 0
             || self.height == 0
             || self.width % SIZE_MULTIPLE != 0
             || self.height % SIZE_MULTIPLE != 0
         {
-            return Err(DataError::Argument(format!(
-                "size {}x{} is not a multiple of {SIZE_MULTIPLE} in both directions",
-                self.width, self.height
-            )));
+            return bad(
+                "size",
+                format!(
+                    "{}x{} is not a multiple of {SIZE_MULTIPLE} in both directions",
+                    self.width, self.height
+                ),
+            );
         }
         if let Some(why) = crate::camera::image_size_problem(self.width as u64, self.height as u64)
         {
-            return Err(DataError::Argument(why));
+            return bad("size", why);
         }
         Ok(())
     }
@@ -170,6 +200,29 @@ pub struct SynthSummary {
     pub drives: Vec<PathBuf>,
     pub frames: usize,
     pub points_per_scan: f64,
+}
+
+/// How many drive folders a summary lists by name.
+const LISTED_DRIVES: usize = 5;
+
+impl std::fmt::Display for SynthSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} drive(s) x {} frames in {}, {:.0} points per scan",
+            self.drives.len(),
+            self.frames,
+            self.root.display(),
+            self.points_per_scan
+        )?;
+        for d in self.drives.iter().take(LISTED_DRIVES) {
+            write!(f, "\n  {}", d.display())?;
+        }
+        if self.drives.len() > LISTED_DRIVES {
+            write!(f, "\n  ... and {} more", self.drives.len() - LISTED_DRIVES)?;
+        }
+        Ok(())
+    }
 }
 
 /// The drive folder name of drive `k`.

@@ -16,9 +16,28 @@ use commonrep_train::Backend;
 
 use crate::evaluation::pairs::{evaluate_pairs, EvalFrame, PairResult};
 use crate::matching::{detect, match_features, Detector};
-use crate::report::{json_rows, markdown_table, pairs_csv, summarise, RowSummary};
+use crate::report::{json_header, run_sentence};
+use crate::evaluation::report::{json_rows, markdown_table, pairs_csv, summarise, RowSummary};
 use crate::run_data::{commit, grey_rgb, test_data, TestSplit};
 use crate::{EvalError, Result};
+
+/// How many pairs to evaluate: at most N (the first of the test frames) or all, written `N` or
+/// `all`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PairLimit(pub Option<usize>);
+
+impl std::str::FromStr for PairLimit {
+    type Err = EvalError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "all" => Ok(PairLimit(None)),
+            n => n.parse().map(|n| PairLimit(Some(n))).map_err(|_| EvalError::Option {
+                option: "pairs",
+                why: format!("`{n}` is not a number or `all`"),
+            }),
+        }
+    }
+}
 
 #[derive(Debug, Clone)]
 pub struct EvalOptions {
@@ -127,14 +146,15 @@ fn match_drawing(
 pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result<EvalReport> {
     check_new_folder(out)?;
     if options.gap == 0 {
-        return Err(EvalError::Input("--gap must be at least 1".into()));
+        return Err(EvalError::Option {
+            option: "gap",
+            why: "must be at least 1".into(),
+        });
     }
     let run = Run::open(run_dir, options.backend)?;
     let (split, split_label) = match (options.training_source, &options.data) {
         (Some(_), Some(_)) => {
-            return Err(EvalError::Input(
-                "give either --training-source or another data source, not both".into(),
-            ))
+            return Err(EvalError::Conflict("training_source", "data"))
         }
         (Some(k), None) => (
             TestSplit::Training(k),
@@ -158,11 +178,11 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     // `pairs` is "at most N": a short split is evaluated whole, and the report says how many.
     let pairs = options.pairs.map_or(available, |n| n.min(available));
     if pairs == 0 {
-        return Err(EvalError::Input(format!(
-            "{} test frames ({range}) give no pair at gap {}",
-            prepared.len(),
-            options.gap,
-        )));
+        return Err(EvalError::NoPairs {
+            frames: prepared.len(),
+            range: range.to_string(),
+            gap: options.gap,
+        });
     }
     let mut frames = Vec::with_capacity(prepared.len());
     for (i, p) in prepared.into_iter().enumerate() {
@@ -186,37 +206,35 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     };
     let commit = commit();
     let table = markdown_table(&rows);
-    let m = &run.config.model;
     let markdown = format!(
-        "# commonrep evaluation\n\nRun `{}` ({} network, channels {:?}, {}x{}), {pairs} pairs of frames t and t+{} ({pairs_asked}) from {} frames {range} ({split_label}), on {}.\n\n{table}\n\
+        "# commonrep evaluation\n\n{}, {pairs} pairs of frames t and t+{} ({pairs_asked}) from {} frames {range} ({split_label}), on {}.\n\n{table}\n\
          Distances are mean descriptor distances of the cross-checked matches divided by the image-vs-image row's (paper table 1). \
          Reprojection error: mean over RANSAC inliers under the fitted model (homography for t vs t, fundamental matrix for t vs t+k), 3 px threshold. \
          Ground-truth error: pixel distance for t vs t; for t vs t+k the depth-side keypoint lifted with its depth, moved with the relative pose and projected (only where poses are known). \
          Correct: ground-truth error under 3 px.\n\nCommit {}.\n",
-        run_dir.display(),
-        m.architecture,
-        m.channels,
-        data.width,
-        data.height,
+        run_sentence(run_dir, &run.config),
         options.gap,
         seq.name,
         options.backend,
         commit
     );
-    let json = serde_json::json!({
-        "run": run_dir.display().to_string(),
-        "commit": commit,
-        "config": run.config.to_toml(),
-        "data": seq.source.display().to_string(),
-        "frames": range.to_string(),
-        "split": split_label,
-        "pairs": pairs,
-        "pairs_asked": options.pairs,
-        "pairs_available": available,
-        "gap": options.gap,
-        "backend": options.backend.to_string(),
-        "rows": json_rows(&rows),
-    });
+    let mut json = json_header(
+        run_dir,
+        &run.config,
+        &commit,
+        &seq.source,
+        &range.to_string(),
+        &options.backend.to_string(),
+    )?;
+    json.extend([
+        ("split".into(), split_label.clone().into()),
+        ("pairs".into(), pairs.into()),
+        ("pairs_asked".into(), options.pairs.into()),
+        ("pairs_available".into(), available.into()),
+        ("gap".into(), options.gap.into()),
+        ("rows".into(), json_rows(&rows)),
+    ]);
+    let json = serde_json::Value::Object(json);
     write_folder_atomic(out, |tmp| -> Result<()> {
         crate::report::write_texts(tmp, &markdown, &json, "pairs.csv", &pairs_csv(&results))?;
         for (i, f) in frames.iter().take(options.panels).enumerate() {

@@ -4,3 +4,5 @@
 pub mod command;
 /// The algorithm: the rows, their matching and ground-truth errors per pair.
 pub mod pairs;
+/// The report: rows aggregated over pairs, `report.md`, `report.json` and `pairs.csv`.
+pub mod report;

@@ -2,30 +2,25 @@
 //! from perturbed priors, with the CR and the no-learning baselines, and writes a report folder
 //! (Markdown, JSON, per-frame CSV, figures) that appears whole or not at all.
 
-use std::fmt::Write as _;
 use std::path::Path;
 
-use image::{Rgb, RgbImage};
-use nalgebra::Isometry3;
-
-use commonrep_data::image_io::{check_new_folder, overlay_depth, save_rgb, write_folder_atomic};
-use commonrep_data::preprocess::DepthEncoding;
+use commonrep_data::image_io::check_new_folder;
 use commonrep_data::sampler::SplitMix64;
 use commonrep_data::{DepthRange, FrameRange, ImageF32};
 use commonrep_train::config::DataSource;
 use commonrep_train::data::{network_camera, open_source, prepare};
 use commonrep_train::inference::Run;
-use commonrep_train::plot::{captioned_grid, charts_figure, Chart, Series};
 use commonrep_train::Backend;
 
 use crate::localization::pnp::{
-    build_map, draw_perturbation, localize_frame, perturbed_prior, pose_error, render, Failure,
-    FrameLocalization, Iteration, Lifting, LocalizeInput, Method, PlausibilityGate, PnpFailure,
-    PoseError, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
+    build_map, draw_perturbation, localize_frame, perturbed_prior, Lifting, LocalizeInput, Method,
+    PlausibilityGate,
+};
+use crate::localization::report::{
+    localisation_panel, summarise, write_report, FrameResult, ReportInputs, StageSummary,
 };
 use crate::matching::Detector;
-use crate::report::{mean, median, opt};
-use crate::run_data::{commit, grey_rgb, test_data, TestSplit};
+use crate::run_data::{test_data, TestSplit};
 use crate::{EvalError, Result};
 
 /// docs/architecture.md, "Localisation metrics"'s default perturbation limits, per axis.
@@ -81,390 +76,43 @@ impl Default for LocalizeOptions {
     }
 }
 
-/// One method at one stage (0: the prior, k: after iteration k), over the frames.
-#[derive(Debug, Clone, PartialEq)]
-pub struct StageSummary {
-    pub method: Method,
-    pub stage: usize,
-    pub frames: usize,
-    pub localised: usize,
-    pub too_few_matches: usize,
-    /// PnP answers the plausibility gate rejected.
-    pub rejected: usize,
-    /// The PnP failures by cause, in the order of [`PnpFailure::KEYS`].
-    pub pnp_causes: [usize; PnpFailure::KEYS.len()],
-    pub translation_median: Option<f64>,
-    pub translation_mean: Option<f64>,
-    pub rotation_median: Option<f64>,
-    pub rotation_mean: Option<f64>,
-    /// Share of all frames (failures count as outside) within 0.5 m and 2 degrees.
-    pub share_within: f64,
-    /// Per-frame means of this iteration's matches, lifted correspondences, correct ones (the
-    /// true pose within 3 px) and PnP inliers; `None` for the prior.
-    pub stages: Option<[f64; 4]>,
-}
-
-/// One localised frame: its index and every method's result.
-#[derive(Debug, Clone)]
-pub struct FrameResult {
-    pub frame: usize,
-    pub map_points: usize,
-    pub map_scans: usize,
-    /// Median distance from the neighbouring scans to the frame's own scan (map mode), m.
-    pub map_agreement_m: Option<f64>,
-    pub results: Vec<FrameLocalization>,
-}
-
 pub struct LocalizeReport {
     pub frames: Vec<FrameResult>,
     pub summaries: Vec<StageSummary>,
     pub markdown: String,
 }
 
-impl StageSummary {
-    /// All PnP failures, whatever their cause.
-    pub fn pnp_failed(&self) -> usize {
-        self.pnp_causes.iter().sum()
-    }
-}
-
-/// Summaries of every method and stage (the prior once, under the first method's results).
-pub fn summarise(frames: &[FrameResult], iterations: usize) -> Vec<StageSummary> {
-    let mut out = Vec::new();
-    for method in Method::ALL {
-        let results: Vec<&FrameLocalization> = frames
-            .iter()
-            .flat_map(|f| f.results.iter().filter(|r| r.method == method))
-            .collect();
-        if results.is_empty() {
-            continue;
-        }
-        for stage in 0..=iterations {
-            let errors: Vec<_> = results
-                .iter()
-                .filter_map(|r| r.error_after(stage))
-                .collect();
-            let failures: Vec<Failure> = results
-                .iter()
-                .filter_map(|r| r.failure_after(stage))
-                .collect();
-            let t: Vec<f64> = errors.iter().map(|e| e.translation_m).collect();
-            let r: Vec<f64> = errors.iter().map(|e| e.rotation_deg).collect();
-            out.push(StageSummary {
-                method,
-                stage,
-                frames: results.len(),
-                localised: errors.len(),
-                too_few_matches: failures
-                    .iter()
-                    .filter(|&&f| f == Failure::TooFewMatches)
-                    .count(),
-                rejected: failures
-                    .iter()
-                    .filter(|&&f| f == Failure::Implausible)
-                    .count(),
-                pnp_causes: pnp_causes(&failures),
-                translation_mean: mean(t.iter().copied()),
-                translation_median: median(t),
-                rotation_mean: mean(r.iter().copied()),
-                rotation_median: median(r),
-                share_within: errors.iter().filter(|e| e.within()).count() as f64
-                    / results.len() as f64,
-                stages: stage_means(&results, stage),
-            });
-        }
-    }
-    out
-}
-
-fn pnp_causes(failures: &[Failure]) -> [usize; PnpFailure::KEYS.len()] {
-    let mut counts = [0; PnpFailure::KEYS.len()];
-    for cause in failures.iter().filter_map(Failure::pnp_cause) {
-        counts[cause.index()] += 1;
-    }
-    counts
-}
-
-fn stage_means(results: &[&FrameLocalization], stage: usize) -> Option<[f64; 4]> {
-    let its: Vec<_> = results
-        .iter()
-        .filter_map(|r| r.iterations.get(stage.checked_sub(1)?))
-        .collect();
-    if its.is_empty() {
-        return None;
-    }
-    let m =
-        |f: fn(&&Iteration) -> usize| its.iter().map(f).sum::<usize>() as f64 / its.len() as f64;
-    Some([
-        m(|i| i.matches),
-        m(|i| i.correspondences),
-        m(|i| i.correct),
-        m(|i| i.inliers),
-    ])
-}
-
-/// The PnP failures of the last iteration by cause, per method.
-pub fn pnp_causes_table(summaries: &[StageSummary], iterations: usize) -> String {
-    let mut s = format!(
-        "| method | PnP failures after iteration {iterations} | {} |\n|---|---|{}\n",
-        PnpFailure::KEYS.join(" | ").replace('_', " "),
-        "---|".repeat(PnpFailure::KEYS.len())
-    );
-    for r in summaries.iter().filter(|r| r.stage == iterations) {
-        let causes: Vec<String> = r.pnp_causes.iter().map(|n| n.to_string()).collect();
-        let _ = writeln!(
-            s,
-            "| {} | {} | {} |",
-            r.method.label(),
-            r.pnp_failed(),
-            causes.join(" | ")
-        );
-    }
-    s
-}
-
-/// What each stage keeps, per frame: matches, lifted correspondences, correct ones, inliers.
-pub fn stages_table(summaries: &[StageSummary]) -> String {
-    let mut s = String::from(
-        "| method | after | matches | lifted correspondences | correct (true pose within 3 px) | PnP inliers |\n\
-         |---|---|---|---|---|---|\n",
-    );
-    for r in summaries {
-        if let Some([matches, lifted, correct, inliers]) = r.stages {
-            let _ = writeln!(
-                s,
-                "| {} | iteration {} | {matches:.1} | {lifted:.1} | {correct:.1} | {inliers:.1} |",
-                r.method.label(),
-                r.stage
-            );
-        }
-    }
-    s
-}
-
-/// The summary table: the prior once, then every method after each iteration.
-pub fn markdown_table(summaries: &[StageSummary]) -> String {
-    let mut s = String::from(
-        "| method | after | localised | failures (too few matches / PnP / gate) | translation median / mean (m) | rotation median / mean (deg) | within 0.5 m and 2 deg |\n\
-         |---|---|---|---|---|---|---|\n",
-    );
-    let mut prior_written = false;
-    for r in summaries {
-        if r.stage == 0 {
-            if prior_written {
-                continue;
-            }
-            prior_written = true;
-        }
-        let (label, after) = if r.stage == 0 {
-            ("prior (no correction)", "-".to_string())
-        } else {
-            (r.method.label(), format!("iteration {}", r.stage))
-        };
-        let _ = writeln!(
-            s,
-            "| {label} | {after} | {} of {} | {} / {} / {} | {} / {} | {} / {} | {:.0} % |",
-            r.localised,
-            r.frames,
-            r.too_few_matches,
-            r.pnp_failed(),
-            r.rejected,
-            opt(r.translation_median, 3),
-            opt(r.translation_mean, 3),
-            opt(r.rotation_median, 2),
-            opt(r.rotation_mean, 2),
-            100.0 * r.share_within
-        );
-    }
-    s
-}
-
-pub fn frames_csv(frames: &[FrameResult]) -> String {
-    let mut s = String::from(
-        "frame,method,after_iteration,translation_error_m,rotation_error_deg,matches,correspondences,correct_correspondences,pnp_inliers,pose_taken,failure,pnp_cause\n",
-    );
-    for f in frames {
-        for r in &f.results {
-            let _ = writeln!(
-                s,
-                "{},{},0,{:.6},{:.6},,,,,,,",
-                f.frame,
-                r.method.key(),
-                r.prior_error.translation_m,
-                r.prior_error.rotation_deg
-            );
-            for (k, it) in r.iterations.iter().enumerate() {
-                let (t, rot) = it.error.map_or((String::new(), String::new()), |e| {
-                    (
-                        format!("{:.6}", e.translation_m),
-                        format!("{:.6}", e.rotation_deg),
-                    )
-                });
-                let _ = writeln!(
-                    s,
-                    "{},{},{},{t},{rot},{},{},{},{},{},{},{}",
-                    f.frame,
-                    r.method.key(),
-                    k + 1,
-                    it.matches,
-                    it.correspondences,
-                    it.correct,
-                    it.inliers,
-                    it.taken,
-                    it.failure.map_or("", |f| f.key()),
-                    it.failure
-                        .and_then(|f| f.pnp_cause())
-                        .map_or("", |c| c.key())
-                );
-            }
-        }
-    }
-    s
-}
-
-fn json_summaries(summaries: &[StageSummary]) -> serde_json::Value {
-    serde_json::Value::Array(
-        summaries
-            .iter()
-            .map(|r| {
-                serde_json::json!({
-                    "method": r.method.key(),
-                    "after_iteration": r.stage,
-                    "frames": r.frames,
-                    "localised": r.localised,
-                    "too_few_matches": r.too_few_matches,
-                    "pnp_failed": r.pnp_failed(),
-                    "rejected_by_gate": r.rejected,
-                    "pnp_failures_by_cause": PnpFailure::KEYS
-                        .iter()
-                        .zip(r.pnp_causes)
-                        .map(|(k, n)| (k.to_string(), serde_json::json!(n)))
-                        .collect::<serde_json::Map<_, _>>(),
-                    "translation_median_m": r.translation_median,
-                    "translation_mean_m": r.translation_mean,
-                    "rotation_median_deg": r.rotation_median,
-                    "rotation_mean_deg": r.rotation_mean,
-                    "share_within_0_5m_2deg": r.share_within,
-                    "per_frame_matches": r.stages.map(|m| m[0]),
-                    "per_frame_correspondences": r.stages.map(|m| m[1]),
-                    "per_frame_correct_correspondences": r.stages.map(|m| m[2]),
-                    "per_frame_pnp_inliers": r.stages.map(|m| m[3]),
-                })
-            })
-            .collect(),
-    )
-}
-
-const FIGURE_PANEL: (u32, u32) = (560, 400);
-const PRIOR_COLOUR: Rgb<u8> = Rgb([150, 150, 150]);
-
-fn method_colour(method: Method) -> Rgb<u8> {
-    match method {
-        Method::Cr => Rgb([40, 90, 200]),
-        Method::GreyVsDepth => Rgb([240, 130, 20]),
-        Method::EdgesVsDepthEdges => Rgb([30, 160, 60]),
-        Method::GroundTruth => Rgb([150, 40, 160]),
-    }
-}
-
-/// The staircase of a cumulative distribution: the share of all `total` frames (0..1) with an
-/// error up to x (0..`max`). Frames without an estimate never arrive, so a curve ends below 1
-/// by the share of failures.
-fn cdf_points(values: &[f64], total: usize, max: f64) -> Vec<(f64, f64)> {
-    let mut v: Vec<f64> = values.iter().map(|e| e.min(max)).collect();
-    v.sort_by(f64::total_cmp);
-    let total = total.max(1) as f64;
-    let mut points = vec![(0.0, 0.0)];
-    for (i, e) in v.iter().enumerate() {
-        points.push((*e, i as f64 / total));
-        points.push((*e, (i + 1) as f64 / total));
-    }
-    points.push((max, v.len() as f64 / total));
-    points
-}
-
-/// Error distributions before (grey) and after the last iteration (a colour per method):
-/// translation on the left, rotation on the right, each from 0 to `figure_limit` of its axis.
-fn error_figure(
-    frames: &[FrameResult],
-    iterations: usize,
-    max_translation: f64,
-    max_rotation: f64,
-) -> Result<RgbImage> {
-    let total = frames.len();
-    let prior: Vec<_> = frames
-        .iter()
-        .filter_map(|f| f.results.first().map(|r| r.prior_error))
-        .collect();
-    let mut charts = Vec::new();
-    let axes: [(&str, &str, f64, fn(&PoseError) -> f64); 2] = [
-        (
-            "Translation",
-            "translation error (m)",
-            max_translation,
-            |e| e.translation_m,
-        ),
-        ("Rotation", "rotation error (deg)", max_rotation, |e| {
-            e.rotation_deg
-        }),
-    ];
-    for (name, axis, max, pick) in axes {
-        let prior_values: Vec<f64> = prior.iter().map(pick).collect();
-        let mut series = vec![Series {
-            label: "prior (no correction)".into(),
-            colour: PRIOR_COLOUR,
-            points: cdf_points(&prior_values, total, max),
-        }];
-        for method in Method::ALL {
-            let errors: Vec<f64> = frames
-                .iter()
-                .flat_map(|f| f.results.iter().filter(|r| r.method == method))
-                .filter_map(|r| r.error_after(iterations))
-                .map(|e| pick(&e))
-                .collect();
-            series.push(Series {
-                label: format!("{} ({} of {total})", method.short_label(), errors.len()),
-                colour: method_colour(method),
-                points: cdf_points(&errors, total, max),
-            });
-        }
-        charts.push(Chart {
-            title: format!("{name} error after iteration {iterations}, {total} frames"),
-            x_label: axis.into(),
-            y_label: "share of frames with at most this error".into(),
-            x_range: 0.0..max,
-            y_range: 0.0..1.02,
-            series,
-        });
-    }
-    Ok(charts_figure(&charts, FIGURE_PANEL)?)
-}
-
 fn check_options(options: &LocalizeOptions) -> Result<()> {
-    let bad = |m: String| Err(EvalError::Input(m));
+    let bad = |option, why: String| Err(EvalError::Option { option, why });
     if options.iterations == 0 {
-        return bad("--iterations must be at least 1".into());
+        return bad("iterations", "must be at least 1".into());
     }
     if !(options.gate_factor.is_finite() && options.gate_factor >= 0.0) {
-        return bad(format!(
-            "--gate-factor {} must be a non-negative number (0: no gate)",
-            options.gate_factor
-        ));
+        return bad(
+            "gate_factor",
+            format!(
+                "{} must be a non-negative number (0: no gate)",
+                options.gate_factor
+            ),
+        );
     }
     if !(options.max_translation.is_finite() && options.max_translation >= 0.0) {
-        return bad(format!(
-            "--max-translation {} must be a non-negative number of metres",
-            options.max_translation
-        ));
+        return bad(
+            "max_translation",
+            format!(
+                "{} must be a non-negative number of metres",
+                options.max_translation
+            ),
+        );
     }
     if !(options.max_rotation_deg.is_finite() && (0.0..180.0).contains(&options.max_rotation_deg)) {
-        return bad(format!(
-            "--max-rotation {} must be in [0, 180) degrees",
-            options.max_rotation_deg
-        ));
+        return bad(
+            "max_rotation_deg",
+            format!("{} must be in [0, 180) degrees", options.max_rotation_deg),
+        );
     }
     if options.frames == Some(0) {
-        return bad("--frames must be at least 1".into());
+        return bad("frames", "must be at least 1".into());
     }
     Ok(())
 }
@@ -489,10 +137,10 @@ pub fn localize_run(
     // `frames` is "at most N", like the evaluation's pairs.
     let count = options.frames.map_or(available, |n| n.min(available));
     if count == 0 {
-        return Err(EvalError::Input(format!(
-            "no test frame ({range}) in {}",
-            seq.source.display()
-        )));
+        return Err(EvalError::NoTestFrames {
+            data: seq.source.clone(),
+            range: range.to_string(),
+        });
     }
     let test = FrameRange {
         start: range.start,
@@ -500,7 +148,7 @@ pub fn localize_run(
     };
     let prepared = prepare(&seq, &data, &source, test)?;
     let depth_range = DepthRange::new(data.min_depth, data.max_depth)?;
-    let encoding: DepthEncoding = data.depth_encoding.parse()?;
+    let encoding = data.depth_encoding;
     let canny = data.canny.params();
     let generate_depth = |d: &ImageF32| -> Result<ImageF32> { Ok(run.generate(d, false)?) };
     let gate = (options.gate_factor > 0.0).then(|| {
@@ -562,159 +210,23 @@ pub fn localize_run(
         });
     }
     let summaries = summarise(&frames, options.iterations);
-    let commit = commit();
-    let table = markdown_table(&summaries);
-    let stages = stages_table(&summaries);
-    let causes = pnp_causes_table(&summaries, options.iterations);
-    let mean_points =
-        frames.iter().map(|f| f.map_points).sum::<usize>() as f64 / frames.len().max(1) as f64;
-    let agreements: Vec<f64> = frames.iter().filter_map(|f| f.map_agreement_m).collect();
-    let mean_agreement = mean(agreements.iter().copied());
-    let map_text = if options.map_radius == 0 {
-        "each frame's own scan".to_string()
-    } else {
-        format!(
-            "local maps of up to {} scans (frames within {} of the frame, merged with the ground-truth poses); \
-             the neighbouring scans lie a median {} m from the frame's own scan (nearest point within {} m, farther counted as {} m; mean over frames)",
-            2 * options.map_radius + 1,
-            options.map_radius,
-            mean_agreement.map_or("-".to_string(), |a| format!("{a:.3}")),
-            crate::localization::pnp::MAP_AGREEMENT_RADIUS,
-            crate::localization::pnp::MAP_AGREEMENT_RADIUS,
-        )
-    };
-    let gate_text = match gate {
-        Some(g) => format!(
-            "Plausibility gate: a PnP answer more than {:.2} m or {:.1} deg from the prior, or with fewer than {} inliers, is rejected (a failure, \"gate\" column).",
-            g.max_translation_m, g.max_rotation_deg, g.min_inliers
-        ),
-        None => "No plausibility gate: every PnP answer counts.".to_string(),
-    };
-    let lift_text = match options.lifting {
-        Lifting::Nearest => "nearest filled pixel within 2 px".to_string(),
-        Lifting::Densified { radius_px } => format!(
-            "a keypoint's own map point, else back-projected at the densified rendered depth where a measured pixel lies within {radius_px} px"
-        ),
-    };
-    let m = &run.config.model;
-    let markdown = format!(
-        "# commonrep localisation\n\n\
-         Run `{}` ({} network, channels {:?}, {}x{}) on {} frames {test} of {}, backend {}. \
-         Map: {map_text}, {mean_points:.0} points on average. \
-         Priors: the true `camera_from_lidar` perturbed by a translation uniform in ±{} m and roll, pitch and yaw uniform in ±{} deg per axis (seed {}). \
-         Each iteration renders the map at the current estimate, matches with {} (cross-checked), lifts the rendered keypoints to map points through the index map \
-         ({lift_text}), and solves PnP with RANSAC (OpenCV solvePnPRansac, {} px, from the current estimate) and Levenberg-Marquardt refinement; \
-         {} iterations. {gate_text}\n\n{table}\n\
-         What each stage keeps, per frame (means; \"correct\": the true pose projects the map point within 3 px of the image keypoint, a diagnostic the method never sees):\n\n{stages}\n\
-         Why PnP gave no pose (OpenCV's RANSAC found none; or fewer than 6 inliers; or the refinement was not finite; or the pose put inliers behind the camera):\n\n{causes}\n\
-         Translation error: distance between the estimated and the true camera centre; rotation error: angle of the rotation between them. \
-         Medians and means are over the localised frames; a frame that has not been localised (too few matches lifted to map points, or no PnP pose) is counted as a failure, \
-         and counts as outside the 0.5 m / 2 deg share. A later iteration that fails keeps the previous estimate. \
-         The ground-truth-correspondence row pairs rendered pixels with their true projections: it measures the geometry, not a method.\n\n\
-         Figures: `errors.png`, the share of frames (up) with an error up to x (right) for translation (left, 0 to {} m) and rotation (right, 0 to {} deg), \
-         the prior in grey and after the last iteration the CR in blue, grey vs. depth in orange, Canny vs. depth edges in green, ground-truth correspondences in purple; \
-         `localisation_panel.png`, the first frame's map rendered over its image at the prior (top), at the CR estimate (middle) and at the true pose (bottom).\n\n\
-         Commit {commit}.\n",
-        run_dir.display(),
-        m.architecture,
-        m.channels,
-        data.width,
-        data.height,
-        frames.len(),
-        seq.name,
-        options.backend,
-        options.max_translation,
-        options.max_rotation_deg,
-        options.seed,
-        options.detector.name(),
-        crate::localization::pnp::PNP_REPROJECTION_PX,
-        options.iterations,
-        figure_limit(options.max_translation),
-        figure_limit(options.max_rotation_deg),
-    );
-    let json = serde_json::json!({
-        "run": run_dir.display().to_string(),
-        "commit": commit,
-        "config": run.config.to_toml(),
-        "data": seq.source.display().to_string(),
-        "frames": test.to_string(),
-        "max_translation_m": options.max_translation,
-        "max_rotation_deg": options.max_rotation_deg,
-        "iterations": options.iterations,
-        "detector": options.detector.name(),
-        "seed": options.seed,
-        "map_radius": options.map_radius,
-        "gate_factor": options.gate_factor,
-        "gate_min_inliers": options.gate_min_inliers,
-        "lifting": format!("{:?}", options.lifting),
-        "map_points_mean": mean_points,
-        "map_agreement_m_mean": mean_agreement,
-        "backend": options.backend.to_string(),
-        "within_translation_m": WITHIN_TRANSLATION_M,
-        "within_rotation_deg": WITHIN_ROTATION_DEG,
-        "summaries": json_summaries(&summaries),
-    });
-    let figure = error_figure(
+    let markdown = write_report(
+        out,
+        &ReportInputs {
+            run_dir,
+            config: &run.config,
+            sequence: &seq,
+            test,
+            options,
+            gate,
+        },
         &frames,
-        options.iterations,
-        figure_limit(options.max_translation),
-        figure_limit(options.max_rotation_deg),
+        &summaries,
+        figure_frame.as_ref(),
     )?;
-    write_folder_atomic(out, |tmp| -> Result<()> {
-        crate::report::write_texts(tmp, &markdown, &json, "frames.csv", &frames_csv(&frames))?;
-        save_rgb(&tmp.join("errors.png"), &figure)?;
-        if let Some(panel) = &figure_frame {
-            save_rgb(&tmp.join("localisation_panel.png"), panel)?;
-        }
-        Ok(())
-    })?;
     Ok(LocalizeReport {
         frames,
         summaries,
         markdown,
     })
-}
-
-/// The x range of an error plot: the largest error a prior can have per axis, doubled so that
-/// estimates worse than the prior stay visible (at least 1).
-fn figure_limit(max_per_axis: f64) -> f64 {
-    (2.0 * max_per_axis * 3f64.sqrt()).max(1.0).ceil()
-}
-
-/// The map rendered over the image at the prior, at the CR's estimate (`None`: it failed) and
-/// at the truth, each under a caption with its error.
-fn localisation_panel(
-    camera: &commonrep_data::Camera,
-    map: &crate::localization::pnp::LocalMap,
-    grey: &ImageF32,
-    prior: &Isometry3<f64>,
-    estimate: Option<Isometry3<f64>>,
-    range: &DepthRange,
-) -> Result<RgbImage> {
-    let base = grey_rgb(grey);
-    let truth = map.camera_from_map;
-    let error = |pose: &Isometry3<f64>| {
-        let e = pose_error(&truth, pose);
-        format!(
-            "{:.2} m, {:.1} deg from the truth",
-            e.translation_m, e.rotation_deg
-        )
-    };
-    let (cr_pose, cr_caption) = match estimate {
-        Some(pose) => (pose, format!("map at the CR estimate: {}", error(&pose))),
-        None => (
-            *prior,
-            "map at the CR estimate: failed, the prior is kept".to_string(),
-        ),
-    };
-    let mut tiles = Vec::new();
-    for (pose, caption) in [
-        (*prior, format!("map at the prior: {}", error(prior))),
-        (cr_pose, cr_caption),
-        (truth, "map at the true pose".to_string()),
-    ] {
-        let depth = render(camera, map, &pose, range)?.depth;
-        tiles.push((overlay_depth(&base, &depth, range.max_depth)?, caption));
-    }
-    Ok(captioned_grid(&tiles, 1)?)
 }

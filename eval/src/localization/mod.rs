@@ -4,3 +4,5 @@
 pub mod command;
 /// The algorithm: priors, local maps, rendering, lifting, PnP, the gate and the iterations.
 pub mod pnp;
+/// The report: summaries, tables, CSV, JSON, figures and prose.
+pub mod report;

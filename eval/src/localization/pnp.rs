@@ -176,7 +176,9 @@ pub fn build_map(seq: &Sequence, frame: usize, radius: usize) -> Result<LocalMap
     let first = seq
         .lidars
         .first()
-        .ok_or_else(|| EvalError::Input(format!("{}: the data set has no LiDAR", seq.name)))?;
+        .ok_or_else(|| EvalError::NoLidar {
+            sequence: seq.name.clone(),
+        })?;
     let camera_from_map = first.camera_from_lidar;
     let map_from_camera = camera_from_map.inverse();
     let frames = if radius == 0 {
@@ -186,10 +188,10 @@ pub fn build_map(seq: &Sequence, frame: usize, radius: usize) -> Result<LocalMap
     };
     let pose = |j: usize| {
         seq.frames[j].world_from_camera.ok_or_else(|| {
-            EvalError::Input(format!(
-                "{}: map mode needs poses, and frame {j} has none",
-                seq.source.display()
-            ))
+            EvalError::MissingPose {
+                data: seq.source.clone(),
+                frame: j,
+            }
         })
     };
     let world_from_camera = if radius == 0 {
@@ -319,6 +321,17 @@ pub enum Lifting {
     Nearest,
     /// Through the densified rendered depth, with measured support within this many px.
     Densified { radius_px: u32 },
+}
+
+impl Lifting {
+    /// `radius_px` 0 is the nearest filled pixel, anything else the densified lifting with
+    /// measured support within that radius.
+    pub fn from_radius(radius_px: u32) -> Lifting {
+        match radius_px {
+            0 => Lifting::Nearest,
+            radius_px => Lifting::Densified { radius_px },
+        }
+    }
 }
 
 /// A camera-image pixel and the map point it shows.
@@ -726,8 +739,8 @@ impl FrameLocalization {
     }
 }
 
-fn missing(what: &str) -> EvalError {
-    EvalError::Input(format!("the CR method needs {what}"))
+fn missing(what: &'static str) -> EvalError {
+    EvalError::MethodInput { method: "CR", what }
 }
 
 /// Localises one frame: `iterations` rounds of render, match, lift, PnP, each starting from the

@@ -1,0 +1,375 @@
+//! The command line's arguments: clap parses every value into the type of the crate that owns
+//! it (`Backend`, `Detector`, `FrameRange`, `ImageSize`, `PairLimit`, ...) once, and each
+//! command's arguments turn into that command's library options here.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+use commonrep_data::camera::ImageSize;
+use commonrep_data::synth::{Appearance, SceneKind, SynthCamera, SynthConfig};
+use commonrep_data::FrameRange;
+use commonrep_eval::evaluation::command::{EvalOptions, PairLimit};
+use commonrep_eval::localization::command::{
+    LocalizeOptions, DEFAULT_GATE_FACTOR, DEFAULT_GATE_MIN_INLIERS, DEFAULT_MAX_ROTATION_DEG,
+    DEFAULT_MAX_TRANSLATION_M,
+};
+use commonrep_eval::localization::pnp::Lifting;
+use commonrep_eval::matching::Detector;
+use commonrep_train::config::DataSource as RunSource;
+use commonrep_train::Backend;
+
+#[derive(Parser)]
+#[command(
+    name = "commonrep",
+    version,
+    about = "A common representation of camera images and LiDAR point clouds",
+    after_help = "Example (the demo's steps; `make demo` runs them all):\n  commonrep synth --out out/synth\n  commonrep train --config configs/quickstart.toml --out runs/quickstart\n  commonrep eval --run runs/quickstart --out out/report\n  commonrep localize --run runs/quickstart --out out/localize\n\nDocs: README.md and docs/manual.md"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Describe a dataset: frames, image size, intrinsics, extrinsics, points per scan.
+    #[command(after_help = "Example:\n  commonrep info --kitti-raw out/demo/synth/synth_drive_0000")]
+    Info(DataArgs),
+    /// Project a frame's point clouds into a depth map at a network size.
+    #[command(
+        after_help = "Example:\n  commonrep project --kitti-raw out/demo/synth/synth_drive_0000 --frame 10 --out depth.png --overlay overlay.png"
+    )]
+    Project(ProjectArgs),
+    /// Generate a synthetic street data set (KITTI raw layout with poses).
+    #[command(after_help = "Example:\n  commonrep synth --out out/synth --frames 40 --seed 0")]
+    Synth(SynthArgs),
+    /// Train a network from a TOML config.
+    #[command(
+        after_help = "Example:\n  commonrep train --config configs/quickstart.toml --out runs/quickstart"
+    )]
+    Train(TrainArgs),
+    /// The CR of one image or one projected scan, with a trained run.
+    #[command(
+        after_help = "Example:\n  commonrep infer --run weights/synth_pretrain_kitti --image frame.png --out cr.png"
+    )]
+    Infer(InferArgs),
+    /// Training-step and inference throughput of a config's network, as one JSON line.
+    #[command(after_help = "Example:\n  commonrep bench --config configs/quickstart.toml")]
+    Bench(BenchArgs),
+    /// Evaluate a trained run: ORB/SIFT matching across modalities, report and figures.
+    #[command(after_help = "Example:\n  commonrep eval --run runs/quickstart --out out/report")]
+    Eval(EvalArgs),
+    /// Localise cameras in their LiDAR maps from perturbed priors: CR matching, PnP, report.
+    #[command(
+        after_help = "Example:\n  commonrep localize --run runs/quickstart --map-radius 1 --out out/localize"
+    )]
+    Localize(LocalizeArgs),
+}
+
+/// Where the data comes from: at most one source (commands that need one say so when none is
+/// given; `eval` and `localize` take it as an override of the run's data).
+#[derive(Args)]
+#[group(required = false, multiple = false)]
+pub struct DataSource {
+    /// A KITTI raw drive folder (`<date>/<drive>`; calibration files in `<date>/`).
+    #[arg(long, value_name = "DRIVE_DIR")]
+    pub kitti_raw: Option<PathBuf>,
+    /// A KITTI odometry sequence folder (`sequences/NN`).
+    #[arg(long, value_name = "SEQ_DIR")]
+    pub kitti_odometry: Option<PathBuf>,
+    /// A dataset manifest (TOML).
+    #[arg(long, value_name = "FILE")]
+    pub manifest: Option<PathBuf>,
+}
+
+impl DataSource {
+    /// The chosen source with its camera (KITTI default 2, manifest default 0); `None` when no
+    /// source was given.
+    pub fn run_source(&self, camera: Option<usize>, undistort: bool) -> Option<RunSource> {
+        if let Some(drive) = &self.kitti_raw {
+            Some(RunSource::KittiRaw {
+                drive: drive.clone(),
+                camera: camera.unwrap_or(2),
+            })
+        } else if let Some(sequence) = &self.kitti_odometry {
+            Some(RunSource::KittiOdometry {
+                sequence: sequence.clone(),
+                camera: camera.unwrap_or(2),
+            })
+        } else {
+            self.manifest.as_ref().map(|path| RunSource::Manifest {
+                path: path.clone(),
+                camera: camera.unwrap_or(0),
+                undistort,
+            })
+        }
+    }
+}
+
+#[derive(Args)]
+pub struct DataArgs {
+    #[command(flatten)]
+    pub source: DataSource,
+    /// Camera index (KITTI: 0-3, default 2; manifest: position in [[camera]], default 0).
+    #[arg(long)]
+    pub camera: Option<usize>,
+}
+
+/// Another data set than the run's own (optional; at most one source). Its frames default to
+/// all of them.
+#[derive(Args)]
+pub struct DataOverrideArgs {
+    #[command(flatten)]
+    pub source: DataSource,
+    /// Camera index of the override (KITTI default 2, manifest default 0).
+    #[arg(long, requires = "DataSource")]
+    pub camera: Option<usize>,
+    /// Undistort a manifest's fisheye camera into a virtual pinhole.
+    #[arg(long, requires = "manifest")]
+    pub undistort: bool,
+}
+
+impl DataOverrideArgs {
+    pub fn source(&self) -> Option<RunSource> {
+        self.source.run_source(self.camera, self.undistort)
+    }
+}
+
+#[derive(Args)]
+pub struct ProjectArgs {
+    #[command(flatten)]
+    pub data: DataArgs,
+    /// Frame index.
+    #[arg(long, default_value_t = 0)]
+    pub frame: usize,
+    /// Network size WxH (the image is scaled and centre-cropped to it).
+    #[arg(long, default_value = "496x144")]
+    pub size: ImageSize,
+    /// Output depth map (16-bit PNG, depth_m = value / 256, 0 = none).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write the points over the camera image.
+    #[arg(long)]
+    pub overlay: Option<PathBuf>,
+    /// Also write the colour-mapped depth map.
+    #[arg(long)]
+    pub colour: Option<PathBuf>,
+    /// Undistort a fisheye camera into a virtual pinhole first.
+    #[arg(long)]
+    pub undistort: bool,
+    /// Densify the projected depth (Ku et al. 2018, as `data.densify` does for the networks).
+    #[arg(long)]
+    pub densify: bool,
+    #[arg(long, default_value_t = commonrep_data::projection::DEFAULT_MIN_DEPTH)]
+    pub min_depth: f32,
+    #[arg(long, default_value_t = commonrep_data::projection::DEFAULT_MAX_DEPTH)]
+    pub max_depth: f32,
+}
+
+#[derive(Args)]
+pub struct SynthArgs {
+    /// Output folder (must not exist, or be empty).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Frames per drive (10 Hz).
+    #[arg(long, default_value_t = 40)]
+    pub frames: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Image size WxH, multiples of 16.
+    #[arg(long, default_value = "496x144")]
+    pub size: ImageSize,
+    /// Camera model: pinhole (KITTI-like) or fisheye (Kannala-Brandt; described by the drive's
+    /// manifest.toml only, as KITTI calibration files cannot hold it).
+    #[arg(long, default_value = "pinhole")]
+    pub camera: SynthCamera,
+    /// Number of drives (different streets), e.g. one for a test split.
+    #[arg(long, default_value_t = 1)]
+    pub drives: usize,
+    /// Scene kind; only `street` exists.
+    #[arg(long, default_value = "street")]
+    pub scene: SceneKind,
+    /// `plain` (the original streets) or `randomised` (random textures, paint, furniture,
+    /// lighting, camera response and rig pose per drive and object; for pretraining).
+    #[arg(long, default_value = "plain")]
+    pub appearance: Appearance,
+    /// Scan only the LiDAR columns the camera sees (about a quarter of the rays and bytes).
+    #[arg(long)]
+    pub crop_scans: bool,
+}
+
+impl SynthArgs {
+    pub fn config(&self) -> SynthConfig {
+        let SceneKind::Street = self.scene;
+        SynthConfig {
+            frames: self.frames,
+            seed: self.seed,
+            width: self.size.width,
+            height: self.size.height,
+            camera: self.camera,
+            drives: self.drives,
+            appearance: self.appearance,
+            crop_scans: self.crop_scans,
+        }
+    }
+}
+
+#[derive(Args)]
+pub struct TrainArgs {
+    #[arg(long)]
+    pub config: PathBuf,
+    /// flex (default), ndarray or wgpu.
+    #[arg(long, default_value = "flex")]
+    pub backend: Backend,
+    /// Override a config value, e.g. --set training.steps=20 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Run directory (overrides training.output_dir).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Continue the run in the output directory from its last checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+#[derive(Args)]
+pub struct InferArgs {
+    #[arg(long)]
+    pub run: PathBuf,
+    /// A camera image (any size; fitted to the network size).
+    #[arg(long, conflicts_with = "DataSource")]
+    pub image: Option<PathBuf>,
+    /// Or a data set whose frame's scans are projected and run through the depth generator.
+    #[command(flatten)]
+    pub data: DataArgs,
+    #[arg(long, default_value_t = 0)]
+    pub frame: usize,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value = "flex")]
+    pub backend: Backend,
+}
+
+#[derive(Args)]
+pub struct BenchArgs {
+    #[arg(long)]
+    pub config: PathBuf,
+    #[arg(long, default_value = "flex")]
+    pub backend: Backend,
+    /// Timed steps (after a warm-up of 2).
+    #[arg(long, default_value_t = 5)]
+    pub steps: usize,
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+}
+
+#[derive(Args)]
+pub struct EvalArgs {
+    #[arg(long)]
+    pub run: PathBuf,
+    /// Test frames START..END (default: the run's validation split; with another data
+    /// source, all its frames).
+    #[arg(long)]
+    pub frames: Option<FrameRange>,
+    /// At most this many pairs (the first of the test frames); `all` for every pair.
+    #[arg(long, default_value = "100")]
+    pub pairs: PairLimit,
+    /// Frame gap k of the t vs t+k rows.
+    #[arg(long, default_value_t = 1)]
+    pub gap: usize,
+    #[command(flatten)]
+    pub data: DataOverrideArgs,
+    /// Test on the frames of the run's training source K (0 = the first) instead of its
+    /// validation split: how well it fits what it trained on, next to the held-out figures.
+    #[arg(long, value_name = "K")]
+    pub training_source: Option<usize>,
+    #[arg(long, default_value = "flex")]
+    pub backend: Backend,
+    /// Report folder (must not exist, or be empty).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+impl EvalArgs {
+    pub fn options(&self) -> EvalOptions {
+        EvalOptions {
+            pairs: self.pairs.0,
+            gap: self.gap,
+            backend: self.backend,
+            frames: self.frames,
+            data: self.data.source(),
+            training_source: self.training_source,
+            ..EvalOptions::default()
+        }
+    }
+}
+
+#[derive(Args)]
+pub struct LocalizeArgs {
+    #[arg(long)]
+    pub run: PathBuf,
+    #[command(flatten)]
+    pub data: DataOverrideArgs,
+    /// Test frames START..END (default: the run's validation split; with another data
+    /// source, all its frames).
+    #[arg(long)]
+    pub range: Option<FrameRange>,
+    /// Localise at most the first N test frames (default: all).
+    #[arg(long)]
+    pub frames: Option<usize>,
+    /// Prior translation error limit per axis, metres.
+    #[arg(long, default_value_t = DEFAULT_MAX_TRANSLATION_M)]
+    pub max_translation: f64,
+    /// Prior rotation error limit per axis (roll, pitch, yaw), degrees.
+    #[arg(long, default_value_t = DEFAULT_MAX_ROTATION_DEG)]
+    pub max_rotation: f64,
+    /// Rounds of render, match and PnP from the current estimate.
+    #[arg(long, default_value_t = 3)]
+    pub iterations: usize,
+    /// orb or sift.
+    #[arg(long, default_value = "orb")]
+    pub detector: Detector,
+    /// Seed of the prior perturbations.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Map mode: merge the scans of N frames on each side with the ground-truth poses.
+    #[arg(long, default_value_t = 0)]
+    pub map_radius: usize,
+    /// Plausibility gate: reject PnP answers farther from the prior than this many times the
+    /// farthest prior (sqrt(3) times the per-axis bounds); 0 switches the gate off.
+    #[arg(long, default_value_t = DEFAULT_GATE_FACTOR)]
+    pub gate_factor: f64,
+    /// Lift rendered keypoints through the densified rendered depth, with a measured pixel
+    /// within N px (0: the nearest filled pixel within 2 px).
+    #[arg(long, default_value_t = 0)]
+    pub lift_radius: u32,
+    /// Plausibility gate: reject PnP answers with fewer inliers.
+    #[arg(long, default_value_t = DEFAULT_GATE_MIN_INLIERS)]
+    pub gate_min_inliers: usize,
+    #[arg(long, default_value = "flex")]
+    pub backend: Backend,
+    /// Report folder (must not exist, or be empty).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+impl LocalizeArgs {
+    pub fn options(&self) -> LocalizeOptions {
+        LocalizeOptions {
+            range: self.range,
+            frames: self.frames,
+            data: self.data.source(),
+            max_translation: self.max_translation,
+            max_rotation_deg: self.max_rotation,
+            iterations: self.iterations,
+            detector: self.detector,
+            seed: self.seed,
+            map_radius: self.map_radius,
+            backend: self.backend,
+            gate_factor: self.gate_factor,
+            gate_min_inliers: self.gate_min_inliers,
+            lifting: Lifting::from_radius(self.lift_radius),
+        }
+    }
+}
