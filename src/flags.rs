@@ -1,14 +1,16 @@
 //! The command line's arguments: clap parses every value into the type of the crate that owns
 //! it (`Backend`, `Detector`, `FrameRange`, `ImageSize`, `PairLimit`, ...) once, and each
-//! command's arguments turn into that command's library options here.
+//! command's arguments turn into that command's library options here. The libraries name an
+//! option as their option structs do; `eval_error` and `data_error` name the flag instead.
 
 use std::path::PathBuf;
 
+use anyhow::anyhow;
 use clap::{Args, Parser, Subcommand};
 
 use commonrep_data::camera::ImageSize;
 use commonrep_data::synth::{Appearance, SceneKind, SynthCamera, SynthConfig};
-use commonrep_data::FrameRange;
+use commonrep_data::{DataError, FrameRange};
 use commonrep_eval::evaluation::command::{EvalOptions, PairLimit};
 use commonrep_eval::localization::command::{
     LocalizeOptions, DEFAULT_GATE_FACTOR, DEFAULT_GATE_MIN_INLIERS, DEFAULT_MAX_ROTATION_DEG,
@@ -16,6 +18,7 @@ use commonrep_eval::localization::command::{
 };
 use commonrep_eval::localization::pnp::Lifting;
 use commonrep_eval::matching::Detector;
+use commonrep_eval::EvalError;
 use commonrep_train::config::DataSource as RunSource;
 use commonrep_train::Backend;
 
@@ -34,7 +37,9 @@ pub struct Cli {
 #[derive(Subcommand)]
 pub enum Command {
     /// Describe a dataset: frames, image size, intrinsics, extrinsics, points per scan.
-    #[command(after_help = "Example:\n  commonrep info --kitti-raw out/demo/synth/synth_drive_0000")]
+    #[command(
+        after_help = "Example:\n  commonrep info --kitti-raw out/demo/synth/synth_drive_0000"
+    )]
     Info(DataArgs),
     /// Project a frame's point clouds into a depth map at a network size.
     #[command(
@@ -371,5 +376,40 @@ impl LocalizeArgs {
             gate_min_inliers: self.gate_min_inliers,
             lifting: Lifting::from_radius(self.lift_radius),
         }
+    }
+}
+
+/// The command-line flag of a library option.
+fn flag(option: &str) -> String {
+    match option {
+        "max_rotation_deg" => "--max-rotation".into(),
+        "data" => "--kitti-raw, --kitti-odometry or --manifest".into(),
+        option => format!("--{}", option.replace('_', "-")),
+    }
+}
+
+/// An eval-crate error in the command line's words: options become the flags that set them.
+pub fn eval_error(e: EvalError) -> anyhow::Error {
+    match e {
+        EvalError::Option { option, why } => anyhow!("{} {why}", flag(option)),
+        EvalError::Conflict(a, b) => anyhow!("give either {} or {}, not both", flag(a), flag(b)),
+        EvalError::NoTrainingSource { index, count } => anyhow!(
+            "--training-source {index}: the run trains on {count} source(s), numbered from 0"
+        ),
+        EvalError::TrainingSourceRange => anyhow!(
+            "--training-source evaluates exactly the frames the run trained on; drop --frames"
+        ),
+        EvalError::SeveralValidationSources { count } => anyhow!(
+            "the run validates on {count} sources; name the test data with {} (and its frames)",
+            flag("data")
+        ),
+        other => other.into(),
+    }
+}
+
+pub fn data_error(e: DataError) -> anyhow::Error {
+    match e {
+        DataError::Synth { option, why } => anyhow!("{} {why}", flag(option)),
+        other => other.into(),
     }
 }

@@ -1,24 +1,23 @@
-//! The commonrep command line: parses arguments (`flags`), calls the library crates, prints
-//! their results, and names the flag behind an error the libraries report by option name.
+//! The commonrep command line: parses arguments (`flags`), calls the library crates and prints
+//! their results.
 
 mod flags;
 
 use std::path::Path;
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::Parser;
 
 use commonrep_data::image_io::{colorize_depth, overlay_depth, save_depth_png16, save_rgb};
 use commonrep_data::synth::generate;
-use commonrep_data::{project_frame, DataError, DepthRange, NetworkView, Sequence};
+use commonrep_data::{project_frame, DepthRange, NetworkView, Sequence};
 use commonrep_eval::evaluation::command::evaluate_run;
 use commonrep_eval::localization::command::localize_run;
-use commonrep_eval::EvalError;
 use commonrep_train::data::open_source;
 use commonrep_train::inference::Run;
 use commonrep_train::{train, TrainConfig, TrainOptions};
 
-use flags::{Cli, Command, DataArgs};
+use flags::{data_error, eval_error, Cli, Command, DataArgs};
 
 fn main() -> Result<()> {
     match Cli::parse().command {
@@ -30,41 +29,6 @@ fn main() -> Result<()> {
         Command::Bench(args) => bench(&args),
         Command::Eval(args) => eval(&args),
         Command::Localize(args) => localize(&args),
-    }
-}
-
-/// The command-line flag of a library option.
-fn flag(option: &str) -> String {
-    match option {
-        "max_rotation_deg" => "--max-rotation".into(),
-        "data" => "--kitti-raw, --kitti-odometry or --manifest".into(),
-        option => format!("--{}", option.replace('_', "-")),
-    }
-}
-
-/// An eval-crate error in the command line's words: options become the flags that set them.
-fn eval_error(e: EvalError) -> anyhow::Error {
-    match e {
-        EvalError::Option { option, why } => anyhow!("{} {why}", flag(option)),
-        EvalError::Conflict(a, b) => anyhow!("give either {} or {}, not both", flag(a), flag(b)),
-        EvalError::NoTrainingSource { index, count } => anyhow!(
-            "--training-source {index}: the run trains on {count} source(s), numbered from 0"
-        ),
-        EvalError::TrainingSourceRange => anyhow!(
-            "--training-source evaluates exactly the frames the run trained on; drop --frames"
-        ),
-        EvalError::SeveralValidationSources { count } => anyhow!(
-            "the run validates on {count} sources; name the test data with {} (and its frames)",
-            flag("data")
-        ),
-        other => other.into(),
-    }
-}
-
-fn data_error(e: DataError) -> anyhow::Error {
-    match e {
-        DataError::Synth { option, why } => anyhow!("{} {why}", flag(option)),
-        other => other.into(),
     }
 }
 
@@ -108,7 +72,12 @@ fn project(args: &flags::ProjectArgs) -> Result<()> {
     }
     let range = DepthRange::new(args.min_depth, args.max_depth)?;
     let seq = load(&args.data)?;
-    let view = NetworkView::new(&seq.camera, args.undistort, args.size.width, args.size.height)?;
+    let view = NetworkView::new(
+        &seq.camera,
+        args.undistort,
+        args.size.width,
+        args.size.height,
+    )?;
     let frame = project_frame(&seq, args.frame, &view, &range, args.densify)
         .with_context(|| format!("projecting frame {}", args.frame))?;
     let overlay = match &args.overlay {
@@ -116,7 +85,11 @@ fn project(args: &flags::ProjectArgs) -> Result<()> {
             let image = seq
                 .load_image(args.frame)
                 .with_context(|| format!("reading the image of frame {}", args.frame))?;
-            Some(overlay_depth(&view.image(&image)?, &frame.depth, range.max_depth)?)
+            Some(overlay_depth(
+                &view.image(&image)?,
+                &frame.depth,
+                range.max_depth,
+            )?)
         }
         None => None,
     };
@@ -129,7 +102,10 @@ fn project(args: &flags::ProjectArgs) -> Result<()> {
     }
     println!("intrinsics at {}: {}", args.size, view.camera);
     println!("{frame}");
-    for p in std::iter::once(&args.out).chain(&args.overlay).chain(&args.colour) {
+    for p in std::iter::once(&args.out)
+        .chain(&args.overlay)
+        .chain(&args.colour)
+    {
         println!("wrote {}", p.display());
     }
     Ok(())
@@ -206,7 +182,13 @@ fn eval(args: &flags::EvalArgs) -> Result<()> {
     let start = std::time::Instant::now();
     let report = evaluate_run(&args.run, &args.options(), &args.out)
         .map_err(eval_error)
-        .with_context(|| format!("evaluating {} into {}", args.run.display(), args.out.display()))?;
+        .with_context(|| {
+            format!(
+                "evaluating {} into {}",
+                args.run.display(),
+                args.out.display()
+            )
+        })?;
     println!("{}", report.markdown);
     println!(
         "evaluated {} pairs in {:.1} s; report: {}",
@@ -222,7 +204,11 @@ fn localize(args: &flags::LocalizeArgs) -> Result<()> {
     let report = localize_run(&args.run, &args.options(), &args.out)
         .map_err(eval_error)
         .with_context(|| {
-            format!("localising with {} into {}", args.run.display(), args.out.display())
+            format!(
+                "localising with {} into {}",
+                args.run.display(),
+                args.out.display()
+            )
         })?;
     println!("{}", report.markdown);
     println!(

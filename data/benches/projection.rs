@@ -2,6 +2,9 @@
 //! synthetic scan of the same size, and the benchmark says so) into 496x144 and 1242x375, and
 //! the densification of the projected depth at both sizes.
 
+// criterion's `criterion_group!` and `criterion_main!` generate public functions without docs.
+#![allow(missing_docs)]
+
 use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};

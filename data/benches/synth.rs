@@ -2,6 +2,9 @@
 //! at 496x144, all cores: the plain streets with full scans, and the pretraining set's kind
 //! (randomised appearance, scans cropped to the camera's view).
 
+// criterion's `criterion_group!` and `criterion_main!` generate public functions without docs.
+#![allow(missing_docs)]
+
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
 use commonrep_data::synth::{generate, Appearance, SynthConfig};

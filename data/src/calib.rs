@@ -20,6 +20,7 @@ pub struct KeyValueFile {
 }
 
 impl KeyValueFile {
+    /// Reads and parses a `key: values` file.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
         Self::parse(path, &text)
@@ -43,10 +44,12 @@ impl KeyValueFile {
         })
     }
 
+    /// The file's path, as named in errors.
     pub fn path(&self) -> &Path {
         &self.path
     }
 
+    /// Whether the file has an entry `key`.
     pub fn has(&self, key: &str) -> bool {
         self.entries.contains_key(key)
     }
@@ -68,14 +71,17 @@ impl KeyValueFile {
         Ok(values)
     }
 
+    /// The 9 numbers under `key` as a row-major 3x3 matrix.
     pub fn matrix3(&self, key: &str) -> Result<Matrix3<f64>> {
         Ok(Matrix3::from_row_slice(&self.numbers(key, 9)?))
     }
 
+    /// The 12 numbers under `key` as a row-major 3x4 matrix.
     pub fn matrix3x4(&self, key: &str) -> Result<Matrix3x4<f64>> {
         Ok(Matrix3x4::from_row_slice(&self.numbers(key, 12)?))
     }
 
+    /// The 3 numbers under `key` as a vector.
     pub fn vector3(&self, key: &str) -> Result<Vector3<f64>> {
         Ok(Vector3::from_row_slice(&self.numbers(key, 3)?))
     }
@@ -181,15 +187,19 @@ fn finite_transform(path: &Path, what: &str, t: Isometry3<f64>) -> Result<Isomet
 /// The calibration of one KITTI raw recording day, exactly as in the files.
 #[derive(Debug, Clone)]
 pub struct KittiRawCalibration {
+    /// The `calib_cam_to_cam.txt` this was read from (named in errors).
     pub cam_to_cam_path: PathBuf,
+    /// The `calib_velo_to_cam.txt` this was read from (named in errors).
     pub velo_to_cam_path: PathBuf,
     /// `P_rect_0c` for c = 0..3.
     pub p_rect: [Matrix3x4<f64>; 4],
     /// `S_rect_0c`: rectified image size.
     pub s_rect: [(u32, u32); 4],
+    /// `R_rect_00`: the rectifying rotation of camera 0.
     pub r_rect_00: Matrix3<f64>,
     /// Velodyne to (unrectified) camera 0: `R`, `T`.
     pub velo_r: Matrix3<f64>,
+    /// `T`: the Velodyne-to-camera-0 translation, metres.
     pub velo_t: Vector3<f64>,
 }
 
@@ -227,7 +237,7 @@ impl KittiRawCalibration {
         let mut s_rect = [(0, 0); 4];
         for c in 0..4 {
             p_rect[c] = c2c.matrix3x4(&format!("P_rect_0{c}"))?;
-            s_rect[c] = image_size(&c2c, &format!("S_rect_0{c}"))?;
+            s_rect[c] = image_size(c2c, &format!("S_rect_0{c}"))?;
         }
         Ok(KittiRawCalibration {
             p_rect,
@@ -279,6 +289,7 @@ impl KittiRawCalibration {
 /// The calibration of one KITTI odometry sequence (`calib.txt`).
 #[derive(Debug, Clone)]
 pub struct KittiOdometryCalibration {
+    /// The `calib.txt` this was read from (named in errors).
     pub path: PathBuf,
     /// `P0..P3`.
     pub p: [Matrix3x4<f64>; 4],
@@ -287,6 +298,7 @@ pub struct KittiOdometryCalibration {
 }
 
 impl KittiOdometryCalibration {
+    /// Reads and parses a sequence's `calib.txt`.
     pub fn load(path: &Path) -> Result<Self> {
         Self::from_file(&KeyValueFile::load(path)?)
     }

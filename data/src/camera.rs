@@ -26,11 +26,17 @@ pub enum Rejection {
 /// Pinhole intrinsics and image size, no skew.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pinhole {
+    /// Focal length along x, pixels.
     pub fx: f64,
+    /// Focal length along y, pixels.
     pub fy: f64,
+    /// Principal point x, pixels (0 is the centre of the leftmost column).
     pub cx: f64,
+    /// Principal point y, pixels (0 is the centre of the top row).
     pub cy: f64,
+    /// Image width, pixels.
     pub width: u32,
+    /// Image height, pixels.
     pub height: u32,
 }
 
@@ -39,14 +45,18 @@ pub struct Pinhole {
 /// `theta` between the ray and the optical axis, then the intrinsics of `pinhole`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Fisheye {
+    /// K and image size, applied after the distortion.
     pub intrinsics: Pinhole,
+    /// Distortion coefficients `[k1, k2, k3, k4]` of `theta_d`.
     pub k: [f64; 4],
 }
 
 /// A camera of any supported model.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Camera {
+    /// A pinhole camera without distortion.
     Pinhole(Pinhole),
+    /// A Kannala-Brandt fisheye camera.
     Fisheye(Fisheye),
 }
 
@@ -56,6 +66,7 @@ const FISHEYE_NEWTON_ITERATIONS: usize = 20;
 const FISHEYE_NEWTON_TOLERANCE: f64 = 1e-12;
 
 impl Pinhole {
+    /// Pinhole intrinsics from `fx`, `fy`, `cx`, `cy` (pixels) and the image size.
     pub fn new(fx: f64, fy: f64, cx: f64, cy: f64, width: u32, height: u32) -> Self {
         Pinhole {
             fx,
@@ -180,16 +191,25 @@ impl Fisheye {
 /// then crop `offset_x`, `offset_y` pixels (docs/architecture.md, "Conventions").
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FitToSize {
+    /// Scale factor `s = max(W / w, H / h)`, applied about pixel centres.
     pub scale: f64,
+    /// Pixels cropped from the left of the scaled image, `(s w - W) / 2`.
     pub offset_x: f64,
+    /// Pixels cropped from the top of the scaled image, `(s h - H) / 2`.
     pub offset_y: f64,
+    /// Width of the source image, pixels.
     pub source_width: u32,
+    /// Height of the source image, pixels.
     pub source_height: u32,
+    /// Width of the fitted (network) image, pixels.
     pub width: u32,
+    /// Height of the fitted (network) image, pixels.
     pub height: u32,
 }
 
 impl FitToSize {
+    /// The fit of a `source_width` x `source_height` image to `width` x `height`; an error if
+    /// any side is 0.
     pub fn new(source_width: u32, source_height: u32, width: u32, height: u32) -> Result<Self> {
         if source_width == 0 || source_height == 0 || width == 0 || height == 0 {
             return Err(DataError::ImageSize {
@@ -229,10 +249,12 @@ impl FitToSize {
 }
 
 impl Camera {
+    /// Image width, pixels.
     pub fn width(&self) -> u32 {
         self.intrinsics().width
     }
 
+    /// Image height, pixels.
     pub fn height(&self) -> u32 {
         self.intrinsics().height
     }
@@ -316,7 +338,9 @@ pub fn image_size_problem(width: u64, height: u64) -> Option<String> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct ImageSize {
+    /// Width, pixels.
     pub width: u32,
+    /// Height, pixels.
     pub height: u32,
 }
 

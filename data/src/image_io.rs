@@ -240,6 +240,7 @@ pub fn load_gray(path: &Path) -> Result<ImageF32> {
     Ok(ImageF32::from_gray8(&rgb_to_gray(&load_rgb(path)?)))
 }
 
+/// Writes an 8-bit colour image as a PNG, atomically.
 pub fn save_rgb(path: &Path, image: &RgbImage) -> Result<()> {
     encode_png(
         path,
@@ -250,6 +251,7 @@ pub fn save_rgb(path: &Path, image: &RgbImage) -> Result<()> {
     )
 }
 
+/// Writes an 8-bit grey image as a PNG, atomically.
 pub fn save_gray8(path: &Path, image: &GrayImage) -> Result<()> {
     encode_png(
         path,

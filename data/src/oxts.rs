@@ -19,14 +19,21 @@ pub const EARTH_RADIUS: f64 = 6_378_137.0;
 /// The calibration file that holds the IMU-to-Velodyne extrinsics, beside the others.
 pub const IMU_TO_VELO_FILE: &str = "calib_imu_to_velo.txt";
 
-/// One OXTS record; angles in radians, velocities in m/s.
+/// One OXTS record: latitude and longitude in degrees, roll, pitch and yaw in radians, velocities
+/// in m/s.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OxtsRecord {
+    /// Latitude, degrees.
     pub lat: f64,
+    /// Longitude, degrees.
     pub lon: f64,
+    /// Altitude, metres.
     pub alt: f64,
+    /// Roll, radians (0 level, positive left side up).
     pub roll: f64,
+    /// Pitch, radians (0 level, positive front down).
     pub pitch: f64,
+    /// Heading, radians (0 east, positive anticlockwise).
     pub yaw: f64,
     /// Forward velocity, parallel to the earth's surface.
     pub vf: f64,
@@ -152,7 +159,9 @@ pub fn velo_from_imu(file: &KeyValueFile) -> Result<Isometry3<f64>> {
 /// The OXTS records of a KITTI raw drive, one per frame, matched to the frames by file stem.
 #[derive(Debug, Clone)]
 pub struct OxtsTrack {
+    /// The drive's `oxts/data` folder.
     pub dir: PathBuf,
+    /// One record per frame, in frame order.
     pub records: Vec<OxtsRecord>,
     /// Seconds of the day from `oxts/timestamps.txt`, when present.
     pub timestamps: Option<Vec<f64>>,

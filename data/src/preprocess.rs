@@ -29,6 +29,8 @@ impl std::fmt::Display for DepthEncoding {
     }
 }
 
+/// Encodes a depth map (metres, 0 = empty) for the network: each depth by `encoding` over
+/// `range`, clamped to [0, 1]; empty pixels stay 0.
 pub fn encode_depth(depth: &DepthMap, encoding: DepthEncoding, range: &DepthRange) -> ImageF32 {
     let data = depth
         .data
@@ -56,7 +58,9 @@ pub fn encode_depth(depth: &DepthMap, encoding: DepthEncoding, range: &DepthRang
 /// as OpenCV's `Canny(img, low, high, 3, false)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CannyParams {
+    /// Lower hysteresis threshold: weaker gradients are never edges.
     pub low: f32,
+    /// Upper hysteresis threshold: stronger gradients are always edges.
     pub high: f32,
     /// Gaussian pre-blur sigma in pixels, 0 for none. The blur is our own (f32, reflected
     /// border), so with a blur the edges are no longer bit-identical to OpenCV's pipeline.
@@ -312,7 +316,8 @@ mod tests {
             vec![0.0, 0.5, 0.025]
         );
         use serde::de::{value::StrDeserializer, Deserialize};
-        let name = |s| DepthEncoding::deserialize(StrDeserializer::<serde::de::value::Error>::new(s));
+        let name =
+            |s| DepthEncoding::deserialize(StrDeserializer::<serde::de::value::Error>::new(s));
         assert!(name("log").is_err());
         assert_eq!(name("inverse").unwrap(), DepthEncoding::Inverse);
     }

@@ -14,6 +14,7 @@ use crate::raster::DepthMap;
 
 /// Default depth limits of docs/architecture.md, "Conventions".
 pub const DEFAULT_MIN_DEPTH: f32 = 1.0;
+/// Default farthest accepted camera-frame depth, metres.
 pub const DEFAULT_MAX_DEPTH: f32 = 80.0;
 
 /// The index-map value of a pixel no point filled.
@@ -22,7 +23,9 @@ pub const NO_POINT: u32 = u32::MAX;
 /// Accepted camera-frame depths, `min_depth <= z <= max_depth`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DepthRange {
+    /// Nearest accepted depth, metres.
     pub min_depth: f32,
+    /// Farthest accepted depth, metres.
     pub max_depth: f32,
 }
 
@@ -36,6 +39,7 @@ impl Default for DepthRange {
 }
 
 impl DepthRange {
+    /// A range after checking `0 < min_depth < max_depth`, with `max_depth` finite (metres).
     pub fn new(min_depth: f32, max_depth: f32) -> Result<Self> {
         if !(min_depth > 0.0 && max_depth > min_depth && max_depth.is_finite()) {
             return Err(DataError::DepthRange {
@@ -65,7 +69,9 @@ impl DepthRange {
 /// One LiDAR's scan and its extrinsics.
 #[derive(Debug, Clone, Copy)]
 pub struct LidarScan<'a> {
+    /// The scan, in LiDAR coordinates.
     pub cloud: &'a PointCloud,
+    /// Maps this LiDAR's points into the camera frame.
     pub camera_from_lidar: Isometry3<f64>,
 }
 
@@ -76,10 +82,15 @@ pub struct ProjectionStats {
     pub filled: usize,
     /// Points that landed on a pixel a nearer point holds.
     pub occluded: usize,
+    /// Points rejected as [`Rejection::BehindCamera`].
     pub behind_camera: usize,
+    /// Points rejected as [`Rejection::TooNear`].
     pub too_near: usize,
+    /// Points rejected as [`Rejection::TooFar`].
     pub too_far: usize,
+    /// Points rejected as [`Rejection::OutsideImage`].
     pub outside_image: usize,
+    /// Points rejected as [`Rejection::NotInvertible`].
     pub not_invertible: usize,
 }
 
@@ -98,7 +109,9 @@ impl ProjectionStats {
 /// Which point of which LiDAR filled a pixel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PointRef {
+    /// Index of the scan (LiDAR) in the projected slice.
     pub lidar: usize,
+    /// Index of the point within that scan's cloud.
     pub point: usize,
 }
 
@@ -106,10 +119,13 @@ pub struct PointRef {
 /// 0's points first); `point_ref` turns one back into (scan, point).
 #[derive(Debug, Clone)]
 pub struct Projection {
+    /// Camera-frame depth z of the winning point per pixel, metres; 0 where none.
     pub depth: DepthMap,
+    /// Row-major, per pixel: the global index of the winning point, [`NO_POINT`] where none.
     pub index: Vec<u32>,
     /// First global index of each scan.
     pub scan_offsets: Vec<u32>,
+    /// What happened to every projected point.
     pub stats: ProjectionStats,
 }
 

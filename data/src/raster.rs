@@ -11,8 +11,11 @@ use crate::error::{DataError, Result};
 /// A single-channel `f32` image. Grey images live in [0, 1]; depth maps hold metres, 0 = none.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ImageF32 {
+    /// Width, pixels.
     pub width: u32,
+    /// Height, pixels.
     pub height: u32,
+    /// Pixels, row-major: pixel (x, y) at `y * width + x`.
     pub data: Vec<f32>,
 }
 
@@ -20,6 +23,7 @@ pub struct ImageF32 {
 pub type DepthMap = ImageF32;
 
 impl ImageF32 {
+    /// An all-zero image (an empty depth map).
     pub fn new(width: u32, height: u32) -> Self {
         ImageF32 {
             width,
@@ -28,6 +32,7 @@ impl ImageF32 {
         }
     }
 
+    /// An image of row-major `data`, which must hold `width * height` pixels.
     pub fn from_vec(width: u32, height: u32, data: Vec<f32>) -> Result<Self> {
         if data.len() != width as usize * height as usize {
             return Err(DataError::BufferLength {
@@ -43,11 +48,13 @@ impl ImageF32 {
         })
     }
 
+    /// The pixel at column `x`, row `y`; panics outside the image.
     #[inline]
     pub fn get(&self, x: u32, y: u32) -> f32 {
         self.data[y as usize * self.width as usize + x as usize]
     }
 
+    /// Sets the pixel at column `x`, row `y`; panics outside the image.
     #[inline]
     pub fn set(&mut self, x: u32, y: u32, value: f32) {
         self.data[y as usize * self.width as usize + x as usize] = value;
@@ -179,10 +186,15 @@ pub fn fit_rgb(image: &RgbImage, fit: &FitToSize) -> Result<RgbImage> {
 /// For every pixel of a target view, the source pixel coordinate to sample (NaN: none).
 #[derive(Debug, Clone)]
 pub struct RemapTable {
+    /// Width of the target view, pixels.
     pub width: u32,
+    /// Height of the target view, pixels.
     pub height: u32,
+    /// Width of the source image, pixels.
     pub source_width: u32,
+    /// Height of the source image, pixels.
     pub source_height: u32,
+    /// Per target pixel, row-major: the source coordinate `[x, y]` in pixels, NaN for none.
     pub coords: Vec<[f32; 2]>,
 }
 
@@ -246,11 +258,13 @@ impl RemapTable {
         Ok(out)
     }
 
+    /// Bilinear remap of a colour image (black where the source has nothing).
     pub fn apply_rgb(&self, image: &RgbImage) -> Result<RgbImage> {
         let out = self.apply_u8(image.as_raw(), 3)?;
         Ok(RgbImage::from_raw(self.width, self.height, out).expect("size matches by construction"))
     }
 
+    /// Bilinear remap of a grey image (black where the source has nothing).
     pub fn apply_gray(&self, image: &GrayImage) -> Result<GrayImage> {
         let out = self.apply_u8(image.as_raw(), 1)?;
         Ok(

@@ -11,10 +11,12 @@ use crate::raster::ImageF32;
 pub struct SplitMix64(u64);
 
 impl SplitMix64 {
+    /// A generator whose state starts at `seed`.
     pub fn new(seed: u64) -> Self {
         SplitMix64(seed)
     }
 
+    /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = self.0;
@@ -57,7 +59,9 @@ impl SplitMix64 {
 /// A frame of one of several sequences.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct FrameId {
+    /// Index of the sequence among those sampled.
     pub sequence: usize,
+    /// Index of the frame within that sequence.
     pub frame: usize,
 }
 
@@ -104,8 +108,12 @@ impl Default for PairSamplerConfig {
 /// Two frames and whether they were drawn as similar.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FramePair {
+    /// The first member, drawn uniformly over all frames.
     pub first: FrameId,
+    /// Its partner, in the same sequence.
     pub second: FrameId,
+    /// Whether the partner was drawn within `similar_window` (else at least
+    /// `dissimilar_gap` away).
     pub similar: bool,
 }
 
@@ -118,6 +126,8 @@ pub struct PairSampler {
 }
 
 impl PairSampler {
+    /// A sampler over sequences of `lengths` frames, seeded; an error when the settings are out
+    /// of range or no sequence is long enough for the pairs they ask for.
     pub fn new(config: PairSamplerConfig, lengths: &[usize], seed: u64) -> Result<Self> {
         let (lo, hi) = config.similar_window;
         if !(0.0..=1.0).contains(&config.p_similar) {
@@ -159,6 +169,7 @@ impl PairSampler {
         uniform_frame(&mut self.rng, &self.lengths)
     }
 
+    /// Draws the next pair: similar with probability `p_similar`.
     pub fn next_pair(&mut self) -> FramePair {
         let similar = self.rng.next_f64() < self.config.p_similar;
         loop {
@@ -217,14 +228,21 @@ impl PairSampler {
 /// One Double Siamese training sample: two images, their depth inputs, and `delta`.
 #[derive(Debug, Clone)]
 pub struct DoubleSiameseSample {
+    /// Grey image of the first frame, [0, 1].
     pub image_1: ImageF32,
+    /// Encoded depth of the first frame, [0, 1], 0 where empty.
     pub depth_1: ImageF32,
+    /// Grey image of the second frame, [0, 1].
     pub image_2: ImageF32,
+    /// Encoded depth of the second frame, [0, 1], 0 where empty.
     pub depth_2: ImageF32,
+    /// Chebyshev distance of the two grey images, [0, 1].
     pub delta: f32,
 }
 
 impl DoubleSiameseSample {
+    /// The sample, with `delta` computed after box downsampling both images by
+    /// `chebyshev_downsample`.
     pub fn new(
         image_1: ImageF32,
         depth_1: ImageF32,
@@ -246,12 +264,16 @@ impl DoubleSiameseSample {
 /// One Common Edges training sample.
 #[derive(Debug, Clone)]
 pub struct CommonEdgesSample {
+    /// Grey image, [0, 1].
     pub image: ImageF32,
+    /// Encoded depth, [0, 1], 0 where empty.
     pub depth: ImageF32,
+    /// Edge target in [0, 1] (0 or 1 from [`CommonEdgesSample::new`]).
     pub edges: ImageF32,
 }
 
 impl CommonEdgesSample {
+    /// The sample with the Canny edges of `image` as its target.
     pub fn new(image: ImageF32, depth: ImageF32, canny: &CannyParams) -> Self {
         let edges = canny_edges(&image, canny);
         CommonEdgesSample {

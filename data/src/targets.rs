@@ -37,6 +37,7 @@ impl EdgeTarget {
 /// Settings of the edge target.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EdgeTargetParams {
+    /// Which edges make the target.
     pub kind: EdgeTarget,
     /// A depth step counts as a discontinuity when the farther pixel is this fraction farther
     /// than the nearer one (and at least `MIN_DEPTH_STEP_M`).

@@ -13,10 +13,13 @@ use crate::error::Result;
 use crate::projection::{project_scans, DepthRange, Projection};
 use crate::raster::{fit_rgb, DepthMap, RemapTable};
 
+/// A camera as the network sees it: at network size, with exact intrinsics, optionally
+/// undistorted into a virtual pinhole first.
 #[derive(Debug, Clone)]
 pub struct NetworkView {
     /// The camera whose pixels the network sees.
     pub camera: Camera,
+    /// How the (undistorted) camera image maps onto the network size.
     pub fit: FitToSize,
     /// Present when a fisheye image is undistorted first.
     pub undistort: Option<RemapTable>,
@@ -64,13 +67,17 @@ pub fn network_depth(depth: &DepthMap, densify: bool) -> Cow<'_, DepthMap> {
 /// the depth generator.
 #[derive(Debug, Clone)]
 pub struct FrameProjection {
+    /// The raw projection in the view: depth map, index map and statistics.
     pub projection: Projection,
     /// The depth the network sees: the projection's, densified when asked.
     pub depth: DepthMap,
+    /// Whether `depth` was densified.
     pub densified: bool,
     /// Points over all the frame's scans, and the number of scans.
     pub points: usize,
+    /// The number of scans (LiDARs) projected.
     pub scans: usize,
+    /// The depth range the projection accepted, metres.
     pub range: DepthRange,
 }
 

@@ -5,6 +5,9 @@
 //! needed: their texture gives the detectors at least as much work as a trained CR's. Data
 //! preparation is outside the timing.
 
+// criterion's `criterion_group!` and `criterion_main!` generate public functions without docs.
+#![allow(missing_docs)]
+
 use std::path::Path;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};

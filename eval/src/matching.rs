@@ -16,9 +16,12 @@ pub const RANSAC_THRESHOLD_PX: f64 = 3.0;
 const FUNDAMENTAL_CONFIDENCE: f64 = 0.99;
 const FUNDAMENTAL_MAX_ITERS: i32 = 2000;
 
+/// A feature detector with its descriptor.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Detector {
+    /// ORB with OpenCV's defaults (500 features), binary descriptors matched by Hamming distance.
     Orb,
+    /// SIFT with OpenCV's defaults, float descriptors matched by L2 distance.
     Sift,
 }
 
@@ -39,6 +42,7 @@ impl std::str::FromStr for Detector {
 }
 
 impl Detector {
+    /// The detector's name in reports (`ORB`, `SIFT`).
     pub fn name(&self) -> &'static str {
         match self {
             Detector::Orb => "ORB",
@@ -49,20 +53,25 @@ impl Detector {
 
 /// Keypoints and their descriptors in one image.
 pub struct Features {
+    /// The keypoints, positions in pixels.
     pub keypoints: Vector<KeyPoint>,
+    /// One descriptor row per keypoint.
     pub descriptors: Mat,
 }
 
 impl Features {
+    /// Number of keypoints.
     pub fn len(&self) -> usize {
         self.keypoints.len()
     }
 
+    /// Whether no keypoint was found.
     pub fn is_empty(&self) -> bool {
         self.keypoints.is_empty()
     }
 }
 
+/// Detects keypoints in `image` and computes their descriptors, with OpenCV's default settings.
 pub fn detect(detector: Detector, image: &GrayImage) -> Result<Features> {
     let mat = gray_to_mat(image)?;
     let mut keypoints = Vector::<KeyPoint>::new();
@@ -91,8 +100,11 @@ pub fn detect(detector: Detector, image: &GrayImage) -> Result<Features> {
 /// descriptor distance.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Match {
+    /// Keypoint in the first (query) image, (x, y) pixels.
     pub first: (f32, f32),
+    /// Keypoint in the second image, (x, y) pixels.
     pub second: (f32, f32),
+    /// Descriptor distance (Hamming for ORB, L2 for SIFT).
     pub distance: f32,
 }
 
@@ -137,6 +149,7 @@ pub enum Geometry {
 /// What RANSAC kept.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RansacResult {
+    /// Whether each match is an inlier, in the order of the matches.
     pub inliers: Vec<bool>,
     /// Mean reprojection error over the inliers under the fitted model (the paper's column):
     /// transfer error for a homography, distance to the epipolar line for a fundamental matrix.

@@ -42,6 +42,7 @@ pub fn json_header(
     Ok(map)
 }
 
+/// The mean of `values`, `None` when there are none.
 pub fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
     let (mut s, mut n) = (0.0, 0usize);
     for v in values {
@@ -51,6 +52,7 @@ pub fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
     (n > 0).then(|| s / n as f64)
 }
 
+/// The median of `v` (the mean of the middle two for an even count), `None` when empty.
 pub fn median(mut v: Vec<f64>) -> Option<f64> {
     if v.is_empty() {
         return None;

@@ -68,11 +68,9 @@ pub fn test_data(
                 count: splits.len(),
             })
         }
-        (Some(k), _) => splits.get(k).ok_or_else(|| {
-            EvalError::NoTrainingSource {
-                index: k,
-                count: splits.len(),
-            }
+        (Some(k), _) => splits.get(k).ok_or_else(|| EvalError::NoTrainingSource {
+            index: k,
+            count: splits.len(),
         })?,
     };
     let range = range.unwrap_or(chosen.frames);

@@ -40,26 +40,37 @@ impl std::fmt::Display for Architecture {
     }
 }
 
+/// Settings of a Double Siamese network.
 #[derive(Config, Debug)]
 pub struct DoubleSiameseConfig {
+    /// Settings of both generators (each gets weights of its own).
     pub generator: GeneratorConfig,
 }
 
+/// The Double Siamese network: an image and a depth generator, each run on both pair
+/// members with one set of weights.
 #[derive(Module, Debug)]
 pub struct DoubleSiamese {
+    /// Computes the CRs `k1x` of grey camera images.
     pub image: Generator,
+    /// Computes the CRs `k2x` of encoded depth maps.
     pub depth: Generator,
 }
 
 /// The four CRs of a Double Siamese pair: `k1x` from images, `k2x` from depth maps, x = member.
 pub struct SiameseOutput {
+    /// CR of member 1's image, `[batch, 1, H, W]` in [0, 1].
     pub k11: Tensor<4>,
+    /// CR of member 2's image, `[batch, 1, H, W]` in [0, 1].
     pub k12: Tensor<4>,
+    /// CR of member 1's depth map, `[batch, 1, H, W]` in [0, 1].
     pub k21: Tensor<4>,
+    /// CR of member 2's depth map, `[batch, 1, H, W]` in [0, 1].
     pub k22: Tensor<4>,
 }
 
 impl DoubleSiameseConfig {
+    /// The network on `device`, its two generators initialised independently.
     pub fn init(&self, device: &Device) -> DoubleSiamese {
         DoubleSiamese {
             image: self.generator.init(device),
@@ -77,6 +88,7 @@ fn siamese(generator: &Generator, first: Tensor<4>, second: Tensor<4>) -> (Tenso
 }
 
 impl DoubleSiamese {
+    /// The four CRs of a batch of pairs; every input `[batch, 1, H, W]` in [0, 1].
     pub fn forward(
         &self,
         image_1: Tensor<4>,
@@ -90,18 +102,24 @@ impl DoubleSiamese {
     }
 }
 
+/// Settings of a Common Edges network.
 #[derive(Config, Debug)]
 pub struct CommonEdgesConfig {
+    /// Settings of both generators (each gets weights of its own).
     pub generator: GeneratorConfig,
 }
 
+/// The Common Edges network: an image and a depth generator trained towards one edge target.
 #[derive(Module, Debug)]
 pub struct CommonEdges {
+    /// Computes the CR `k1` of a grey camera image.
     pub image: Generator,
+    /// Computes the CR `k2` of an encoded depth map.
     pub depth: Generator,
 }
 
 impl CommonEdgesConfig {
+    /// The network on `device`, its two generators initialised independently.
     pub fn init(&self, device: &Device) -> CommonEdges {
         CommonEdges {
             image: self.generator.init(device),

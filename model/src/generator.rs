@@ -24,12 +24,16 @@ use serde::{Deserialize, Serialize};
 pub struct GeneratorConfig {
     /// Channels per level, e.g. `[16, 32, 64, 128]`; the level count is their number.
     pub channels: Vec<usize>,
+    /// Side of every convolution kernel in the blocks, pixels (the paper's 3 by default).
     #[serde(default = "default_kernel_size")]
     pub kernel_size: usize,
+    /// Batch norm after every convolution of the blocks (off in the paper).
     #[serde(default)]
     pub batch_norm: bool,
+    /// U-Net skips: each decoder block also gets the encoder features of its resolution.
     #[serde(default)]
     pub skip_connections: bool,
+    /// A learnable 2x2 stride-2 transposed convolution instead of nearest-neighbour upsampling.
     #[serde(default)]
     pub transposed_convolution: bool,
     /// Convolutions (each with its batch norm and ReLU) in every encoder and decoder block; the
@@ -107,6 +111,8 @@ impl ConvBlock {
     }
 }
 
+/// One decoder level: x2 upsampling (nearest or transposed convolution), the skip when the
+/// generator has skips, then a [`ConvBlock`].
 #[derive(Module, Debug)]
 pub struct DecoderBlock {
     /// Present in the transposed-convolution variant.
@@ -114,6 +120,8 @@ pub struct DecoderBlock {
     block: ConvBlock,
 }
 
+/// The CR generator (see the module docs): `[batch, 1, H, W]` in, a one-channel CR of the same
+/// size in [0, 1] out.
 #[derive(Module, Debug)]
 pub struct Generator {
     encoder: Vec<ConvBlock>,
@@ -139,6 +147,7 @@ impl GeneratorConfig {
         }
     }
 
+    /// Number of encoder (and decoder) levels: the length of `channels`.
     pub fn levels(&self) -> usize {
         self.channels.len()
     }
@@ -148,6 +157,7 @@ impl GeneratorConfig {
         1 << self.levels()
     }
 
+    /// A generator of these settings on `device`, freshly initialised.
     pub fn init(&self, device: &Device) -> Generator {
         let ch = &self.channels;
         let encoder = (0..ch.len())

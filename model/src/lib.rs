@@ -10,7 +10,9 @@ pub mod architecture;
 pub mod generator;
 pub mod loss;
 
-pub use architecture::{Architecture, CommonEdges, CommonEdgesConfig, DoubleSiamese, DoubleSiameseConfig};
+pub use architecture::{
+    Architecture, CommonEdges, CommonEdgesConfig, DoubleSiamese, DoubleSiameseConfig,
+};
 pub use generator::{Generator, GeneratorConfig};
 pub use loss::{
     balanced_bce, common_edges_loss, common_edges_loss_with, double_siamese_loss, CommonEdgesLoss,

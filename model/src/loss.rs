@@ -32,6 +32,7 @@ pub fn distance(a: Tensor<4>, b: Tensor<4>, norm: Norm) -> Tensor<1> {
 
 /// The Double Siamese loss and its four terms (each a batch mean, shape `[1]`).
 pub struct DoubleSiameseLoss {
+    /// The loss minimised: the sum of the four terms.
     pub total: Tensor<1>,
     /// `||k11 - k21||`: image and depth CR of member 1 agree.
     pub cross_1: Tensor<1>,
@@ -43,6 +44,8 @@ pub struct DoubleSiameseLoss {
     pub depth_pair: Tensor<1>,
 }
 
+/// The Double Siamese loss of a batch: CRs `k1x` of the images and `k2x` of the depth maps of
+/// pair member x, `delta` per pair (shape `[batch]`), distances by `norm`.
 pub fn double_siamese_loss(
     k11: Tensor<4>,
     k12: Tensor<4>,
@@ -67,6 +70,7 @@ pub fn double_siamese_loss(
 
 /// The Common Edges loss and its three terms.
 pub struct CommonEdgesLoss {
+    /// The loss minimised: `cross_weight * cross + image_edge + depth_edge`.
     pub total: Tensor<1>,
     /// `||k1 - k2||`.
     pub cross: Tensor<1>,
@@ -76,6 +80,8 @@ pub struct CommonEdgesLoss {
     pub depth_edge: Tensor<1>,
 }
 
+/// The paper's Common Edges loss: CRs `k1` (image) and `k2` (depth) against the edge target,
+/// every term by `norm`, the cross term unweighted.
 pub fn common_edges_loss(
     k1: Tensor<4>,
     k2: Tensor<4>,

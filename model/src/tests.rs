@@ -189,10 +189,10 @@ fn a_second_convolution_per_level_adds_one_same_width_layer_per_block() {
         convolutions_per_level: 2,
         ..one.clone()
     };
-    // Per extra layer of width c: a 3x3 c->c convolution with bias, and batch norm's gamma and
-    // beta. Encoder blocks end at c = channels[i]; decoder block j ends at channels[j - 1]
-    // (channels[0] for the last).
-    let extra = |c: usize| 9 * c * c + c + 2 * c;
+    // Per extra layer of width c: a 3x3 c->c convolution with bias, and batch norm's gamma,
+    // beta and running mean and variance (Burn counts all four). Encoder blocks end at
+    // c = channels[i]; decoder block j ends at channels[j - 1] (channels[0] for the last).
+    let extra = |c: usize| 9 * c * c + c + 4 * c;
     let encoder: usize = channels.iter().map(|&c| extra(c)).sum();
     let decoder = extra(4) + extra(4) + extra(8);
     assert_eq!(
@@ -229,7 +229,7 @@ fn siamese_weights_are_shared_and_generators_are_not() {
     assert!(model
         .depth
         .head_weight_grad(&grads)
-        .map_or(true, |g| g.iter().all(|v| *v == 0.0)));
+        .is_none_or(|g| g.iter().all(|v| *v == 0.0)));
     // The same for the first member alone.
     let out = model.forward(input(1.0), input(0.5), input(1.0), input(0.5));
     let grads = out.k11.sum().backward();
@@ -261,5 +261,5 @@ fn common_edges_generators_are_independent() {
     assert!(model
         .depth
         .head_weight_grad(&grads)
-        .map_or(true, |g| g.iter().all(|v| *v == 0.0)));
+        .is_none_or(|g| g.iter().all(|v| *v == 0.0)));
 }

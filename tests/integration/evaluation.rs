@@ -6,8 +6,8 @@ use image::GrayImage;
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{project_scans, DepthRange, Sequence};
 use commonrep_eval::evaluation::pairs::{gt_errors, EvalFrame, PairResult, Row};
-use commonrep_eval::matching::{detect, match_features, ransac, Detector, Geometry};
 use commonrep_eval::evaluation::report::summarise;
+use commonrep_eval::matching::{detect, match_features, ransac, Detector, Geometry};
 
 use crate::helpers::*;
 
@@ -319,4 +319,44 @@ fn training_frame_evaluation_reads_only_the_training_frames() {
     );
     assert_fails_with(&o, &["drop --frames"]);
     assert!(!bad.exists());
+}
+
+#[test]
+fn a_data_override_is_tested_on_all_its_frames_by_default() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path(), "common_edges", 2);
+    // The run's own drive, named as another data set: its 24 frames, not the run's 18..24.
+    let drive = std::fs::read_dir(dir.path().join("cache"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.join("synth_drive_0000").is_dir())
+        .expect("the synthetic cache")
+        .join("synth_drive_0000");
+    let out = dir.path().join("override");
+    let o = report_cli(
+        "eval",
+        &run,
+        &out,
+        &["--pairs", "all", "--kitti-raw", drive.to_str().unwrap()],
+    );
+    assert_ok(&o);
+    let json = read_json(&out.join("report.json"));
+    assert_eq!(json["frames"], "0..");
+    assert_eq!(json["pairs_available"], 23);
+    let localised = dir.path().join("localised");
+    let o = report_cli(
+        "localize",
+        &run,
+        &localised,
+        &[
+            "--frames",
+            "2",
+            "--iterations",
+            "1",
+            "--kitti-raw",
+            drive.to_str().unwrap(),
+        ],
+    );
+    assert_ok(&o);
+    assert_eq!(read_json(&localised.join("report.json"))["frames"], "0..2");
 }

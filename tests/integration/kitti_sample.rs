@@ -99,7 +99,7 @@ fn projection_agrees_with_the_devkit_formula() {
     for p in &cloud.points {
         let x = m * nalgebra::Vector4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0);
         let z = x.z; // P_rect_02's third row makes this camera 2's z.
-        if !(z >= 1.0 && z <= 80.0) {
+        if !(1.0..=80.0).contains(&z) {
             continue;
         }
         let (u, v) = (x.x / z, x.y / z);

@@ -8,12 +8,12 @@ use commonrep_data::preprocess::{encode_depth, CannyParams, DepthEncoding};
 use commonrep_data::sampler::SplitMix64;
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{Camera, DepthRange, ImageF32, Sequence};
-use commonrep_eval::localization::report::{frames_csv, summarise, FrameResult};
 use commonrep_eval::localization::pnp::{
     build_map, draw_perturbation, ground_truth_correspondences, lift, lift_densified,
     localize_frame, perturbed_prior, pose_error, render, solve_pnp, Correspondence, Failure,
     Lifting, LocalMap, LocalizeInput, Method, PlausibilityGate, PnpFailure,
 };
+use commonrep_eval::localization::report::{frames_csv, summarise, FrameResult};
 use commonrep_eval::matching::Detector;
 
 use crate::helpers::*;
@@ -183,7 +183,7 @@ fn input<'a>(
     grey: &'a ImageF32,
     map: &'a LocalMap,
     cr_image: Option<&'a ImageF32>,
-    depth_cr: Option<&'a dyn Fn(&ImageF32) -> commonrep_eval::Result<ImageF32>>,
+    depth_cr: Option<commonrep_eval::localization::pnp::DepthGenerator<'a>>,
 ) -> LocalizeInput<'a> {
     LocalizeInput {
         camera,

@@ -1,6 +1,9 @@
 //! Training-step and inference benchmarks of the quickstart and paper networks on flex, on
 //! random inputs of each config's size.
 
+// criterion's `criterion_group!` and `criterion_main!` generate public functions without docs.
+#![allow(missing_docs)]
+
 use std::path::Path;
 
 use burn::prelude::*;
@@ -42,7 +45,7 @@ fn bench(c: &mut Criterion) {
                 let (next, terms) = net
                     .take()
                     .expect("network")
-                    .step(&batch, h, w, norm, 1e-3, &mut optim, &device)
+                    .step(&batch, (h, w), norm, 1e-3, &mut optim, &device)
                     .expect("a training step on random data");
                 net = Some(next);
                 terms.total

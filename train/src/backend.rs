@@ -4,11 +4,15 @@ use burn::prelude::Device;
 
 use crate::error::{Result, TrainError};
 
+/// The Burn backend that runs the networks, chosen at run time (`--backend`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Backend {
+    /// Burn's flex CPU backend, the default (much faster on CPU than ndarray).
     #[default]
     Flex,
+    /// Burn's ndarray CPU backend (deprecated in Burn; kept because users ask for it).
     Ndarray,
+    /// wgpu on its default device (a GPU, or a software Vulkan such as lavapipe).
     Wgpu,
 }
 

@@ -14,21 +14,31 @@ use crate::error::Result;
 use crate::network::{Batch, Network};
 use crate::training::optimizer;
 
+/// What `commonrep bench` measures: throughput of one config's network on one backend.
 #[derive(Debug, Clone)]
 pub struct BenchResult {
+    /// The backend measured.
     pub backend: Backend,
+    /// Network input width, pixels (the inference size).
     pub width: u32,
+    /// Network input height, pixels (the inference size).
     pub height: u32,
     /// The size of the training batches (the crop when cropping).
     pub train_width: usize,
+    /// Their height, pixels.
     pub train_height: usize,
+    /// The generator's channels per level (`model.channels`).
     pub channels: Vec<usize>,
+    /// Samples per training step (`training.batch_size`).
     pub batch: usize,
+    /// Training throughput over the timed steps, samples (pairs) per second.
     pub train_pairs_per_s: f64,
+    /// Time of the image generator on one network-size image, without autodiff, milliseconds.
     pub infer_ms_per_image: f64,
 }
 
 impl BenchResult {
+    /// The result as one JSON object, as `commonrep bench` prints it.
     pub fn to_json(&self) -> String {
         format!(
             "{{\"backend\": \"{}\", \"width\": {}, \"height\": {}, \"channels\": {:?}, \"batch\": {}, \"train_pairs_per_s\": {:.2}, \"infer_ms_per_image\": {:.3}, \"train_width\": {}, \"train_height\": {}}}",
@@ -68,6 +78,8 @@ pub fn random_batch(config: &TrainConfig) -> Batch {
     }
 }
 
+/// Times `steps` training steps and as many image-generator inferences on random inputs, each
+/// after two untimed warm-up runs.
 pub fn bench(config: &TrainConfig, backend: Backend, steps: usize) -> Result<BenchResult> {
     let device = backend.device().autodiff();
     device.seed(config.training.seed);
@@ -81,8 +93,7 @@ pub fn bench(config: &TrainConfig, backend: Backend, steps: usize) -> Result<Ben
         let t = Instant::now();
         let (next, terms) = net.step(
             &batch,
-            h,
-            w,
+            (h, w),
             norm,
             config.optimizer.learning_rate,
             &mut optim,

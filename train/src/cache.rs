@@ -59,12 +59,16 @@ fn file_identity(path: &Path) -> Result<String> {
 /// The frames of one split: per source sequence, the cache file of every frame.
 #[derive(Debug, Clone, Default)]
 pub struct FrameSet {
+    /// The sequences of the split, indexed by `FrameId::sequence`.
     pub sequences: Vec<CachedSequence>,
 }
 
+/// The cache files of one source sequence's frames in a split.
 #[derive(Debug, Clone)]
 pub struct CachedSequence {
+    /// The source sequence's name.
     pub name: String,
+    /// The cache file of each frame, in frame order (indexed by `FrameId::frame`).
     pub files: Vec<PathBuf>,
     /// The key stored in each file, checked on every read.
     keys: Vec<String>,
@@ -73,6 +77,7 @@ pub struct CachedSequence {
 }
 
 impl FrameSet {
+    /// Frames per sequence, in order (what the samplers draw from).
     pub fn lengths(&self) -> Vec<usize> {
         self.sequences.iter().map(|s| s.files.len()).collect()
     }
@@ -82,6 +87,7 @@ impl FrameSet {
         self.sequences.iter().map(|s| s.files.len()).sum()
     }
 
+    /// Whether the set holds no frame.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -178,7 +184,7 @@ pub fn prepare_cached(
                 }
             };
             let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-            if progress && (n % step == 0 || n == total) {
+            if progress && (n.is_multiple_of(step) || n == total) {
                 eprintln!("preparing {}: {n}/{total} frames", seq.name);
             }
             Ok(share)

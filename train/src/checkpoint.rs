@@ -12,11 +12,15 @@ use crate::config::ModelConfig;
 use crate::error::{Result, TrainError};
 use crate::network::Network;
 
+/// The checkpoint folder inside a run folder.
 pub const CHECKPOINT: &str = "checkpoint";
 const NEW: &str = "checkpoint.new";
 const OLD: &str = "checkpoint.old";
+/// The network's weights (Burn record bytes), inside the checkpoint folder.
 pub const MODEL_FILE: &str = "model.bpk";
+/// The optimiser's state, inside the checkpoint folder.
 pub const OPTIMIZER_FILE: &str = "optimizer.bpk";
+/// The step and the model config ([`CheckpointState`]) as TOML, inside the checkpoint folder.
 pub const STATE_FILE: &str = "state.toml";
 
 /// What a checkpoint says about itself (defined beside the config, whose `ModelConfig` it holds,
@@ -34,6 +38,8 @@ fn record_error(path: &Path, e: burn::store::RecordError) -> TrainError {
     }
 }
 
+/// Writes the checkpoint of `net`, `optim` and `state` into `run_dir`, replacing the previous
+/// one by renames (see the module docs).
 pub fn save(
     run_dir: &Path,
     net: &Network,
@@ -81,6 +87,7 @@ pub fn find(run_dir: &Path) -> Option<PathBuf> {
         .find(|d| d.join(STATE_FILE).is_file() && d.join(MODEL_FILE).is_file())
 }
 
+/// Reads `state.toml` of the checkpoint folder `dir`.
 pub fn read_state(dir: &Path) -> Result<CheckpointState> {
     let path = dir.join(STATE_FILE);
     let text = std::fs::read_to_string(&path).map_err(io(&path))?;
@@ -112,6 +119,8 @@ pub fn load_network(
     Ok((net, state))
 }
 
+/// Loads the optimiser state of the checkpoint folder `dir` into `template`. The state is keyed
+/// by parameter ids, which the network's record restores: load the network first.
 pub fn load_optimizer(dir: &Path, template: ModuleOptimizer) -> Result<ModuleOptimizer> {
     let path = dir.join(OPTIMIZER_FILE);
     let bytes = std::fs::read(&path).map_err(io(&path))?;

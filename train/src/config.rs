@@ -15,13 +15,19 @@ pub use commonrep_model::{Architecture, EdgeLoss, GeneratorConfig, Norm};
 
 use crate::error::{Result, TrainError};
 
+/// A whole training config, one TOML file (see the module docs).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
+    /// `[data]`: sources, splits and frame preparation.
     pub data: DataConfig,
+    /// `[model]`: the architecture and the generator.
     pub model: ModelConfig,
+    /// `[loss]`: the norm and the Common Edges terms.
     pub loss: LossConfig,
+    /// `[optimizer]`: Adam and the learning-rate schedule.
     pub optimizer: OptimizerConfig,
+    /// `[training]`: batches, steps, intervals, seed and run folder.
     pub training: TrainingConfig,
 }
 
@@ -31,27 +37,35 @@ pub struct TrainConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DataConfig {
+    /// The one source of a one-source config (with `train_frames` and `validation_frames`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<DataSource>,
     /// Network input size, multiples of 2^levels.
     pub width: u32,
+    /// Network input height, a multiple of 2^levels.
     pub height: u32,
     /// Frame ranges `START..END` of `source`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub train_frames: Option<FrameRange>,
+    /// Validation frames `START..END` of `source`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub validation_frames: Option<FrameRange>,
     /// Where prepared frames are cached on disk (keyed by everything that affects them).
     #[serde(default = "default_prepared_cache")]
     pub prepared_cache: PathBuf,
+    /// How the network's depth input is encoded: `linear` (the default) or `inverse`.
     #[serde(default)]
     pub depth_encoding: DepthEncoding,
+    /// Points nearer than this are not projected, metres; also the `inverse` encoding's scale.
     #[serde(default = "default_min_depth")]
     pub min_depth: f32,
+    /// Points beyond this are not projected, metres; also the `linear` encoding's scale.
     #[serde(default = "default_max_depth")]
     pub max_depth: f32,
+    /// Double Siamese pair sampling.
     #[serde(default)]
     pub sampler: SamplerConfig,
+    /// Canny settings of the edge targets.
     #[serde(default)]
     pub canny: CannyConfig,
     /// Densify the projected depth (Ku et al. 2018) before the network sees it, in training,
@@ -64,8 +78,10 @@ pub struct DataConfig {
     /// Training-time augmentation of Common Edges samples.
     #[serde(default)]
     pub augment: AugmentConfig,
+    /// The training splits of a config that lists its sources (`[[data.train]]`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub train: Vec<SourceSplit>,
+    /// The validation splits of a config that lists its sources (`[[data.validation]]`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub validation: Vec<SourceSplit>,
 }
@@ -97,6 +113,7 @@ impl Default for TargetConfig {
 }
 
 impl TargetConfig {
+    /// The data crate's edge-target parameters.
     pub fn params(&self) -> commonrep_data::targets::EdgeTargetParams {
         commonrep_data::targets::EdgeTargetParams {
             kind: self.kind,
@@ -124,6 +141,7 @@ pub struct AugmentConfig {
 }
 
 impl AugmentConfig {
+    /// Whether any augmentation is on.
     pub fn is_active(&self) -> bool {
         self.crop.is_some() || self.flip || self.brightness > 0.0
     }
@@ -133,6 +151,7 @@ impl AugmentConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SourceSplit {
+    /// The source.
     pub source: DataSource,
     /// `START..END` (`START..` to the end).
     #[serde(default = "default_all_frames")]
@@ -161,6 +180,8 @@ impl DataConfig {
     }
 }
 
+/// A source of frames, its kind named by `kind` in the TOML (`synthetic`, `kitti_raw`,
+/// `kitti_odometry`, `manifest`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, tag = "kind", rename_all = "snake_case")]
 pub enum DataSource {
@@ -168,46 +189,70 @@ pub enum DataSource {
     /// matches). `frames` per drive; every drive is its own sequence for training (pairs stay
     /// within a drive), evaluation reads drive 0.
     Synthetic {
+        /// Frames per drive.
         frames: usize,
+        /// Seed of the data set.
         seed: u64,
+        /// Camera image size, `WIDTHxHEIGHT` pixels (default 496x144).
         #[serde(default = "default_synth_size")]
         image_size: ImageSize,
+        /// Folder that holds the generated data set, in a subfolder named by every parameter.
         cache_dir: PathBuf,
+        /// Number of drives, each its own street (default 1).
         #[serde(default = "default_synth_drives")]
         drives: usize,
+        /// How much of what the camera sees varies: `plain` (the default) or `randomised`.
         #[serde(default)]
         appearance: Appearance,
+        /// Scan only the LiDAR columns the camera can see (about a quarter of the rays).
         #[serde(default)]
         crop_scans: bool,
     },
+    /// A KITTI raw drive.
     KittiRaw {
+        /// The drive folder (`<date>/<drive>/`, calibration in `<date>/`).
         drive: PathBuf,
+        /// The camera, 0-3 (default 2).
         #[serde(default = "default_kitti_camera")]
         camera: usize,
     },
+    /// A KITTI odometry sequence.
     KittiOdometry {
+        /// The sequence folder (`sequences/NN/`).
         sequence: PathBuf,
+        /// The camera, 0-3 (default 2).
         #[serde(default = "default_kitti_camera")]
         camera: usize,
     },
+    /// A recording described by a manifest file.
     Manifest {
+        /// The manifest file.
         path: PathBuf,
+        /// The camera, by its index in the manifest (default 0).
         #[serde(default)]
         camera: usize,
+        /// Remap a fisheye camera into a virtual pinhole with its own K before the network sees it
+        /// (default off; ignored for pinhole cameras).
         #[serde(default)]
         undistort: bool,
     },
 }
 
+/// Double Siamese pair sampling (`[data.sampler]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SamplerConfig {
+    /// Probability that a pair is similar, in [0, 1] (default 0.5).
     pub p_similar: f64,
+    /// `[lo, hi]`: a similar partner is `lo` to `hi` frames away, inclusive (default [1, 3]).
     pub similar_window: [usize; 2],
+    /// A dissimilar partner is at least this many frames away in the same sequence (default 20).
     pub dissimilar_gap: usize,
     /// For the validation split, which may be too short for `dissimilar_gap` (defaults to it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub validation_dissimilar_gap: Option<usize>,
+    /// Box-downsampling factor of the images before their Chebyshev distance `delta` (default 8;
+    /// 1 is the paper's per-pixel distance).
     pub chebyshev_downsample: u32,
 }
 
@@ -223,15 +268,20 @@ impl Default for SamplerConfig {
     }
 }
 
+/// Canny edge detection of the targets (`[data.canny]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CannyConfig {
+    /// Lower hysteresis threshold, grey levels 0-255 (default 50).
     pub low: f32,
+    /// Upper hysteresis threshold, grey levels 0-255 (default 150).
     pub high: f32,
+    /// Gaussian pre-blur sigma, pixels; 0 for none (the default).
     pub blur_sigma: f32,
 }
 
 impl CannyConfig {
+    /// The data crate's Canny parameters.
     pub fn params(&self) -> commonrep_data::preprocess::CannyParams {
         commonrep_data::preprocess::CannyParams {
             low: self.low,
@@ -256,7 +306,9 @@ impl Default for CannyConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(try_from = "ModelTable")]
 pub struct ModelConfig {
+    /// `double_siamese` or `common_edges`.
     pub architecture: Architecture,
+    /// The generator's settings: every other key of `[model]`.
     #[serde(flatten)]
     pub generator: GeneratorConfig,
 }
@@ -303,6 +355,7 @@ impl std::fmt::Display for ModelConfig {
 /// More would only slow the networks past what these CPUs can train.
 pub const MAX_CONVOLUTIONS_PER_LEVEL: usize = 4;
 
+/// The `[loss]` table.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LossConfig {
@@ -317,19 +370,26 @@ pub struct LossConfig {
     pub cross_weight: f32,
 }
 
+/// The `[optimizer]` table: Adam and the learning-rate schedule.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OptimizerConfig {
+    /// The learning rate (at the first step, under a schedule).
     pub learning_rate: f64,
+    /// Adam's beta 1 (default 0.9).
     #[serde(default = "default_beta1")]
     pub beta1: f32,
+    /// Adam's beta 2 (default 0.999).
     #[serde(default = "default_beta2")]
     pub beta2: f32,
+    /// Weight decay, 0 for none (the default).
     #[serde(default)]
     pub weight_decay: f32,
     /// `constant` or `cosine` (to `learning_rate * final_lr_fraction` at the last step).
     #[serde(default)]
     pub schedule: Schedule,
+    /// The cosine schedule's last learning rate as a fraction of `learning_rate`, in [0, 1]
+    /// (default 0.1).
     #[serde(default = "default_final_fraction")]
     pub final_lr_fraction: f64,
 }
@@ -345,15 +405,23 @@ pub enum Schedule {
     Cosine,
 }
 
+/// The `[training]` table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainingConfig {
+    /// Samples (pairs, for Double Siamese) per step.
     pub batch_size: usize,
+    /// Steps of the whole run (a resume continues up to it).
     pub steps: usize,
+    /// Validate every this many steps, and at the last.
     pub validation_interval: usize,
+    /// Fixed validation batches averaged per validation.
     pub validation_batches: usize,
+    /// Write a checkpoint every this many steps, and at the last.
     pub checkpoint_interval: usize,
+    /// Seed of the initial weights and of every batch.
     pub seed: u64,
+    /// The run folder (`commonrep train --out` overrides it).
     pub output_dir: PathBuf,
     /// Start from the weights of another run's checkpoint (fine-tuning); the networks must
     /// agree. The optimiser and schedule start afresh; resuming a fine-tuning run continues
@@ -475,6 +543,7 @@ impl SamplerConfig {
 pub struct CheckpointState {
     /// Steps completed.
     pub step: usize,
+    /// The model the weights belong to; loading them into another is refused.
     pub model: ModelConfig,
 }
 
@@ -501,6 +570,7 @@ impl TrainConfig {
         })
     }
 
+    /// Parses a config from TOML text, applies overrides, and checks every value.
     pub fn from_toml_str(text: &str, overrides: &[String]) -> Result<Self> {
         let mut table: toml::Table =
             toml::from_str(text).map_err(|e| TrainError::Config(e.to_string()))?;
@@ -513,10 +583,13 @@ impl TrainConfig {
         Ok(config)
     }
 
+    /// The config as TOML, as a run folder's `config.toml` holds it.
     pub fn to_toml(&self) -> Result<String> {
-        toml::to_string_pretty(self).map_err(|e| TrainError::Config(format!("the config does not serialise: {e}")))
+        toml::to_string_pretty(self)
+            .map_err(|e| TrainError::Config(format!("the config does not serialise: {e}")))
     }
 
+    /// Checks every value; the error names the first bad key.
     pub fn validate(&self) -> Result<()> {
         let bad = |key: &str, why: String| Err(TrainError::Config(format!("`{key}`: {why}")));
         let m = &self.model.generator;
@@ -535,7 +608,7 @@ impl TrainConfig {
                 ),
             );
         }
-        if m.kernel_size % 2 == 0 || m.kernel_size == 0 {
+        if m.kernel_size.is_multiple_of(2) {
             return bad(
                 "model.kernel_size",
                 format!("{} is not an odd positive size", m.kernel_size),

@@ -13,9 +13,7 @@ use commonrep_data::preprocess::{canny_edges, chebyshev_distance, encode_depth};
 use commonrep_data::sampler::{uniform_frame, PairSampler, PairSamplerConfig, SplitMix64};
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::targets::edge_target;
-use commonrep_data::{
-    project_scans, DepthRange, FrameRange, ImageF32, NetworkView, Sequence,
-};
+use commonrep_data::{project_scans, DepthRange, FrameRange, ImageF32, NetworkView, Sequence};
 
 use crate::cache::{prepare_cached, FrameSet};
 use crate::config::{Appearance, AugmentConfig, DataConfig, DataSource, SourceSplit};
@@ -24,6 +22,7 @@ use crate::error::{Result, TrainError};
 /// One frame as the networks see it.
 #[derive(Debug, Clone)]
 pub struct PreparedFrame {
+    /// The grey camera image at the network size, in [0, 1].
     pub image: ImageF32,
     /// The network's depth input (encoded).
     pub depth: ImageF32,
@@ -32,6 +31,7 @@ pub struct PreparedFrame {
     /// Metric depth (camera z) at the network size as projected (not densified), for the
     /// ground truth of evaluation.
     pub metric_depth: commonrep_data::DepthMap,
+    /// The camera's pose in the world, where the source has poses.
     pub world_from_camera: Option<nalgebra::Isometry3<f64>>,
 }
 
@@ -104,6 +104,8 @@ pub fn synthetic_cache(cache_dir: &Path, config: &SynthConfig) -> PathBuf {
     cache_dir.join(name)
 }
 
+/// Whether the network view undistorts the source's camera (only a manifest source with
+/// `undistort = true`).
 pub fn undistort(source: &DataSource) -> bool {
     matches!(
         source,
@@ -223,20 +225,30 @@ pub fn prepare_splits(
 /// A Double Siamese batch as flat `[batch, 1, H, W]` arrays.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PairBatch {
+    /// Grey images of the pairs' first frames.
     pub image_1: Vec<f32>,
+    /// Grey images of the pairs' second frames.
     pub image_2: Vec<f32>,
+    /// Encoded depth of the pairs' first frames.
     pub depth_1: Vec<f32>,
+    /// Encoded depth of the pairs' second frames.
     pub depth_2: Vec<f32>,
+    /// The Chebyshev distance of each pair's grey images after box downsampling, one per pair.
     pub delta: Vec<f32>,
+    /// Pairs in the batch.
     pub size: usize,
 }
 
 /// A Common Edges batch as flat `[batch, 1, H, W]` arrays.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EdgeBatch {
+    /// Grey images (brightness-jittered when augmenting).
     pub image: Vec<f32>,
+    /// Encoded depth maps.
     pub depth: Vec<f32>,
+    /// Edge targets.
     pub edges: Vec<f32>,
+    /// Samples in the batch.
     pub size: usize,
 }
 
@@ -246,9 +258,14 @@ fn step_seed(seed: u64, step: u64, stream: u64) -> u64 {
     r.next_u64() ^ step.wrapping_mul(0xE703_7ED1_A0B4_28DB)
 }
 
+/// The random stream of training batches.
 pub const TRAIN_STREAM: u64 = 1;
+/// The random stream of validation batches; validation `k` draws step `k`, so the batches are
+/// the same at every validation.
 pub const VALIDATION_STREAM: u64 = 2;
 
+/// A Double Siamese batch of `batch` pairs for `step` of `stream`, each pair within one
+/// sequence, `delta` computed after box downsampling by `chebyshev_downsample`.
 pub fn pair_batch(
     frames: &FrameSet,
     sampler: &PairSamplerConfig,

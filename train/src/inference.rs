@@ -18,9 +18,13 @@ use crate::error::{Result, TrainError};
 use crate::network::Network;
 use crate::training::CONFIG_FILE;
 
+/// A trained run opened for inference on one backend.
 pub struct Run {
+    /// The run's resolved config (its `config.toml`).
     pub config: TrainConfig,
+    /// The checkpoint's network, in inference mode ([`Network::valid`]).
     pub network: Network,
+    /// The backend's device, without autodiff.
     pub device: Device,
 }
 

@@ -14,22 +14,29 @@ use crate::config::{LossConfig, ModelConfig};
 use crate::data::{EdgeBatch, PairBatch};
 use crate::error::{Result, TrainError};
 
+/// The network of a run, of either architecture.
 #[derive(Debug, Clone)]
 pub enum Network {
+    /// Double Siamese: trained on frame pairs.
     DoubleSiamese(DoubleSiamese),
+    /// Common Edges: trained to regress an edge target.
     CommonEdges(CommonEdges),
 }
 
 /// A batch of either kind.
 pub enum Batch {
+    /// Frame pairs, for Double Siamese.
     Pairs(PairBatch),
+    /// Single samples with edge targets, for Common Edges.
     Edges(EdgeBatch),
 }
 
 /// Loss terms of one evaluation, named for the metrics log.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LossTerms {
+    /// The total loss, the one optimised.
     pub total: f32,
+    /// Each term with its name (`Architecture::term_names`), in the order of `metrics.csv`.
     pub terms: Vec<(&'static str, f32)>,
 }
 
@@ -68,6 +75,7 @@ fn read_terms(
 }
 
 impl Network {
+    /// A fresh network of the config's architecture, its weights drawn now from the device's seed.
     pub fn init(m: &ModelConfig, device: &Device) -> Network {
         let g = m.generator.clone();
         let net = match m.architecture {
@@ -84,6 +92,7 @@ impl Network {
         net
     }
 
+    /// The weights as Burn record bytes (a checkpoint's `model.bpk`).
     pub fn to_bytes(&self) -> std::result::Result<Vec<u8>, RecordError> {
         let bytes = match self {
             Network::DoubleSiamese(m) => m.clone().into_record().into_bytes()?,
@@ -122,8 +131,7 @@ impl Network {
     fn loss(
         &self,
         batch: &Batch,
-        h: usize,
-        w: usize,
+        (h, w): (usize, usize),
         loss: LossConfig,
         device: &Device,
     ) -> Result<(Tensor<1>, LossTerms)> {
@@ -175,26 +183,24 @@ impl Network {
     pub fn evaluate(
         &self,
         batch: &Batch,
-        h: usize,
-        w: usize,
+        size: (usize, usize),
         loss: LossConfig,
         device: &Device,
     ) -> Result<LossTerms> {
-        Ok(self.loss(batch, h, w, loss, device)?.1)
+        Ok(self.loss(batch, size, loss, device)?.1)
     }
 
     /// One optimiser step on a batch.
     pub fn step(
         self,
         batch: &Batch,
-        h: usize,
-        w: usize,
+        size: (usize, usize),
         loss: LossConfig,
         lr: f64,
         optim: &mut ModuleOptimizer,
         device: &Device,
     ) -> Result<(Network, LossTerms)> {
-        let (loss, terms) = self.loss(batch, h, w, loss, device)?;
+        let (loss, terms) = self.loss(batch, size, loss, device)?;
         let grads = loss.backward();
         let net = match self {
             Network::DoubleSiamese(m) => {

@@ -23,6 +23,7 @@ const WHITE: Rgb<u8> = Rgb([255, 255, 255]);
 pub const MIN_PANEL_WIDTH: u32 = 496;
 /// Training loss (blue) and validation loss (orange), as in every loss figure.
 pub const TRAIN_COLOUR: Rgb<u8> = Rgb([40, 90, 200]);
+/// Validation loss: orange.
 pub const VALIDATION_COLOUR: Rgb<u8> = Rgb([240, 130, 20]);
 
 fn font_registered() -> Result<()> {
@@ -48,19 +49,28 @@ fn colour(c: Rgb<u8>) -> RGBColor {
 /// One curve of a chart.
 #[derive(Debug, Clone)]
 pub struct Series {
+    /// Legend text (no legend is drawn when every series' label is empty).
     pub label: String,
+    /// Line colour.
     pub colour: Rgb<u8>,
+    /// (x, y) in data units; points with a non-finite coordinate are skipped.
     pub points: Vec<(f64, f64)>,
 }
 
 /// A line chart: every field is drawn, so a figure explains itself without the README.
 #[derive(Debug, Clone)]
 pub struct Chart {
+    /// Caption above the chart.
     pub title: String,
+    /// Horizontal axis label.
     pub x_label: String,
+    /// Vertical axis label.
     pub y_label: String,
+    /// Horizontal axis range, data units (an end not past the start becomes start + 1).
     pub x_range: Range<f64>,
+    /// Vertical axis range, data units (an end not past the start becomes start + 1).
     pub y_range: Range<f64>,
+    /// The curves, with a legend at the upper right.
     pub series: Vec<Series>,
 }
 

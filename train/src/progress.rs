@@ -12,13 +12,19 @@ use crate::run_folder::RunFolder;
 pub struct StepRecord<'a> {
     /// Steps completed, this one included.
     pub done: usize,
+    /// Epochs completed: samples drawn so far over the training frames (fractional).
     pub epoch: f64,
+    /// The learning rate of this step.
     pub learning_rate: f64,
+    /// The step's training loss and its terms.
     pub terms: &'a LossTerms,
+    /// The mean validation loss, when this step validated.
     pub validation: Option<f32>,
+    /// Throughput of this step, batch assembly included, samples (pairs) per second.
     pub pairs_per_second: f64,
 }
 
+/// Reports each step of a run: its metrics row, its log line and progress on stderr.
 pub struct StepReporter {
     first_step: usize,
     steps: usize,
@@ -43,6 +49,8 @@ impl StepReporter {
         }
     }
 
+    /// Records step `r`: its row of `metrics.csv`, its line of `train.log`, and on stderr the bar,
+    /// or the line at every twentieth of the run, at every validation and at the last step.
     pub fn report(&self, folder: &mut RunFolder, r: &StepRecord) -> Result<()> {
         let (done, steps, lr) = (r.done, self.steps, r.learning_rate);
         let terms = r.terms;

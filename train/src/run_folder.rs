@@ -12,9 +12,13 @@ use crate::config::TrainConfig;
 use crate::error::{Result, TrainError};
 use crate::plot::loss_curve;
 
+/// The run's resolved config.
 pub const CONFIG_FILE: &str = "config.toml";
+/// One row per step: loss, its terms, learning rate, validation loss, throughput.
 pub const METRICS_FILE: &str = "metrics.csv";
+/// The run's log: a line per step, and lines at the start and the end of each training call.
 pub const LOG_FILE: &str = "train.log";
+/// The loss figure, redrawn at every checkpoint.
 pub const CURVE_FILE: &str = "loss.png";
 
 /// The open files of a run: `metrics.csv` and `train.log`, both appended to.
@@ -80,6 +84,7 @@ impl RunFolder {
         })
     }
 
+    /// The run folder.
     pub fn dir(&self) -> &Path {
         &self.dir
     }
@@ -131,8 +136,11 @@ fn truncate_metrics(path: &Path, step: usize) -> Result<()> {
     Ok(write_atomic(path, kept.as_bytes())?)
 }
 
+/// (step, value) points of one series.
+type Curve = Vec<(usize, f32)>;
+
 /// (step, loss) and (step, validation loss) series from `metrics.csv`.
-fn read_curves(path: &Path) -> (Vec<(usize, f32)>, Vec<(usize, f32)>) {
+fn read_curves(path: &Path) -> (Curve, Curve) {
     let text = std::fs::read_to_string(path).unwrap_or_default();
     let (mut train, mut validation) = (Vec::new(), Vec::new());
     for line in text.lines().skip(1) {

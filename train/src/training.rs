@@ -24,26 +24,39 @@ pub use crate::run_folder::{CONFIG_FILE, CURVE_FILE, LOG_FILE, METRICS_FILE};
 /// this many steps have been logged.
 pub const ABORT_ENV: &str = "COMMONREP_ABORT_AFTER_STEP";
 
+/// How [`train`] runs, beside what the config says to train.
 #[derive(Debug, Clone, Default)]
 pub struct TrainOptions {
+    /// The backend the steps run on.
     pub backend: Backend,
+    /// Continue the run in the folder from its checkpoint instead of starting a new one.
     pub resume: bool,
     /// Draw a progress bar (when stderr is a terminal) instead of plain lines.
     pub progress: bool,
 }
 
+/// What one call of [`train`] did; its `Display` is what `commonrep train` prints.
 #[derive(Debug, Clone)]
 pub struct TrainSummary {
+    /// The run folder.
     pub run_dir: PathBuf,
+    /// The backend the steps ran on.
     pub backend: Backend,
+    /// The step this call started from (0, or the checkpoint's step on a resume).
     pub first_step: usize,
+    /// Steps trained by this call (0 when the run was already complete).
     pub steps: usize,
+    /// Training loss of the last step (NaN when no step ran).
     pub final_loss: f32,
+    /// The last validation loss, if this call validated.
     pub validation_loss: Option<f32>,
+    /// Wall time of the steps, seconds (preparation excluded).
     pub seconds: f64,
+    /// Samples (pairs) per second over the steps.
     pub pairs_per_second: f64,
     /// Loading and preparing every frame (images, projections, edges), seconds.
     pub prepare_seconds: f64,
+    /// Frames of both splits, prepared or found in the cache.
     pub frames_prepared: usize,
     /// Assembling one batch from the prepared frames, milliseconds (the loader's share of a
     /// step: it must stay far below the step time).
@@ -113,10 +126,13 @@ pub fn optimizer(config: &TrainConfig) -> ModuleOptimizer {
 
 /// Everything prepared for steps: frames of both splits, in the on-disk cache.
 pub struct Prepared {
+    /// Frames of the training splits.
     pub train: FrameSet,
+    /// Frames of the validation splits.
     pub validation: FrameSet,
 }
 
+/// Prepares the frames of both splits into the on-disk cache (reusing what is there).
 pub fn prepare_data(config: &TrainConfig, progress: bool) -> Result<Prepared> {
     Ok(Prepared {
         train: prepare_splits(&config.data, &config.data.train_splits(), progress)?,
@@ -177,7 +193,7 @@ pub fn validate(
             VALIDATION_STREAM,
             config.training.batch_size,
         )?;
-        sum += valid.evaluate(&b, h, w, config.loss, &device)?.total;
+        sum += valid.evaluate(&b, (h, w), config.loss, &device)?.total;
     }
     Ok(sum / config.training.validation_batches as f32)
 }
@@ -206,18 +222,17 @@ fn starting_point(
         path: source.clone(),
         message: "`training.init_from`: no complete checkpoint in this run folder".into(),
     })?;
-    let (net, _) = checkpoint::load_network(&dir, &config.model, net).map_err(|e| {
-        TrainError::ConfigFile {
+    let (net, _) =
+        checkpoint::load_network(&dir, &config.model, net).map_err(|e| TrainError::ConfigFile {
             path: source.clone(),
             message: format!("`training.init_from`: {e}"),
-        }
-    })?;
+        })?;
     Ok((net, optim, 0))
 }
 
 /// Whether a checkpoint is written after `done` steps: every `checkpoint_interval` and at the end.
 fn checkpoint_due(config: &TrainConfig, done: usize) -> bool {
-    done % config.training.checkpoint_interval == 0 || done == config.training.steps
+    done.is_multiple_of(config.training.checkpoint_interval) || done == config.training.steps
 }
 
 /// Writes the checkpoint of `done` steps, with the metrics it covers flushed first and the loss
@@ -252,8 +267,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
 
     let device = options.backend.device().autodiff();
     device.seed(config.training.seed);
-    let (mut net, mut optim, first_step) =
-        starting_point(config, &device, resume_from.as_deref())?;
+    let (mut net, mut optim, first_step) = starting_point(config, &device, resume_from.as_deref())?;
     let mut folder = RunFolder::open(run_dir, config, resume_from.map(|_| first_step))?;
 
     let steps = config.training.steps;
@@ -290,7 +304,7 @@ pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Re
         let b = batch(config, &prepared.train, step as u64, TRAIN_STREAM, bs)?;
         batch_seconds += t0.elapsed().as_secs_f64();
         let lr = config.learning_rate(step);
-        let (next, terms) = net.step(&b, h, w, config.loss, lr, &mut optim, &device)?;
+        let (next, terms) = net.step(&b, (h, w), config.loss, lr, &mut optim, &device)?;
         net = next;
         let pairs_per_second = bs as f64 / t0.elapsed().as_secs_f64();
         let done = step + 1;

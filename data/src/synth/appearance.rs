@@ -55,13 +55,17 @@ impl std::fmt::Display for Appearance {
 /// A surface texture in surface coordinates (s along the surface, t up it), in metres.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Pattern {
+    /// The first colour only.
     Uniform,
     /// Running bond; `scale` is the brick length, courses are 0.4 of it.
     Bricks,
+    /// Horizontal stripes of the two colours, each half a period high.
     HorizontalStripes,
+    /// Vertical stripes of the two colours, each half a period wide.
     VerticalStripes,
     /// Square tiles with joints of the second colour.
     Tiles,
+    /// A checkerboard of `scale`-sided squares of the two colours.
     Checker,
     /// Thresholded noise: foliage-, camouflage- or graffiti-like blotches with hard outlines.
     Blotches,
@@ -80,8 +84,11 @@ const PATTERNS: [Pattern; 7] = [
 /// Windows of a facade: one row per floor above the ground floor.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Windows {
+    /// Floor height, metres; every floor above the ground floor has a row of windows.
     pub floor: f32,
+    /// Horizontal spacing of the windows, metres.
     pub pitch: f32,
+    /// Horizontal offset of the window columns, metres.
     pub phase: f32,
 }
 
@@ -92,14 +99,19 @@ const POSTER_CELL: [f32; 2] = [4.0, 3.0];
 /// A randomised surface: colours, texture, optional windows and posters.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Surface {
+    /// The main colour, linear RGB in [0, 1].
     pub colour: [f32; 3],
+    /// The pattern's second colour (joints, stripes, checks, blotches), linear RGB in [0, 1].
     pub colour2: [f32; 3],
+    /// The texture.
     pub pattern: Pattern,
     /// Metres per pattern period.
     pub scale: f32,
+    /// Rows of windows, for facades.
     pub windows: Option<Windows>,
     /// Share of poster cells that hold a poster.
     pub posters: f32,
+    /// Seeds this surface's noise and posters, so no two surfaces look alike.
     pub salt: u64,
 }
 
@@ -243,18 +255,24 @@ impl Surface {
 /// pavement colour.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RoadLook {
+    /// Grey level of the asphalt, linear in [0, 1].
     pub asphalt: f32,
+    /// Colour of lane lines and zebra crossings (white or yellow), linear RGB.
     pub lane_paint: [f32; 3],
     /// Metres between zebra crossings, and where the first one is.
     pub crossing_period: f32,
+    /// x of the first zebra crossing's start, metres.
     pub crossing_phase: f32,
     /// Share of 3 m x 2 m cells with a repair patch of another shade.
     pub patches: f32,
+    /// Colour of the pavement beyond the road, linear RGB.
     pub pavement: [f32; 3],
+    /// Seeds the ground's noise and patches.
     pub salt: u64,
 }
 
 impl RoadLook {
+    /// A random road look drawn from `rng`.
     pub fn random(rng: &mut SplitMix64) -> RoadLook {
         let white = rng.next_f64() < 0.75;
         RoadLook {
@@ -298,10 +316,15 @@ impl RoadLook {
 /// sensor noise. One per drive.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorLook {
+    /// Ambient light, added to every lit and shadowed surface.
     pub ambient: f32,
+    /// Strength of the sun on a surface facing it, on top of `ambient`.
     pub sun: f32,
+    /// Exposure gain from radiance to sensor value.
     pub gain: f32,
+    /// Per-channel (RGB) gains.
     pub white_balance: [f32; 3],
+    /// Response curve: the sensor writes `value^(1 / gamma)`.
     pub gamma: f32,
     /// Gaussian blur of the optics, in pixels (0: none).
     pub blur_sigma: f32,
@@ -309,7 +332,9 @@ pub struct SensorLook {
     pub noise: f32,
     /// Frame-to-frame exposure variation (auto exposure), relative.
     pub exposure_jitter: f32,
+    /// Sky colour at the horizon, linear RGB.
     pub sky_horizon: [f32; 3],
+    /// Sky colour straight up, linear RGB.
     pub sky_zenith: [f32; 3],
 }
 
@@ -328,6 +353,7 @@ impl SensorLook {
         sky_zenith: [0.42, 0.58, 0.86],
     };
 
+    /// A random camera and lighting drawn from `rng`: overcast or sunny, and its own response.
     pub fn random(rng: &mut SplitMix64) -> SensorLook {
         // Overcast days: much ambient light, little sun, soft shadows; sunny days the reverse.
         let overcast = rng.next_f64() as f32;

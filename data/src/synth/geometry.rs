@@ -2,43 +2,66 @@
 //! bounding-volume hierarchy over them. `f32` throughout: scenes span a few hundred metres and
 //! the camera and LiDAR resolve centimetres at most.
 
+/// A point or direction of the synthetic scenes: world frame (z up), metres, `f32`.
 pub type Vec3 = nalgebra::Vector3<f32>;
 
 /// A ray `origin + t * direction`, `direction` unit length.
 #[derive(Debug, Clone, Copy)]
 pub struct Ray {
+    /// Start of the ray.
     pub origin: Vec3,
+    /// Unit direction of the ray.
     pub direction: Vec3,
 }
 
 /// Smallest ray parameter that counts as a hit, so secondary rays do not hit their own surface.
 pub const RAY_EPSILON: f32 = 1e-3;
 
+/// A solid primitive of a synthetic scene, in world coordinates (metres, z up).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Shape {
     /// Axis-aligned box.
-    Cuboid { min: Vec3, max: Vec3 },
+    Cuboid {
+        /// The corner of least x, y and z.
+        min: Vec3,
+        /// The corner of greatest x, y and z.
+        max: Vec3,
+    },
     /// Vertical cylinder standing on `base` (its centre at the bottom).
     Cylinder {
+        /// Centre of the bottom face.
         base: Vec3,
+        /// Radius, metres.
         radius: f32,
+        /// Height above `base`, metres.
         height: f32,
     },
     /// Axis-aligned ellipsoid.
-    Ellipsoid { centre: Vec3, radii: Vec3 },
+    Ellipsoid {
+        /// The centre.
+        centre: Vec3,
+        /// Semi-axes along x, y and z, metres.
+        radii: Vec3,
+    },
 }
 
 /// A surface hit: distance along the ray and the outward unit normal.
 #[derive(Debug, Clone, Copy)]
 pub struct Hit {
+    /// Distance along the ray (the ray parameter), metres.
     pub t: f32,
+    /// Outward unit normal at the hit.
     pub normal: Vec3,
+    /// Index of the shape hit, in the slice the hierarchy was built over.
     pub primitive: u32,
 }
 
+/// An axis-aligned bounding box.
 #[derive(Debug, Clone, Copy)]
 pub struct Aabb {
+    /// The corner of least x, y and z.
     pub min: Vec3,
+    /// The corner of greatest x, y and z.
     pub max: Vec3,
 }
 
@@ -90,6 +113,7 @@ impl Aabb {
 }
 
 impl Shape {
+    /// The axis-aligned box enclosing the shape.
     pub fn bounds(&self) -> Aabb {
         match *self {
             Shape::Cuboid { min, max } => Aabb { min, max },
@@ -217,6 +241,7 @@ struct Node {
 const BVH_LEAF_SIZE: usize = 4;
 
 impl Bvh {
+    /// Builds the hierarchy over `shapes`, whose order later hits refer to.
     pub fn build(shapes: &[Shape]) -> Self {
         let bounds: Vec<Aabb> = shapes.iter().map(Shape::bounds).collect();
         let mut order: Vec<u32> = (0..shapes.len() as u32).collect();
@@ -296,9 +321,7 @@ impl Bvh {
             1.0 / ray.direction.y,
             1.0 / ray.direction.z,
         );
-        if self.nodes[0].bounds.hit(&ray.origin, &inv, t_max).is_none() {
-            return None;
-        }
+        self.nodes[0].bounds.hit(&ray.origin, &inv, t_max)?;
         let mut best: Option<Hit> = None;
         let mut limit = t_max;
         // (node, entry distance): nodes are pushed only after their box was hit.

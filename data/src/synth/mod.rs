@@ -34,9 +34,12 @@ pub const SIZE_MULTIPLE: u32 = 16;
 const KITTI_FX: f64 = 721.5377;
 const KITTI_WIDTH: f64 = 1242.0;
 
+/// The camera model the generator renders with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SynthCamera {
+    /// A pinhole with KITTI's horizontal field of view, written with KITTI raw calibration files.
     Pinhole,
+    /// A Kannala-Brandt fisheye of about 190 degrees across the width, described by manifests only.
     Fisheye,
 }
 
@@ -58,6 +61,7 @@ impl std::str::FromStr for SynthCamera {
 /// The kind of scene generated; streets are the only one so far.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum SceneKind {
+    /// A straight street with buildings, furniture and parked cars.
     #[default]
     Street,
 }
@@ -76,14 +80,22 @@ impl std::str::FromStr for SceneKind {
     }
 }
 
+/// Settings of a synthetic data set; [`SynthConfig::validate`] checks them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SynthConfig {
+    /// Frames per drive, at most [`MAX_FRAMES_PER_DRIVE`].
     pub frames: usize,
+    /// Seed of the whole data set: the same config writes the same files.
     pub seed: u64,
+    /// Image width, pixels; a multiple of [`SIZE_MULTIPLE`].
     pub width: u32,
+    /// Image height, pixels; a multiple of [`SIZE_MULTIPLE`].
     pub height: u32,
+    /// The camera model.
     pub camera: SynthCamera,
+    /// Number of drives, each its own street, at most [`MAX_DRIVES`].
     pub drives: usize,
+    /// How much of what the camera sees varies.
     pub appearance: Appearance,
     /// Scan only the LiDAR columns the camera can see (plus a margin): about a quarter of the
     /// rays and bytes of a full revolution, for large pretraining sets.
@@ -114,6 +126,7 @@ impl Default for SynthConfig {
 }
 
 impl SynthConfig {
+    /// Checks every setting, naming the first out of range (a [`DataError::Synth`]).
     pub fn validate(&self) -> Result<()> {
         let bad = |option, why: String| Err(DataError::Synth { option, why });
         if self.frames == 0 {
@@ -141,8 +154,8 @@ impl SynthConfig {
         }
         if self.width == 0
             || self.height == 0
-            || self.width % SIZE_MULTIPLE != 0
-            || self.height % SIZE_MULTIPLE != 0
+            || !self.width.is_multiple_of(SIZE_MULTIPLE)
+            || !self.height.is_multiple_of(SIZE_MULTIPLE)
         {
             return bad(
                 "size",
@@ -196,9 +209,13 @@ impl SynthConfig {
 /// What `generate` wrote.
 #[derive(Debug, Clone)]
 pub struct SynthSummary {
+    /// The data set's folder.
     pub root: PathBuf,
+    /// The drive folders.
     pub drives: Vec<PathBuf>,
+    /// Frames per drive.
     pub frames: usize,
+    /// Mean number of LiDAR points per scan.
     pub points_per_scan: f64,
 }
 
@@ -232,9 +249,13 @@ pub fn drive_name(k: usize) -> String {
 
 /// One generated drive in memory-independent form: its scene, trajectory and sensor rig.
 pub struct Drive {
+    /// The street.
     pub scene: Scene,
+    /// The vehicle's path along it.
     pub trajectory: Trajectory,
+    /// The camera rendered with.
     pub camera: Camera,
+    /// The rig's calibration: maps LiDAR-frame points into the camera frame.
     pub camera_from_lidar: Isometry3<f64>,
     /// The rig on the vehicle: KITTI's height, or with randomised appearance a height, pitch
     /// and roll of its own per drive (a loaded car, another vehicle). The calibration
@@ -260,6 +281,7 @@ fn camera_half_azimuth_deg(camera: &Camera) -> f64 {
 }
 
 impl Drive {
+    /// Drive `drive` of a data set: its scene, path and rig, all drawn from the config's seed.
     pub fn new(config: &SynthConfig, drive: usize) -> Drive {
         let seed = config.drive_seed(drive);
         let mut rng = SplitMix64::new(seed);
@@ -303,12 +325,14 @@ impl Drive {
         }
     }
 
+    /// The LiDAR's pose at `frame`.
     pub fn world_from_lidar(&self, frame: usize) -> Isometry3<f64> {
         self.trajectory
             .world_from_vehicle(frame as f64 / FRAME_RATE_HZ)
             * self.vehicle_from_lidar
     }
 
+    /// The camera's pose at `frame`.
     pub fn world_from_camera(&self, frame: usize) -> Isometry3<f64> {
         self.world_from_lidar(frame) * self.camera_from_lidar.inverse()
     }

@@ -11,15 +11,23 @@ use crate::camera::Camera;
 use crate::pointcloud::PointCloud;
 use crate::raster::DepthMap;
 
+/// Beams (rows) of the synthetic LiDAR, as the HDL-64E.
 pub const LIDAR_BEAMS: usize = 64;
+/// Elevation of the top beam, degrees.
 pub const LIDAR_TOP_DEG: f64 = 2.0;
+/// Elevation of the bottom beam, degrees.
 pub const LIDAR_BOTTOM_DEG: f64 = -24.8;
+/// Azimuth between columns of a revolution, degrees.
 pub const LIDAR_AZIMUTH_STEP_DEG: f64 = 0.17;
+/// Farthest return, metres: beams that hit nothing nearer return no point.
 pub const LIDAR_MAX_RANGE: f32 = 120.0;
 /// Returns closer than this are the sensor's own housing and are discarded, as the HDL-64E does.
 pub const LIDAR_MIN_RANGE: f32 = 0.9;
+/// Standard deviation of the range noise, metres.
 pub const LIDAR_RANGE_NOISE: f32 = 0.02;
+/// Probability that a beam returns no point.
 pub const LIDAR_DROPOUT: f32 = 0.03;
+/// Camera rays that hit nothing within this many metres see the sky.
 pub const CAMERA_MAX_RANGE: f32 = 1000.0;
 
 /// A standard normal sample from a hash of its coordinates (Box-Muller), so every pixel's and
@@ -245,6 +253,8 @@ pub fn vehicle_from_lidar() -> Isometry3<f64> {
 /// The LiDAR's mounting height above the ground, KITTI's.
 pub const LIDAR_HEIGHT: f64 = 1.73;
 
+/// The rig's calibration: maps camera-frame points into the LiDAR frame (see
+/// [`vehicle_from_lidar`] for where the camera sits).
 pub fn lidar_from_camera() -> Isometry3<f64> {
     // Camera axes (x right, y down, z forward) in LiDAR axes (x forward, y left, z up).
     let axes = nalgebra::Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
@@ -256,13 +266,18 @@ pub fn lidar_from_camera() -> Isometry3<f64> {
 /// The driven path: constant speed along +x in the right lane, weaving gently.
 #[derive(Debug, Clone, Copy)]
 pub struct Trajectory {
+    /// Speed along the street, m/s.
     pub speed: f64,
+    /// World y of the lane centre the vehicle follows, metres.
     pub lane_y: f64,
+    /// Lateral amplitude of the weave, metres.
     pub weave_amplitude: f64,
+    /// Period of the weave, seconds.
     pub weave_period: f64,
 }
 
 impl Trajectory {
+    /// The vehicle's pose at `time` seconds: on the path, heading along its tangent.
     pub fn world_from_vehicle(&self, time: f64) -> Isometry3<f64> {
         let w = std::f64::consts::TAU / self.weave_period;
         let x = self.speed * time;

@@ -9,36 +9,60 @@ use super::appearance::{
 use super::geometry::{Bvh, Hit, Ray, Shape, Vec3, RAY_EPSILON};
 use crate::sampler::SplitMix64;
 
+/// Width of each driving lane, metres; the centre line is at y = 0.
 pub const LANE_WIDTH: f32 = 3.5;
+/// Width of the parking lane outside each driving lane, metres.
 pub const PARKING_WIDTH: f32 = 2.2;
+/// Distance from the centre line to the kerb, metres.
 pub const ROAD_HALF_WIDTH: f32 = LANE_WIDTH + PARKING_WIDTH;
+/// Width of each sidewalk, metres.
 pub const SIDEWALK_WIDTH: f32 = 3.5;
+/// Height of sidewalks and kerbs above the road, metres.
 pub const KERB_HEIGHT: f32 = 0.15;
 /// Metres of street before the first frame and beyond the last one (the LiDAR sees 120 m).
 pub const STREET_MARGIN_BEHIND: f32 = 60.0;
+/// Metres of street beyond the last frame (see [`STREET_MARGIN_BEHIND`]).
 pub const STREET_MARGIN_AHEAD: f32 = 160.0;
 /// Length of the pieces long objects (sidewalks, kerbs) are cut into.
 const SEGMENT_LENGTH: f32 = 20.0;
 
+/// What a surface is made of: its colour (albedo) and LiDAR reflectance.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Material {
+    /// The plain street's road, with its lane markings.
     Asphalt,
+    /// The plain street's sidewalk: 0.5 m paving slabs.
     Sidewalk,
+    /// The plain street's kerb stones.
     Kerb,
+    /// The plain street's ground beyond the road, seen past the sidewalks.
     Pavement,
+    /// A plain building's facade with rows of windows, plastered or brick.
     Facade {
+        /// Base colour, linear RGB in [0, 1].
         colour: [f32; 3],
+        /// Whether the wall is 0.5 m x 0.2 m bricks rather than plaster.
         brick: bool,
+        /// Floor height, metres; windows start on the first floor.
         floor: f32,
+        /// Horizontal spacing of the windows, metres.
         window_pitch: f32,
+        /// Horizontal offset of the window columns, metres.
         window_phase: f32,
     },
+    /// Flat roof slabs.
     Roof,
+    /// A parked car's body paint, linear RGB.
     Paint([f32; 3]),
+    /// A parked car's windows.
     Glass,
+    /// A parked car's tyres.
     Tyre,
+    /// Tree trunks.
     Bark,
+    /// Tree crowns, of the given leaf colour (linear RGB).
     Foliage([f32; 3]),
+    /// Lamps, sign poles and metal fences.
     Metal,
     /// A randomised surface (appearance `randomised`).
     Surface(Surface),
@@ -218,9 +242,13 @@ pub fn value_noise(x: f32, y: f32, salt: u64) -> f32 {
 /// What a ray met.
 #[derive(Debug, Clone, Copy)]
 pub struct SurfaceHit {
+    /// Distance along the ray, metres.
     pub t: f32,
+    /// The world point hit.
     pub point: Vec3,
+    /// Outward unit normal there.
     pub normal: Vec3,
+    /// The surface's material.
     pub material: Material,
 }
 
@@ -285,6 +313,7 @@ impl Scene {
         self.bvh.occluded(&self.shapes, &ray, 500.0)
     }
 
+    /// Number of objects (shapes) in the street; the analytic ground plane is not one.
     pub fn object_count(&self) -> usize {
         self.shapes.len()
     }

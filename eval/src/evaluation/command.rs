@@ -15,9 +15,9 @@ use commonrep_train::plot::{captioned_grid, titled};
 use commonrep_train::Backend;
 
 use crate::evaluation::pairs::{evaluate_pairs, EvalFrame, PairResult};
+use crate::evaluation::report::{json_rows, markdown_table, pairs_csv, summarise, RowSummary};
 use crate::matching::{detect, match_features, Detector};
 use crate::report::{json_header, run_sentence};
-use crate::evaluation::report::{json_rows, markdown_table, pairs_csv, summarise, RowSummary};
 use crate::run_data::{commit, grey_rgb, test_data, TestSplit};
 use crate::{EvalError, Result};
 
@@ -31,20 +31,25 @@ impl std::str::FromStr for PairLimit {
     fn from_str(s: &str) -> Result<Self> {
         match s {
             "all" => Ok(PairLimit(None)),
-            n => n.parse().map(|n| PairLimit(Some(n))).map_err(|_| EvalError::Option {
-                option: "pairs",
-                why: format!("`{n}` is not a number or `all`"),
-            }),
+            n => n
+                .parse()
+                .map(|n| PairLimit(Some(n)))
+                .map_err(|_| EvalError::Option {
+                    option: "pairs",
+                    why: format!("`{n}` is not a number or `all`"),
+                }),
         }
     }
 }
 
+/// Settings of `commonrep eval`.
 #[derive(Debug, Clone)]
 pub struct EvalOptions {
     /// At most this many pairs (the first of the split); `None`: all.
     pub pairs: Option<usize>,
     /// Frame gap k of the t vs t+k rows.
     pub gap: usize,
+    /// The backend the CRs are computed on.
     pub backend: Backend,
     /// The test frames; default: the run's validation split.
     pub frames: Option<FrameRange>,
@@ -71,13 +76,19 @@ impl Default for EvalOptions {
     }
 }
 
+/// What [`evaluate_run`] wrote into the report folder, for the caller to print.
 pub struct EvalReport {
     /// The test sequence's folder or manifest and its frames.
     pub data: PathBuf,
+    /// The test frame range.
     pub frames: FrameRange,
+    /// Every row per detector, aggregated over the pairs.
     pub rows: Vec<RowSummary>,
+    /// Every row and detector on every pair.
     pub results: Vec<PairResult>,
+    /// Pairs evaluated.
     pub pairs: usize,
+    /// The text of `report.md`.
     pub markdown: String,
 }
 
@@ -153,9 +164,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     }
     let run = Run::open(run_dir, options.backend)?;
     let (split, split_label) = match (options.training_source, &options.data) {
-        (Some(_), Some(_)) => {
-            return Err(EvalError::Conflict("training_source", "data"))
-        }
+        (Some(_), Some(_)) => return Err(EvalError::Conflict("training_source", "data")),
         (Some(k), None) => (
             TestSplit::Training(k),
             format!("training source {k}: frames the run trained on"),

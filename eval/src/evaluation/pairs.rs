@@ -37,6 +37,7 @@ pub enum Row {
 }
 
 impl Row {
+    /// Every row, in report order.
     pub const ALL: [Row; 6] = [
         Row::ImageVsImage,
         Row::CrVsCr,
@@ -46,6 +47,7 @@ impl Row {
         Row::Control,
     ];
 
+    /// The row's label in the report tables.
     pub fn label(&self) -> &'static str {
         match self {
             Row::ImageVsImage => "image vs. image (t, t+k)",
@@ -57,6 +59,7 @@ impl Row {
         }
     }
 
+    /// The row's key in `report.json` and `pairs.csv`.
     pub fn key(&self) -> &'static str {
         match self {
             Row::ImageVsImage => "image_vs_image",
@@ -77,39 +80,56 @@ impl Row {
 /// One frame as the evaluation needs it, all at the network size.
 #[derive(Debug, Clone)]
 pub struct EvalFrame {
+    /// The frame's index in the sequence.
     pub index: usize,
+    /// The grey camera image, [0, 1].
     pub grey: ImageF32,
     /// The depth input of the network (encoded, [0, 1]).
     pub depth_input: ImageF32,
     /// Metric depth (camera z), for lifting keypoints.
     pub depth: DepthMap,
+    /// The CR of the camera image.
     pub cr_image: ImageF32,
+    /// The CR of the depth input.
     pub cr_depth: ImageF32,
+    /// The camera's pose, where the data has poses (the t vs t+k ground truth needs it).
     pub world_from_camera: Option<Isometry3<f64>>,
 }
 
 /// The metrics of one row and detector on one pair.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PairResult {
+    /// Index of frame t.
     pub first: usize,
+    /// Index of the other side's frame: t+k, t itself for same-frame rows, the far frame for the
+    /// control.
     pub second: usize,
+    /// The row.
     pub row: Row,
+    /// The detector.
     pub detector: Detector,
+    /// Keypoints found on the first and on the second side.
     pub keypoints: (usize, usize),
+    /// Cross-checked matches.
     pub matches: usize,
+    /// RANSAC inliers among the matches.
     pub inliers: usize,
+    /// Mean descriptor distance of the matches, `None` without matches.
     pub mean_descriptor_distance: Option<f64>,
+    /// Mean reprojection error over the RANSAC inliers under the fitted model, pixels.
     pub reprojection_error: Option<f64>,
     /// Ground-truth error of every match where it is known, pixels.
     pub gt_errors: Vec<f64>,
 }
 
 impl PairResult {
+    /// Matches with a ground-truth error under [`CORRECT_PX`].
     pub fn correct(&self) -> usize {
         self.gt_errors.iter().filter(|&&e| e < CORRECT_PX).count()
     }
 }
 
+/// A [0, 1] image as 8-bit grey, as the detectors take it.
 pub fn to_u8(image: &ImageF32) -> GrayImage {
     image.to_gray8()
 }

@@ -10,26 +10,37 @@ use crate::report::{mean, median, opt};
 /// One row of the report for one detector, averaged over pairs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RowSummary {
+    /// The row.
     pub row: Row,
+    /// The detector.
     pub detector: Detector,
+    /// Pairs evaluated.
     pub pairs: usize,
     /// Pairs where the detector found no keypoint on a side (counted, not dropped).
     pub empty_pairs: usize,
+    /// Mean cross-checked matches per pair.
     pub matches: f64,
+    /// Mean RANSAC inliers per pair.
     pub inliers: f64,
+    /// Mean over pairs of the mean descriptor distance of the matches.
     pub descriptor_distance: Option<f64>,
     /// `descriptor_distance` divided by the image-vs-image row's (paper table 1).
     pub descriptor_distance_normalised: Option<f64>,
+    /// Mean over pairs of the mean reprojection error of the RANSAC inliers, pixels.
     pub reprojection_error: Option<f64>,
     /// Matches with a known ground-truth error.
     pub gt_matches: usize,
+    /// Mean ground-truth error over the matches where it is known, pixels.
     pub gt_mean: Option<f64>,
+    /// Median ground-truth error over the matches where it is known, pixels.
     pub gt_median: Option<f64>,
+    /// Share of those matches with a ground-truth error under 3 px, in [0, 1].
     pub gt_share_correct: Option<f64>,
     /// The headline number: matches with ground-truth error under 3 px, per pair.
     pub correct_per_pair: Option<f64>,
 }
 
+/// Aggregates the pair results into one summary per detector and row, in report order.
 pub fn summarise(results: &[PairResult]) -> Vec<RowSummary> {
     let mut out = Vec::new();
     let mut reference: HashMap<Detector, f64> = HashMap::new();
@@ -112,6 +123,7 @@ pub fn markdown_table(rows: &[RowSummary]) -> String {
     s
 }
 
+/// The rows as the `rows` array of `report.json`.
 pub fn json_rows(rows: &[RowSummary]) -> serde_json::Value {
     serde_json::Value::Array(
         rows.iter()
@@ -138,6 +150,7 @@ pub fn json_rows(rows: &[RowSummary]) -> serde_json::Value {
     )
 }
 
+/// `pairs.csv`: one line per pair, row and detector.
 pub fn pairs_csv(results: &[PairResult]) -> String {
     let mut s = String::from("first,second,row,detector,keypoints_first,keypoints_second,matches,inliers,mean_descriptor_distance,reprojection_error_px,gt_matches,gt_error_mean_px,correct\n");
     for r in results {
@@ -160,4 +173,3 @@ pub fn pairs_csv(results: &[PairResult]) -> String {
     }
     s
 }
-

@@ -25,8 +25,10 @@ use crate::{EvalError, Result};
 
 /// docs/architecture.md, "Localisation metrics"'s default perturbation limits, per axis.
 pub const DEFAULT_MAX_TRANSLATION_M: f64 = 2.0;
+/// The default limit of roll, pitch and yaw, degrees.
 pub const DEFAULT_MAX_ROTATION_DEG: f64 = 10.0;
 
+/// Settings of `commonrep localize`.
 #[derive(Debug, Clone)]
 pub struct LocalizeOptions {
     /// Test frames (default: the run's validation split).
@@ -35,19 +37,26 @@ pub struct LocalizeOptions {
     pub frames: Option<usize>,
     /// Another data source than the run's (same camera model and size expected).
     pub data: Option<DataSource>,
+    /// The priors' translation limit per camera axis, metres.
     pub max_translation: f64,
+    /// The priors' limit of roll, pitch and yaw, degrees, in [0, 180).
     pub max_rotation_deg: f64,
     /// Rounds of render, match, PnP (at least 1).
     pub iterations: usize,
+    /// The feature detector of every method.
     pub detector: Detector,
+    /// Seed of the perturbations.
     pub seed: u64,
     /// Map mode: merge the scans of this many frames on each side (needs poses); 0: the
     /// frame's own scan.
     pub map_radius: usize,
+    /// The backend the CRs are computed on.
     pub backend: Backend,
     /// The plausibility gate's margin over the priors' reach (0: no gate).
     pub gate_factor: f64,
+    /// The gate's least number of PnP inliers.
     pub gate_min_inliers: usize,
+    /// How matched rendered keypoints become map points.
     pub lifting: Lifting,
 }
 
@@ -76,9 +85,13 @@ impl Default for LocalizeOptions {
     }
 }
 
+/// What [`localize_run`] wrote into the report folder, for the caller to print.
 pub struct LocalizeReport {
+    /// Every frame's results.
     pub frames: Vec<FrameResult>,
+    /// Every method and stage, summarised over the frames.
     pub summaries: Vec<StageSummary>,
+    /// The text of `report.md`.
     pub markdown: String,
 }
 

@@ -37,6 +37,7 @@ const REFINE_MAX_ITERATIONS: i32 = 50;
 const REFINE_EPSILON: f64 = 1e-10;
 /// A frame counts as localised within these (CMRNet's thresholds of interest).
 pub const WITHIN_TRANSLATION_M: f64 = 0.5;
+/// The rotation bound of a localised frame, degrees ([`PoseError::within`]).
 pub const WITHIN_ROTATION_DEG: f64 = 2.0;
 /// The ground-truth correspondence check samples the rendered depth every this many pixels.
 const GROUND_TRUTH_STRIDE: u32 = 3;
@@ -56,6 +57,7 @@ pub enum Method {
 }
 
 impl Method {
+    /// Every method, in report order.
     pub const ALL: [Method; 4] = [
         Method::Cr,
         Method::GreyVsDepth,
@@ -63,6 +65,7 @@ impl Method {
         Method::GroundTruth,
     ];
 
+    /// The method's key in `report.json` and `frames.csv`.
     pub fn key(&self) -> &'static str {
         match self {
             Method::Cr => "cr",
@@ -82,6 +85,7 @@ impl Method {
         }
     }
 
+    /// The method's label in the report tables.
     pub fn label(&self) -> &'static str {
         match self {
             Method::Cr => "image CR vs. rendered depth CR",
@@ -102,6 +106,7 @@ pub struct PoseError {
 }
 
 impl PoseError {
+    /// Whether the error is under both [`WITHIN_TRANSLATION_M`] and [`WITHIN_ROTATION_DEG`].
     pub fn within(&self) -> bool {
         self.translation_m < WITHIN_TRANSLATION_M && self.rotation_deg < WITHIN_ROTATION_DEG
     }
@@ -156,6 +161,7 @@ pub fn perturbed_prior(
 pub struct LocalMap {
     /// Points in the map frame (the frame's first LiDAR).
     pub cloud: PointCloud,
+    /// The true pose of the frame's camera: the first LiDAR's `camera_from_lidar`.
     pub camera_from_map: Isometry3<f64>,
     /// Scans merged into the map.
     pub scans: usize,
@@ -173,12 +179,9 @@ const MAP_AGREEMENT_SAMPLES: usize = 4000;
 /// The map of frame `frame` of `seq`: its own scans (`radius` 0), or the scans of the frames
 /// within `radius` of it moved into its map frame with the ground-truth poses.
 pub fn build_map(seq: &Sequence, frame: usize, radius: usize) -> Result<LocalMap> {
-    let first = seq
-        .lidars
-        .first()
-        .ok_or_else(|| EvalError::NoLidar {
-            sequence: seq.name.clone(),
-        })?;
+    let first = seq.lidars.first().ok_or_else(|| EvalError::NoLidar {
+        sequence: seq.name.clone(),
+    })?;
     let camera_from_map = first.camera_from_lidar;
     let map_from_camera = camera_from_map.inverse();
     let frames = if radius == 0 {
@@ -187,12 +190,12 @@ pub fn build_map(seq: &Sequence, frame: usize, radius: usize) -> Result<LocalMap
         frame.saturating_sub(radius)..(frame + radius + 1).min(seq.frames.len())
     };
     let pose = |j: usize| {
-        seq.frames[j].world_from_camera.ok_or_else(|| {
-            EvalError::MissingPose {
+        seq.frames[j]
+            .world_from_camera
+            .ok_or_else(|| EvalError::MissingPose {
                 data: seq.source.clone(),
                 frame: j,
-            }
-        })
+            })
     };
     let world_from_camera = if radius == 0 {
         Isometry3::identity()
@@ -320,7 +323,10 @@ pub enum Lifting {
     /// The map point of the keypoint's pixel or of the nearest filled one within 2 px.
     Nearest,
     /// Through the densified rendered depth, with measured support within this many px.
-    Densified { radius_px: u32 },
+    Densified {
+        /// The radius of the measured support, pixels (Chebyshev distance).
+        radius_px: u32,
+    },
 }
 
 impl Lifting {
@@ -334,10 +340,15 @@ impl Lifting {
     }
 }
 
+/// The depth generator of a run: encoded depth in, CR out.
+pub type DepthGenerator<'a> = &'a dyn Fn(&ImageF32) -> Result<ImageF32>;
+
 /// A camera-image pixel and the map point it shows.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Correspondence {
+    /// The image point, pixels at the network size.
     pub image: Point2<f64>,
+    /// The map point, metres in the map frame.
     pub map: Point3<f64>,
 }
 
@@ -415,7 +426,9 @@ pub fn matched_correspondences(
 /// A PnP solution and how many correspondences agreed with it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PnpSolution {
+    /// The refined pose.
     pub camera_from_map: Isometry3<f64>,
+    /// RANSAC inliers of the pose.
     pub inliers: usize,
 }
 
@@ -550,18 +563,28 @@ pub fn solve_pnp(
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PnpFailure {
     /// Fewer than [`MIN_CORRESPONDENCES`] correspondences the camera model can unproject.
-    TooFewCorrespondences { usable: usize },
+    TooFewCorrespondences {
+        /// Correspondences the camera model could unproject.
+        usable: usize,
+    },
     /// RANSAC found no pose at all.
     NoConsensus,
     /// RANSAC's best pose is supported by fewer than [`MIN_CORRESPONDENCES`] inliers.
-    TooFewInliers { inliers: usize },
+    TooFewInliers {
+        /// RANSAC inliers of the best pose.
+        inliers: usize,
+    },
     /// The refinement left a non-finite rotation or translation.
     NotFinite,
     /// The refined pose puts some of its own inliers behind the camera: a degenerate fit.
-    BehindCamera { inliers: usize },
+    BehindCamera {
+        /// RANSAC inliers of the pose.
+        inliers: usize,
+    },
 }
 
 impl PnpFailure {
+    /// The causes' keys in `report.json` and `frames.csv`, in [`Self::index`] order.
     pub const KEYS: [&'static str; 5] = [
         "too_few_correspondences",
         "no_consensus",
@@ -581,6 +604,7 @@ impl PnpFailure {
         }
     }
 
+    /// The cause's key, one of [`Self::KEYS`].
     pub fn key(&self) -> &'static str {
         Self::KEYS[self.index()]
     }
@@ -625,6 +649,7 @@ impl Failure {
         }
     }
 
+    /// The failure's key in `frames.csv`.
     pub fn key(&self) -> &'static str {
         match self {
             Failure::TooFewMatches => "too_few_matches",
@@ -643,6 +668,7 @@ pub struct PlausibilityGate {
     pub max_translation_m: f64,
     /// Largest angle between the prior's and the answer's orientations (degrees).
     pub max_rotation_deg: f64,
+    /// Fewest PnP inliers an answer needs.
     pub min_inliers: usize,
 }
 
@@ -663,6 +689,7 @@ impl PlausibilityGate {
         }
     }
 
+    /// Whether PnP's `answer`, with its `inliers`, passes the gate when compared with the `prior`.
     pub fn admits(&self, prior: &Isometry3<f64>, answer: &Isometry3<f64>, inliers: usize) -> bool {
         let e = pose_error(prior, answer);
         inliers >= self.min_inliers
@@ -674,11 +701,14 @@ impl PlausibilityGate {
 /// One iteration: match at the current estimate, solve, move the estimate.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Iteration {
+    /// Cross-checked matches (for the ground-truth check, its correspondences).
     pub matches: usize,
+    /// Matches lifted to map points.
     pub correspondences: usize,
     /// Correspondences that the true pose projects within the PnP threshold of their image
     /// point: how many right ones PnP had to find (a diagnostic; the method never sees it).
     pub correct: usize,
+    /// PnP inliers of this iteration's answer (0 without one).
     pub inliers: usize,
     /// Why this iteration gave no pose; the estimate then stays where it was (as it does when
     /// the new pose explains fewer of all iterations' correspondences than the current one).
@@ -687,16 +717,21 @@ pub struct Iteration {
     pub taken: bool,
     /// The estimate after this iteration; `None` while no iteration has succeeded.
     pub estimate: Option<Isometry3<f64>>,
+    /// The estimate's error against the truth; `None` while no iteration has succeeded.
     pub error: Option<PoseError>,
 }
 
 /// Everything a frame's localisation needs besides the method.
 pub struct LocalizeInput<'a> {
+    /// The camera of the network view.
     pub camera: &'a Camera,
     /// The camera image at the network size.
     pub grey: &'a ImageF32,
+    /// The frame's map, with the true pose.
     pub map: &'a LocalMap,
+    /// Depth range of the rendering and of the encoding, as the run's.
     pub range: DepthRange,
+    /// Depth encoding of the network input, as the run's.
     pub encoding: DepthEncoding,
     /// Densify the rendered depth before encoding it, as the run's training did.
     pub densify: bool,
@@ -704,19 +739,24 @@ pub struct LocalizeInput<'a> {
     pub gate: Option<PlausibilityGate>,
     /// How matched rendered keypoints become map points.
     pub lifting: Lifting,
+    /// Canny settings of the edge baseline, as the run's.
     pub canny: CannyParams,
+    /// The feature detector.
     pub detector: Detector,
     /// The image CR (needed by [`Method::Cr`]).
     pub cr_image: Option<&'a ImageF32>,
     /// The depth generator (needed by [`Method::Cr`]): encoded depth in, CR out.
-    pub depth_cr: Option<&'a dyn Fn(&ImageF32) -> Result<ImageF32>>,
+    pub depth_cr: Option<DepthGenerator<'a>>,
 }
 
 /// The localisation of one frame with one method from `prior`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameLocalization {
+    /// The method.
     pub method: Method,
+    /// The prior's error against the truth.
     pub prior_error: PoseError,
+    /// Every iteration, in order.
     pub iterations: Vec<Iteration>,
 }
 

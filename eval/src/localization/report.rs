@@ -14,8 +14,8 @@ use commonrep_train::TrainConfig;
 
 use crate::localization::command::LocalizeOptions;
 use crate::localization::pnp::{
-    pose_error, render, Failure, FrameLocalization, Iteration, Lifting, Method,
-    PlausibilityGate, PnpFailure, PoseError, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
+    pose_error, render, Failure, FrameLocalization, Iteration, Lifting, Method, PlausibilityGate,
+    PnpFailure, PoseError, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
 };
 use crate::report::{json_header, mean, median, opt, run_sentence};
 use crate::run_data::{commit, grey_rgb};
@@ -24,18 +24,27 @@ use crate::{EvalError, Result};
 /// One method at one stage (0: the prior, k: after iteration k), over the frames.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StageSummary {
+    /// The method.
     pub method: Method,
+    /// 0 for the prior, k after iteration k.
     pub stage: usize,
+    /// Frames the method was run on (failures included).
     pub frames: usize,
+    /// Frames with an estimate at this stage.
     pub localised: usize,
+    /// Frames without an estimate whose first iteration lifted too few matches.
     pub too_few_matches: usize,
     /// PnP answers the plausibility gate rejected.
     pub rejected: usize,
     /// The PnP failures by cause, in the order of [`PnpFailure::KEYS`].
     pub pnp_causes: [usize; PnpFailure::KEYS.len()],
+    /// Median translation error over the localised frames, metres.
     pub translation_median: Option<f64>,
+    /// Mean translation error over the localised frames, metres.
     pub translation_mean: Option<f64>,
+    /// Median rotation error over the localised frames, degrees.
     pub rotation_median: Option<f64>,
+    /// Mean rotation error over the localised frames, degrees.
     pub rotation_mean: Option<f64>,
     /// Share of all frames (failures count as outside) within 0.5 m and 2 degrees.
     pub share_within: f64,
@@ -47,14 +56,17 @@ pub struct StageSummary {
 /// One localised frame: its index and every method's result.
 #[derive(Debug, Clone)]
 pub struct FrameResult {
+    /// The frame's index in the sequence.
     pub frame: usize,
+    /// Points in the frame's map.
     pub map_points: usize,
+    /// Scans merged into the frame's map.
     pub map_scans: usize,
     /// Median distance from the neighbouring scans to the frame's own scan (map mode), m.
     pub map_agreement_m: Option<f64>,
+    /// One localisation per method, in [`Method::ALL`] order.
     pub results: Vec<FrameLocalization>,
 }
-
 
 impl StageSummary {
     /// All PnP failures, whatever their cause.
@@ -214,6 +226,7 @@ pub fn markdown_table(summaries: &[StageSummary]) -> String {
     s
 }
 
+/// `frames.csv`: per frame and method, a line for the prior and one per iteration.
 pub fn frames_csv(frames: &[FrameResult]) -> String {
     let mut s = String::from(
         "frame,method,after_iteration,translation_error_m,rotation_error_deg,matches,correspondences,correct_correspondences,pnp_inliers,pose_taken,failure,pnp_cause\n",
@@ -290,6 +303,9 @@ fn json_summaries(summaries: &[StageSummary]) -> serde_json::Value {
     )
 }
 
+/// A panel of the error figure: title, unit, x range and the error it plots.
+type ErrorAxis = (&'static str, &'static str, f64, fn(&PoseError) -> f64);
+
 const FIGURE_PANEL: (u32, u32) = (560, 400);
 const PRIOR_COLOUR: Rgb<u8> = Rgb([150, 150, 150]);
 
@@ -332,7 +348,7 @@ fn error_figure(
         .filter_map(|f| f.results.first().map(|r| r.prior_error))
         .collect();
     let mut charts = Vec::new();
-    let axes: [(&str, &str, f64, fn(&PoseError) -> f64); 2] = [
+    let axes: [ErrorAxis; 2] = [
         (
             "Translation",
             "translation error (m)",
@@ -377,12 +393,17 @@ fn error_figure(
 
 /// What the report says about the run and the test, besides the results.
 pub struct ReportInputs<'a> {
+    /// The run folder.
     pub run_dir: &'a Path,
+    /// The run's config.
     pub config: &'a TrainConfig,
+    /// The test sequence.
     pub sequence: &'a Sequence,
     /// The frames localised.
     pub test: FrameRange,
+    /// The command's settings.
     pub options: &'a LocalizeOptions,
+    /// The plausibility gate, if any.
     pub gate: Option<PlausibilityGate>,
 }
 
@@ -403,9 +424,9 @@ pub fn write_report(
         gate,
     } = *inputs;
     let commit = commit();
-    let table = markdown_table(&summaries);
-    let stages = stages_table(&summaries);
-    let causes = pnp_causes_table(&summaries, options.iterations);
+    let table = markdown_table(summaries);
+    let stages = stages_table(summaries);
+    let causes = pnp_causes_table(summaries, options.iterations);
     let mean_points =
         frames.iter().map(|f| f.map_points).sum::<usize>() as f64 / frames.len().max(1) as f64;
     let agreements: Vec<f64> = frames.iter().filter_map(|f| f.map_agreement_m).collect();
