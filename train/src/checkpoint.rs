@@ -63,8 +63,12 @@ pub fn save(
         message: e.to_string(),
     })?;
     write_atomic(&optimizer, &bytes)?;
-    let text = toml::to_string_pretty(state).expect("state serialises");
-    write_atomic(&new.join(STATE_FILE), text.as_bytes())?;
+    let state_path = new.join(STATE_FILE);
+    let text = toml::to_string_pretty(state).map_err(|e| TrainError::Checkpoint {
+        path: state_path.clone(),
+        message: format!("the state does not serialise: {e}"),
+    })?;
+    write_atomic(&state_path, text.as_bytes())?;
     let (current, old) = (run_dir.join(CHECKPOINT), run_dir.join(OLD));
     if current.exists() {
         if old.exists() {
