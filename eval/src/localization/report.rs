@@ -473,7 +473,7 @@ pub fn write_report(
          The ground-truth-correspondence row pairs rendered pixels with their true projections: it measures the geometry, not a method.\n\n\
          Figures: `errors.png`, the share of frames (up) with an error up to x (right) for translation (left, 0 to {} m) and rotation (right, 0 to {} deg), \
          the prior in grey and after the last iteration the CR in blue, grey vs. depth in orange, Canny vs. depth edges in green, ground-truth correspondences in purple; \
-         `localisation_panel.png`, the first frame's map rendered over its image at the prior (top), at the CR estimate (middle) and at the true pose (bottom).\n\n\
+         `localisation_panel.png`, the first frame's map rendered over its image at the prior (top), at the CR estimate (middle; left out when the CR failed) and at the true pose (bottom).\n\n\
          Commit {commit}.\n",
         run_sentence(run_dir, config),
         frames.len(),
@@ -558,19 +558,21 @@ pub fn localisation_panel(
             e.translation_m, e.rotation_deg
         )
     };
-    let (cr_pose, cr_caption) = match estimate {
-        Some(pose) => (pose, format!("map at the CR estimate: {}", error(&pose))),
-        None => (
-            *prior,
-            "map at the CR estimate: failed, the prior is kept".to_string(),
+    // A failed CR estimate gets no tile of its own: it would only repeat the prior's.
+    let prior_caption = match estimate {
+        Some(_) => format!("map at the prior: {}", error(prior)),
+        None => format!(
+            "map at the prior: {}; the CR estimate failed, the prior is kept",
+            error(prior)
         ),
     };
+    let mut poses = vec![(*prior, prior_caption)];
+    if let Some(pose) = estimate {
+        poses.push((pose, format!("map at the CR estimate: {}", error(&pose))));
+    }
+    poses.push((truth, "map at the true pose".to_string()));
     let mut tiles = Vec::new();
-    for (pose, caption) in [
-        (*prior, format!("map at the prior: {}", error(prior))),
-        (cr_pose, cr_caption),
-        (truth, "map at the true pose".to_string()),
-    ] {
+    for (pose, caption) in poses {
         let depth = render(camera, map, &pose, range)?.depth;
         tiles.push((overlay_depth(&base, &depth, range.max_depth)?, caption));
     }
