@@ -89,6 +89,13 @@ pub struct DataSource {
 }
 
 impl DataSource {
+    /// The folder or file given, whichever flag named it.
+    pub fn path(&self) -> Option<&std::path::Path> {
+        (self.kitti_raw.as_deref())
+            .or(self.kitti_odometry.as_deref())
+            .or(self.manifest.as_deref())
+    }
+
     /// The chosen source with its camera (KITTI default 2, manifest default 0); `None` when no
     /// source was given.
     pub fn run_source(&self, camera: Option<usize>, undistort: bool) -> Option<RunSource> {

@@ -33,10 +33,13 @@ fn main() -> Result<()> {
 }
 
 fn load(args: &DataArgs) -> Result<Sequence> {
-    let Some(source) = args.source.run_source(args.camera, false) else {
+    let (Some(source), Some(path)) = (
+        args.source.run_source(args.camera, false),
+        args.source.path(),
+    ) else {
         bail!("give one of --kitti-raw, --kitti-odometry, --manifest");
     };
-    open_source(&source).with_context(|| format!("loading the data set {source:?}"))
+    open_source(&source).with_context(|| format!("loading the data set {}", path.display()))
 }
 
 fn info(args: &DataArgs) -> Result<()> {
@@ -155,7 +158,7 @@ fn infer(args: &flags::InferArgs) -> Result<()> {
         .with_context(|| format!("opening run {}", args.run.display()))?;
     let cr = if let Some(path) = &args.image {
         run.image_cr(&commonrep_data::image_io::load_rgb(path)?)?
-    } else if args.data.source.run_source(None, false).is_some() {
+    } else if args.data.source.path().is_some() {
         let seq = load(&args.data)?;
         let d = &run.config.data;
         let view = NetworkView::new(&seq.camera, false, d.width, d.height)?;

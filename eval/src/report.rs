@@ -18,16 +18,17 @@ pub fn run_sentence(run_dir: &Path, config: &TrainConfig) -> String {
     )
 }
 
-/// The keys every `report.json` starts with: the run, the commit, the run's resolved config,
-/// the test data and frames, and the backend.
-pub fn json_header(
+/// A `report.json`: the keys every report starts with (the run, the commit, the run's resolved
+/// config, the test data and frames, and the backend), then the command's own `fields`.
+pub fn report_json(
     run_dir: &Path,
     config: &TrainConfig,
     commit: &str,
     data: &Path,
     frames: &str,
     backend: &str,
-) -> Result<serde_json::Map<String, serde_json::Value>> {
+    fields: impl IntoIterator<Item = (&'static str, serde_json::Value)>,
+) -> Result<serde_json::Value> {
     let mut map = serde_json::Map::new();
     for (key, value) in [
         ("run", run_dir.display().to_string()),
@@ -39,7 +40,12 @@ pub fn json_header(
     ] {
         map.insert(key.into(), value.into());
     }
-    Ok(map)
+    map.extend(
+        fields
+            .into_iter()
+            .map(|(key, value)| (key.to_string(), value)),
+    );
+    Ok(serde_json::Value::Object(map))
 }
 
 /// The mean of `values`, `None` when there are none.

@@ -72,13 +72,17 @@ impl ConvLayer {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = self.conv.forward(x);
-        let x = match &self.norm {
-            Some(n) => n.forward(x),
-            None => x,
-        };
-        relu(x)
+        conv_norm_relu(&self.conv, self.norm.as_ref(), x)
     }
+}
+
+/// Convolution, batch norm when present, ReLU: one layer, wherever its fields sit.
+fn conv_norm_relu(conv: &Conv2d, norm: Option<&BatchNorm>, x: Tensor<4>) -> Tensor<4> {
+    let x = conv.forward(x);
+    relu(match norm {
+        Some(n) => n.forward(x),
+        None => x,
+    })
 }
 
 /// The convolutions of one level. The first layer's fields sit in the block itself so that the
@@ -102,12 +106,8 @@ impl ConvBlock {
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = self.conv.forward(x);
-        let x = match &self.norm {
-            Some(n) => n.forward(x),
-            None => x,
-        };
-        self.more.iter().fold(relu(x), |x, layer| layer.forward(x))
+        let x = conv_norm_relu(&self.conv, self.norm.as_ref(), x);
+        self.more.iter().fold(x, |x, layer| layer.forward(x))
     }
 }
 

@@ -17,7 +17,7 @@ use commonrep_train::Backend;
 use crate::evaluation::pairs::{evaluate_pairs, EvalFrame, PairResult};
 use crate::evaluation::report::{json_rows, markdown_table, pairs_csv, summarise, RowSummary};
 use crate::matching::{detect, match_features, Detector};
-use crate::report::{json_header, run_sentence};
+use crate::report::{report_json, run_sentence};
 use crate::run_data::{commit, grey_rgb, test_data, TestSplit};
 use crate::{EvalError, Result};
 
@@ -227,23 +227,22 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         options.backend,
         commit
     );
-    let mut json = json_header(
+    let json = report_json(
         run_dir,
         &run.config,
         &commit,
         &seq.source,
         &range.to_string(),
         &options.backend.to_string(),
+        [
+            ("split", split_label.clone().into()),
+            ("pairs", pairs.into()),
+            ("pairs_asked", options.pairs.into()),
+            ("pairs_available", available.into()),
+            ("gap", options.gap.into()),
+            ("rows", json_rows(&rows)),
+        ],
     )?;
-    json.extend([
-        ("split".into(), split_label.clone().into()),
-        ("pairs".into(), pairs.into()),
-        ("pairs_asked".into(), options.pairs.into()),
-        ("pairs_available".into(), available.into()),
-        ("gap".into(), options.gap.into()),
-        ("rows".into(), json_rows(&rows)),
-    ]);
-    let json = serde_json::Value::Object(json);
     write_folder_atomic(out, |tmp| -> Result<()> {
         crate::report::write_texts(tmp, &markdown, &json, "pairs.csv", &pairs_csv(&results))?;
         for (i, f) in frames.iter().take(options.panels).enumerate() {

@@ -17,9 +17,9 @@ use crate::localization::pnp::{
     pose_error, render, Failure, FrameLocalization, Iteration, Lifting, Method, PlausibilityGate,
     PnpFailure, PoseError, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
 };
-use crate::report::{json_header, mean, median, opt, run_sentence};
+use crate::report::{mean, median, opt, report_json, run_sentence};
 use crate::run_data::{commit, grey_rgb};
-use crate::{EvalError, Result};
+use crate::Result;
 
 /// One method at one stage (0: the prior, k: after iteration k), over the frames.
 #[derive(Debug, Clone, PartialEq)]
@@ -488,34 +488,30 @@ pub fn write_report(
         figure_limit(options.max_translation),
         figure_limit(options.max_rotation_deg),
     );
-    let mut json = json_header(
+    let json = report_json(
         run_dir,
         config,
         &commit,
         &seq.source,
         &test.to_string(),
         &options.backend.to_string(),
+        [
+            ("max_translation_m", options.max_translation.into()),
+            ("max_rotation_deg", options.max_rotation_deg.into()),
+            ("iterations", options.iterations.into()),
+            ("detector", options.detector.name().into()),
+            ("seed", options.seed.into()),
+            ("map_radius", options.map_radius.into()),
+            ("gate_factor", options.gate_factor.into()),
+            ("gate_min_inliers", options.gate_min_inliers.into()),
+            ("lifting", format!("{:?}", options.lifting).into()),
+            ("map_points_mean", mean_points.into()),
+            ("map_agreement_m_mean", mean_agreement.into()),
+            ("within_translation_m", WITHIN_TRANSLATION_M.into()),
+            ("within_rotation_deg", WITHIN_ROTATION_DEG.into()),
+            ("summaries", json_summaries(summaries)),
+        ],
     )?;
-    let serde_json::Value::Object(rest) = serde_json::json!({
-        "max_translation_m": options.max_translation,
-        "max_rotation_deg": options.max_rotation_deg,
-        "iterations": options.iterations,
-        "detector": options.detector.name(),
-        "seed": options.seed,
-        "map_radius": options.map_radius,
-        "gate_factor": options.gate_factor,
-        "gate_min_inliers": options.gate_min_inliers,
-        "lifting": format!("{:?}", options.lifting),
-        "map_points_mean": mean_points,
-        "map_agreement_m_mean": mean_agreement,
-        "within_translation_m": WITHIN_TRANSLATION_M,
-        "within_rotation_deg": WITHIN_ROTATION_DEG,
-        "summaries": json_summaries(summaries),
-    }) else {
-        return Err(EvalError::Mat("the report's JSON is an object".into()));
-    };
-    json.extend(rest);
-    let json = serde_json::Value::Object(json);
     let figure = error_figure(
         frames,
         options.iterations,
