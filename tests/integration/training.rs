@@ -42,6 +42,34 @@ fn config_errors_name_the_key() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("model.architecture"), "{e}");
+    // Typed values: the key, the bad value, and for a closed set the choices.
+    for (set, needles) in [
+        (
+            "data.train_frames=\"9..3\"",
+            &["data.train_frames", "9..3", "empty"][..],
+        ),
+        (
+            "data.source.image_size=\"128by48\"",
+            // A tagged source is read whole, so the path stops at its table.
+            &["data.source", "image size", "128by48"][..],
+        ),
+        (
+            "optimizer.schedule=\"step\"",
+            &["optimizer.schedule", "constant", "cosine"][..],
+        ),
+        (
+            "model.convolutions_per_level=0",
+            &["model.convolutions_per_level", "1 to 4"][..],
+        ),
+        ("model.kernel_sise=5", &["model", "kernel_sise"][..]),
+    ] {
+        let e = TrainConfig::load(&path, &[set.into()])
+            .unwrap_err()
+            .to_string();
+        for needle in needles {
+            assert!(e.contains(needle), "{set}: {e}");
+        }
+    }
     let c = TrainConfig::load(
         &path,
         &[
