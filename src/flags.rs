@@ -17,7 +17,9 @@ use commonrep_eval::localization::command::{
     DEFAULT_MAX_TRANSLATION_M,
 };
 use commonrep_eval::localization::pnp::Lifting;
-use commonrep_eval::matching::Detector;
+use commonrep_eval::matching::{
+    Detector, DetectorSettings, ORB_DEFAULT_FEATURES, SIFT_DEFAULT_CONTRAST_THRESHOLD,
+};
 use commonrep_eval::EvalError;
 use commonrep_train::config::DataSource as RunSource;
 use commonrep_train::Backend;
@@ -296,11 +298,34 @@ pub struct EvalArgs {
     /// validation split: how well it fits what it trained on, next to the held-out figures.
     #[arg(long, value_name = "K")]
     pub training_source: Option<usize>,
+    #[command(flatten)]
+    pub detectors: DetectorArgs,
     #[arg(long, default_value = "flex")]
     pub backend: Backend,
     /// Report folder (must not exist, or be empty).
     #[arg(long)]
     pub out: PathBuf,
+}
+
+/// Detector settings of the CR, baseline and control rows (the image-vs-image row keeps
+/// OpenCV's defaults).
+#[derive(Args)]
+pub struct DetectorArgs {
+    /// ORB's feature budget on the CR, baseline and control rows.
+    #[arg(long, default_value_t = ORB_DEFAULT_FEATURES)]
+    pub orb_features: usize,
+    /// SIFT's contrast threshold on the CR, baseline and control rows.
+    #[arg(long, default_value_t = SIFT_DEFAULT_CONTRAST_THRESHOLD)]
+    pub sift_contrast_threshold: f64,
+}
+
+impl DetectorArgs {
+    pub fn settings(&self) -> DetectorSettings {
+        DetectorSettings {
+            orb_features: self.orb_features,
+            sift_contrast_threshold: self.sift_contrast_threshold,
+        }
+    }
 }
 
 impl EvalArgs {
@@ -312,6 +337,7 @@ impl EvalArgs {
             frames: self.frames,
             data: self.data.source(),
             training_source: self.training_source,
+            detector_settings: self.detectors.settings(),
             ..EvalOptions::default()
         }
     }
@@ -342,6 +368,8 @@ pub struct LocalizeArgs {
     /// orb or sift.
     #[arg(long, default_value = "orb")]
     pub detector: Detector,
+    #[command(flatten)]
+    pub detectors: DetectorArgs,
     /// Seed of the prior perturbations.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -376,6 +404,7 @@ impl LocalizeArgs {
             max_rotation_deg: self.max_rotation,
             iterations: self.iterations,
             detector: self.detector,
+            detector_settings: self.detectors.settings(),
             seed: self.seed,
             map_radius: self.map_radius,
             backend: self.backend,

@@ -67,7 +67,7 @@ fn bench(c: &mut Criterion) {
         let (frames, camera) = frames(cache.path(), w, h);
         group.bench_function(format!("{PAIRS}_pairs_all_rows_orb_sift_{w}x{h}"), |b| {
             b.iter(|| {
-                evaluate_pairs(&frames, PAIRS, 1, &camera, &canny)
+                evaluate_pairs(&frames, PAIRS, 1, &camera, &canny, &Default::default())
                     .expect("evaluates")
                     .len()
             })

@@ -1,6 +1,7 @@
 //! Feature matching through OpenCV (docs/architecture.md, "Evaluation metrics"): ORB (500 features) or SIFT (defaults),
 //! brute-force matching with cross-check (Hamming / L2), and RANSAC with a 3 px threshold under a
-//! homography or a fundamental matrix.
+//! homography or a fundamental matrix. The CR and baseline rows may use [`DetectorSettings`]
+//! other than OpenCV's defaults; the image-vs-image row always keeps the defaults.
 
 use image::GrayImage;
 use opencv::calib3d;
@@ -51,6 +52,73 @@ impl Detector {
     }
 }
 
+/// OpenCV's ORB feature budget.
+pub const ORB_DEFAULT_FEATURES: usize = 500;
+/// OpenCV's SIFT contrast threshold.
+pub const SIFT_DEFAULT_CONTRAST_THRESHOLD: f64 = 0.04;
+/// The most ORB features a setting may ask for: past this the cross-checked brute-force matcher
+/// (quadratic in the features) dominates an evaluation for no measurable gain.
+pub const ORB_MAX_FEATURES: usize = 20_000;
+
+/// The detector settings that may differ from OpenCV's defaults. CRs are soft, low-contrast
+/// images: SIFT's default contrast threshold drops most of their extrema, and ORB's budget of
+/// 500 is spent on the strongest corners wherever they are. Every other setting stays OpenCV's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DetectorSettings {
+    /// ORB's feature budget (`nfeatures`).
+    pub orb_features: usize,
+    /// SIFT's contrast threshold (`contrastThreshold`), on intensities in [0, 1].
+    pub sift_contrast_threshold: f64,
+}
+
+impl Default for DetectorSettings {
+    /// OpenCV's defaults.
+    fn default() -> Self {
+        DetectorSettings {
+            orb_features: ORB_DEFAULT_FEATURES,
+            sift_contrast_threshold: SIFT_DEFAULT_CONTRAST_THRESHOLD,
+        }
+    }
+}
+
+impl DetectorSettings {
+    /// Whether these are OpenCV's defaults.
+    pub fn is_default(&self) -> bool {
+        *self == DetectorSettings::default()
+    }
+
+    /// Rejects values OpenCV would reject or that make no sense, naming the setting.
+    pub fn check(&self) -> Result<()> {
+        if !(1..=ORB_MAX_FEATURES).contains(&self.orb_features) {
+            return Err(crate::EvalError::Option {
+                option: "orb_features",
+                why: format!(
+                    "must be between 1 and {ORB_MAX_FEATURES}, got {}",
+                    self.orb_features
+                ),
+            });
+        }
+        let c = self.sift_contrast_threshold;
+        if !(c.is_finite() && c > 0.0 && c < 1.0) {
+            return Err(crate::EvalError::Option {
+                option: "sift_contrast_threshold",
+                why: format!("must be above 0 and below 1, got {c}"),
+            });
+        }
+        Ok(())
+    }
+}
+
+impl std::fmt::Display for DetectorSettings {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "ORB {} features, SIFT contrast threshold {}",
+            self.orb_features, self.sift_contrast_threshold
+        )
+    }
+}
+
 /// Keypoints and their descriptors in one image.
 pub struct Features {
     /// The keypoints, positions in pixels.
@@ -73,22 +141,41 @@ impl Features {
 
 /// Detects keypoints in `image` and computes their descriptors, with OpenCV's default settings.
 pub fn detect(detector: Detector, image: &GrayImage) -> Result<Features> {
+    detect_with(detector, &DetectorSettings::default(), image)
+}
+
+/// Detects keypoints in `image` and computes their descriptors, with `settings` (OpenCV's
+/// defaults for everything they do not name).
+pub fn detect_with(
+    detector: Detector,
+    settings: &DetectorSettings,
+    image: &GrayImage,
+) -> Result<Features> {
+    settings.check()?;
     let mat = gray_to_mat(image)?;
     let mut keypoints = Vector::<KeyPoint>::new();
     let mut descriptors = Mat::default();
+    let no_mask = Mat::default();
     match detector {
-        Detector::Orb => ORB::create_def()?.detect_and_compute_def(
-            &mat,
-            &Mat::default(),
-            &mut keypoints,
-            &mut descriptors,
-        )?,
-        Detector::Sift => SIFT::create_def()?.detect_and_compute_def(
-            &mat,
-            &Mat::default(),
-            &mut keypoints,
-            &mut descriptors,
-        )?,
+        Detector::Orb => {
+            // OpenCV's defaults but for the budget (checked above to fit an i32).
+            let mut orb = ORB::create(
+                settings.orb_features as i32,
+                1.2,
+                8,
+                31,
+                0,
+                2,
+                opencv::features2d::ORB_ScoreType::HARRIS_SCORE,
+                31,
+                20,
+            )?;
+            orb.detect_and_compute_def(&mat, &no_mask, &mut keypoints, &mut descriptors)?
+        }
+        Detector::Sift => {
+            let mut sift = SIFT::create(0, 3, settings.sift_contrast_threshold, 10.0, 1.6)?;
+            sift.detect_and_compute_def(&mat, &no_mask, &mut keypoints, &mut descriptors)?
+        }
     }
     Ok(Features {
         keypoints,

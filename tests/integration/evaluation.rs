@@ -7,7 +7,9 @@ use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{project_scans, DepthRange, Sequence};
 use commonrep_eval::evaluation::pairs::{gt_errors, EvalFrame, PairResult, Row};
 use commonrep_eval::evaluation::report::summarise;
-use commonrep_eval::matching::{detect, match_features, ransac, Detector, Geometry};
+use commonrep_eval::matching::{
+    detect, detect_with, match_features, ransac, Detector, DetectorSettings, Geometry,
+};
 
 use crate::helpers::*;
 
@@ -28,6 +30,91 @@ fn synthetic(dir: &std::path::Path, frames: usize) -> Sequence {
 
 fn grey(seq: &Sequence, f: usize) -> GrayImage {
     commonrep_data::image_io::rgb_to_gray(&seq.load_image(f).unwrap())
+}
+
+/// The CR rows' detector settings: the defaults are OpenCV's own (the same keypoints and
+/// descriptors as `create_def`), a larger ORB budget and a lower SIFT threshold find more
+/// keypoints, the image-vs-image row ignores them, and impossible values are rejected.
+#[test]
+fn detector_settings_reach_opencv_and_spare_the_reference_row() {
+    use opencv::core::{KeyPoint, Mat, Vector};
+    use opencv::features2d::{ORB, SIFT};
+    use opencv::prelude::*;
+
+    let dir = tempfile::tempdir().unwrap();
+    let seq = synthetic(dir.path(), 1);
+    let img = grey(&seq, 0);
+    let mat = commonrep_eval::cv::gray_to_mat(&img).unwrap();
+    for detector in [Detector::Orb, Detector::Sift] {
+        let (mut keypoints, mut descriptors) = (Vector::<KeyPoint>::new(), Mat::default());
+        match detector {
+            Detector::Orb => ORB::create_def().unwrap().detect_and_compute_def(
+                &mat,
+                &Mat::default(),
+                &mut keypoints,
+                &mut descriptors,
+            ),
+            Detector::Sift => SIFT::create_def().unwrap().detect_and_compute_def(
+                &mat,
+                &Mat::default(),
+                &mut keypoints,
+                &mut descriptors,
+            ),
+        }
+        .unwrap();
+        let ours = detect_with(detector, &DetectorSettings::default(), &img).unwrap();
+        assert_eq!(ours.len(), keypoints.len(), "{}", detector.name());
+        let same_points = ours
+            .keypoints
+            .iter()
+            .zip(keypoints.iter())
+            .all(|(a, b)| a.pt() == b.pt() && a.size() == b.size());
+        assert!(same_points, "{}: keypoints differ", detector.name());
+        let diff = opencv::core::norm2_def(&ours.descriptors, &descriptors).unwrap();
+        assert_eq!(diff, 0.0, "{}: descriptors differ", detector.name());
+    }
+    let more = DetectorSettings {
+        orb_features: 2000,
+        sift_contrast_threshold: 0.01,
+    };
+    for detector in [Detector::Orb, Detector::Sift] {
+        let base = detect(detector, &img).unwrap().len();
+        let n = detect_with(detector, &more, &img).unwrap().len();
+        assert!(
+            n > base,
+            "{}: {n} keypoints, defaults {base}",
+            detector.name()
+        );
+    }
+    assert_eq!(
+        Row::ImageVsImage.detector_settings(&more),
+        DetectorSettings::default()
+    );
+    for row in [
+        Row::CrVsCr,
+        Row::CrVsCrSameFrame,
+        Row::GreyVsDepth,
+        Row::Control,
+    ] {
+        assert_eq!(row.detector_settings(&more), more);
+    }
+    for bad in [
+        DetectorSettings {
+            orb_features: 0,
+            ..DetectorSettings::default()
+        },
+        DetectorSettings {
+            sift_contrast_threshold: f64::NAN,
+            ..DetectorSettings::default()
+        },
+        DetectorSettings {
+            sift_contrast_threshold: 0.0,
+            ..DetectorSettings::default()
+        },
+    ] {
+        let e = detect_with(Detector::Orb, &bad, &img).err().unwrap();
+        assert!(matches!(e, commonrep_eval::EvalError::Option { .. }), "{e}");
+    }
 }
 
 #[test]

@@ -200,6 +200,7 @@ fn input<'a>(
             blur_sigma: 0.0,
         },
         detector: Detector::Orb,
+        detector_settings: Default::default(),
         cr_image,
         depth_cr,
     }

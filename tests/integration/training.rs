@@ -503,6 +503,7 @@ fn source_lists_and_one_source_do_not_mix() {
     assert_eq!((c.data.canny.low, c.data.canny.high), (30.0, 150.0));
     // The method options' bad values name their keys (augmentation is for Common Edges only).
     let edges_text = std::fs::read_to_string(tiny_config(dir.path(), "common_edges", 3)).unwrap();
+    let cropped = format!("{edges_text}\n[data.augment]\ncrop = [32, 16]\n");
     for (config, set, key) in [
         (&text, "data.target.kind=edgy", "data.target.kind"),
         (&text, "loss.edge_loss=hinge", "loss.edge_loss"),
@@ -527,12 +528,49 @@ fn source_lists_and_one_source_do_not_mix() {
             "data.augment.brightness=0.9",
             "data.augment.brightness",
         ),
+        (
+            &edges_text,
+            "data.augment.zoom=[1.0, 1.5]",
+            "needs data.augment.crop",
+        ),
+        (
+            &cropped,
+            "data.augment.zoom=[0.5, 1.5]",
+            "data.augment.zoom",
+        ),
+        (
+            &cropped,
+            "data.augment.zoom=[2.0, 1.5]",
+            "data.augment.zoom",
+        ),
+        (
+            &cropped,
+            "data.augment.zoom=[1.0, 9.0]",
+            "data.augment.zoom",
+        ),
+        (&edges_text, "data.augment.gamma=1.5", "data.augment.gamma"),
+        (&edges_text, "data.augment.noise=-0.1", "data.augment.noise"),
+        (
+            &text,
+            "data.augment.noise=0.01",
+            "`common_edges` training only",
+        ),
     ] {
         let e = TrainConfig::from_toml_str(config, &[set.to_string()])
             .unwrap_err()
             .to_string();
         assert!(e.contains(key), "{set}: {e}");
     }
+    let augmented = TrainConfig::from_toml_str(
+        &cropped,
+        &[
+            "data.augment.zoom=[1.0, 2.0]".to_string(),
+            "data.augment.gamma=0.3".to_string(),
+            "data.augment.noise=0.02".to_string(),
+        ],
+    )
+    .unwrap();
+    assert_eq!(augmented.data.augment.zoom, Some([1.0, 2.0]));
     let none = text.replace("validation_frames = \"18..24\"\n", "");
     let e = TrainConfig::from_toml_str(&none, &[])
         .unwrap_err()

@@ -138,12 +138,39 @@ pub struct AugmentConfig {
     /// Image gain uniform in `1 +- brightness` and offset in `+- brightness / 2` (0: off).
     #[serde(default)]
     pub brightness: f32,
+    /// Zoom `[min, max]` (both at least 1): each sample is cut from a window `1 / zoom` of the
+    /// crop's size and magnified to it, as a longer focal length would see it: image and
+    /// target resampled bilinearly, a sparse depth map's returns moved to their magnified
+    /// pixels (so it gets sparser, as the same scan would be through that lens), a densified
+    /// one sampled at the nearest pixel. Needs `crop`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub zoom: Option<[f32; 2]>,
+    /// Image gamma: intensities raised to `(1 + gamma)^u`, `u` uniform in [-1, 1] (0: off).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub gamma: f32,
+    /// Gaussian sensor noise of this standard deviation on the image, intensities in [0, 1]
+    /// (0: off).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub noise: f32,
 }
+
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
+}
+
+/// The largest zoom `data.augment.zoom` accepts: beyond it a 128 px crop is cut from a window
+/// of under 32 px.
+pub const MAX_ZOOM: f32 = 4.0;
 
 impl AugmentConfig {
     /// Whether any augmentation is on.
     pub fn is_active(&self) -> bool {
-        self.crop.is_some() || self.flip || self.brightness > 0.0
+        self.crop.is_some()
+            || self.flip
+            || self.brightness > 0.0
+            || self.zoom.is_some()
+            || self.gamma > 0.0
+            || self.noise > 0.0
     }
 }
 
@@ -715,6 +742,32 @@ impl TrainConfig {
             return bad(
                 "data.augment.brightness",
                 format!("{} is not in [0, 0.5]", a.brightness),
+            );
+        }
+        if let Some([lo, hi]) = a.zoom {
+            if a.crop.is_none() {
+                return bad(
+                    "data.augment.zoom",
+                    "needs data.augment.crop: a zoomed sample is a magnified crop".into(),
+                );
+            }
+            if !(1.0 <= lo && lo <= hi && hi <= MAX_ZOOM) {
+                return bad(
+                    "data.augment.zoom",
+                    format!("[{lo}, {hi}] must satisfy 1 <= min <= max <= {MAX_ZOOM}"),
+                );
+            }
+        }
+        if !(0.0..=1.0).contains(&a.gamma) {
+            return bad(
+                "data.augment.gamma",
+                format!("{} is not in [0, 1]", a.gamma),
+            );
+        }
+        if !(0.0..=0.2).contains(&a.noise) {
+            return bad(
+                "data.augment.noise",
+                format!("{} is not in [0, 0.2]", a.noise),
             );
         }
         let s = &self.data.sampler;

@@ -15,6 +15,7 @@ use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::targets::edge_target;
 use commonrep_data::{project_scans, DepthRange, FrameRange, ImageF32, NetworkView, Sequence};
 
+use crate::augment::{Augmentation, Resample};
 use crate::cache::{prepare_cached, FrameSet};
 use crate::config::{Appearance, AugmentConfig, DataConfig, DataSource, SourceSplit};
 use crate::error::{Result, TrainError};
@@ -300,57 +301,10 @@ pub fn pair_batch(
     Ok(b)
 }
 
-/// Where and how one training sample is cut and changed.
-struct Augmentation {
-    x0: usize,
-    y0: usize,
-    /// Crop width and height.
-    cw: usize,
-    ch: usize,
-    flip: bool,
-    gain: f32,
-    offset: f32,
-}
-
-impl Augmentation {
-    fn draw(r: &mut SplitMix64, augment: &AugmentConfig, w: usize, h: usize) -> Self {
-        let (cw, ch) = augment
-            .crop
-            .map_or((w, h), |[cw, ch]| (cw as usize, ch as usize));
-        let x0 = r.below(w - cw + 1);
-        let y0 = r.below(h - ch + 1);
-        let flip = augment.flip && r.next_f64() < 0.5;
-        let b = augment.brightness as f64;
-        let gain = r.uniform(1.0 - b, 1.0 + b) as f32;
-        let offset = r.uniform(-b / 2.0, b / 2.0) as f32;
-        Augmentation {
-            x0,
-            y0,
-            cw,
-            ch,
-            flip,
-            gain,
-            offset,
-        }
-    }
-
-    /// Appends the crop of `image` (mirrored when flipping), each value through `f`.
-    fn cut(&self, image: &ImageF32, out: &mut Vec<f32>, f: impl Fn(f32) -> f32) {
-        let w = image.width as usize;
-        for y in self.y0..self.y0 + self.ch {
-            let row = &image.data[y * w + self.x0..y * w + self.x0 + self.cw];
-            if self.flip {
-                out.extend(row.iter().rev().map(|&v| f(v)));
-            } else {
-                out.extend(row.iter().map(|&v| f(v)));
-            }
-        }
-    }
-}
-
-/// A Common Edges batch of `batch` samples; with `augment`, cropped, flipped and jittered (the
-/// same crop and flip for image, depth and target, so they stay aligned; brightness on the
-/// image only).
+/// A Common Edges batch of `batch` samples; with `augment`, cropped, zoomed, flipped and
+/// jittered (one geometry for image, depth and target, so they stay aligned; the photometric
+/// jitter on the image only). `sparse_depth`: the depth maps are scans, not densified.
+#[allow(clippy::too_many_arguments)]
 pub fn edge_batch(
     frames: &FrameSet,
     batch: usize,
@@ -358,6 +312,7 @@ pub fn edge_batch(
     step: u64,
     stream: u64,
     augment: Option<&AugmentConfig>,
+    sparse_depth: bool,
 ) -> Result<EdgeBatch> {
     let mut r = SplitMix64::new(step_seed(seed, step, stream));
     let lengths = frames.lengths();
@@ -381,75 +336,16 @@ pub fn edge_batch(
             Some(augment) => {
                 let (w, h) = (f.image.width as usize, f.image.height as usize);
                 let a = Augmentation::draw(&mut r, augment, w, h);
-                a.cut(&f.image, &mut b.image, |v| {
-                    (v * a.gain + a.offset).clamp(0.0, 1.0)
-                });
-                a.cut(&f.depth, &mut b.depth, |v| v);
-                a.cut(&f.edges, &mut b.edges, |v| v);
+                a.cut_image(&f.image, &mut b.image);
+                let depth = if sparse_depth {
+                    Resample::Scatter
+                } else {
+                    Resample::Nearest
+                };
+                a.cut(&f.depth, &mut b.depth, depth);
+                a.cut(&f.edges, &mut b.edges, Resample::Bilinear);
             }
         }
     }
     Ok(b)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Every pixel holds its own coordinates, `x + 1000 y`.
-    fn coordinates(w: u32, h: u32) -> ImageF32 {
-        let data = (0..h)
-            .flat_map(|y| (0..w).map(move |x| (x + 1000 * y) as f32))
-            .collect();
-        ImageF32::from_vec(w, h, data).unwrap()
-    }
-
-    #[test]
-    fn crops_keep_image_depth_and_target_aligned() {
-        let augment = AugmentConfig {
-            crop: Some([16, 8]),
-            flip: true,
-            brightness: 0.0,
-        };
-        let frame = coordinates(48, 20);
-        let mut r = SplitMix64::new(5);
-        let mut flipped = 0;
-        for _ in 0..50 {
-            let a = Augmentation::draw(&mut r, &augment, 48, 20);
-            assert!(a.x0 + 16 <= 48 && a.y0 + 8 <= 20);
-            flipped += a.flip as usize;
-            let (mut image, mut depth, mut edges) = (Vec::new(), Vec::new(), Vec::new());
-            a.cut(&frame, &mut image, |v| v);
-            a.cut(&frame, &mut depth, |v| v);
-            a.cut(&frame, &mut edges, |v| v);
-            assert_eq!(image, depth);
-            assert_eq!(image, edges);
-            for j in 0..8 {
-                for i in 0..16 {
-                    let x = if a.flip { a.x0 + 15 - i } else { a.x0 + i };
-                    let expected = (x + 1000 * (a.y0 + j)) as f32;
-                    assert_eq!(
-                        image[j * 16 + i],
-                        expected,
-                        "({i}, {j}) of {:?}",
-                        (a.x0, a.y0, a.flip)
-                    );
-                }
-            }
-        }
-        assert!((10..40).contains(&flipped), "{flipped} of 50 flipped");
-        // Brightness jitter stays in [0, 1].
-        let bright = AugmentConfig {
-            crop: None,
-            flip: false,
-            brightness: 0.5,
-        };
-        let grey = ImageF32::from_vec(4, 1, vec![0.0, 0.3, 0.7, 1.0]).unwrap();
-        for _ in 0..20 {
-            let a = Augmentation::draw(&mut r, &bright, 4, 1);
-            let mut out = Vec::new();
-            a.cut(&grey, &mut out, |v| (v * a.gain + a.offset).clamp(0.0, 1.0));
-            assert!(out.iter().all(|v| (0.0..=1.0).contains(v)));
-        }
-    }
 }

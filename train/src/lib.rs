@@ -5,6 +5,7 @@
 //! (seed, step) and the checkpoint to hold exactly the model, the optimiser and the step; the
 //! Learner's data loaders and checkpointer keep state of their own that we would have to mirror.
 
+pub mod augment;
 pub mod backend;
 pub mod bench;
 pub mod cache;

@@ -159,6 +159,7 @@ pub fn batch(
             step,
             stream,
             augment,
+            !config.data.densify,
         )?)
     } else {
         let sampler = s.pair_sampler(stream == VALIDATION_STREAM);

@@ -16,7 +16,7 @@ use commonrep_train::Backend;
 
 use crate::evaluation::pairs::{evaluate_pairs, EvalFrame, PairResult};
 use crate::evaluation::report::{json_rows, markdown_table, pairs_csv, summarise, RowSummary};
-use crate::matching::{detect, match_features, Detector};
+use crate::matching::{detect_with, match_features, Detector, DetectorSettings};
 use crate::report::{report_json, run_sentence};
 use crate::run_data::{commit, grey_rgb, test_data, TestSplit};
 use crate::{EvalError, Result};
@@ -60,6 +60,9 @@ pub struct EvalOptions {
     /// Score the run on the frames of its training source with this index instead (the fit to
     /// what it trained on, next to the held-out figures).
     pub training_source: Option<usize>,
+    /// Detector settings of the CR, baseline and control rows (the image-vs-image row keeps
+    /// OpenCV's defaults).
+    pub detector_settings: DetectorSettings,
 }
 
 impl Default for EvalOptions {
@@ -72,6 +75,7 @@ impl Default for EvalOptions {
             panels: 3,
             data: None,
             training_source: None,
+            detector_settings: DetectorSettings::default(),
         }
     }
 }
@@ -126,10 +130,14 @@ fn panel(frame: &EvalFrame, max_depth: f32) -> Result<RgbImage> {
 /// The matches of a row on a pair drawn side by side (paper fig. 7).
 fn match_drawing(
     detector: Detector,
+    settings: &DetectorSettings,
     a: &image::GrayImage,
     b: &image::GrayImage,
 ) -> Result<(RgbImage, usize)> {
-    let (fa, fb) = (detect(detector, a)?, detect(detector, b)?);
+    let (fa, fb) = (
+        detect_with(detector, settings, a)?,
+        detect_with(detector, settings, b)?,
+    );
     let (dmatches, _) = match_features(detector, &fa, &fb)?;
     let mut out = opencv::core::Mat::default();
     let (ma, mb) = (crate::cv::gray_to_mat(a)?, crate::cv::gray_to_mat(b)?);
@@ -151,6 +159,17 @@ fn match_drawing(
     let drawing = RgbImage::from_raw(w, h, rgb)
         .ok_or_else(|| EvalError::Mat("match drawing has an unexpected layout".into()))?;
     Ok((drawing, dmatches.len()))
+}
+
+/// The report's sentence on the detector settings.
+fn settings_sentence(settings: &DetectorSettings) -> String {
+    if settings.is_default() {
+        "Detectors: OpenCV's defaults on every row (ORB 500 features, SIFT contrast threshold 0.04).".into()
+    } else {
+        format!(
+            "Detectors: {settings} on every CR, baseline and control row; OpenCV's defaults on the image-vs-image row."
+        )
+    }
 }
 
 /// Evaluates `run_dir` and writes the report into `out` (which must not exist or be empty).
@@ -206,7 +225,8 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         });
     }
     let canny = data.canny.params();
-    let results = evaluate_pairs(&frames, pairs, options.gap, &camera, &canny)?;
+    let settings = &options.detector_settings;
+    let results = evaluate_pairs(&frames, pairs, options.gap, &camera, &canny, settings)?;
     let rows = summarise(&results);
     let pairs_asked = match options.pairs {
         Some(n) if n > available => format!("{n} asked, {available} available"),
@@ -220,11 +240,12 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
          Distances are mean descriptor distances of the cross-checked matches divided by the image-vs-image row's (paper table 1). \
          Reprojection error: mean over RANSAC inliers under the fitted model (homography for t vs t, fundamental matrix for t vs t+k), 3 px threshold. \
          Ground-truth error: pixel distance for t vs t; for t vs t+k the depth-side keypoint lifted with its depth, moved with the relative pose and projected (only where poses are known). \
-         Correct: ground-truth error under 3 px.\n\nCommit {}.\n",
+         Correct: ground-truth error under 3 px. {}\n\nCommit {}.\n",
         run_sentence(run_dir, &run.config),
         options.gap,
         seq.name,
         options.backend,
+        settings_sentence(settings),
         commit
     );
     let json = report_json(
@@ -240,6 +261,11 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             ("pairs_asked", options.pairs.into()),
             ("pairs_available", available.into()),
             ("gap", options.gap.into()),
+            ("orb_features", settings.orb_features.into()),
+            (
+                "sift_contrast_threshold",
+                settings.sift_contrast_threshold.into(),
+            ),
             ("rows", json_rows(&rows)),
         ],
     )?;
@@ -253,7 +279,12 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         }
         let (a, b) = (&frames[0], &frames[options.gap]);
         for detector in [Detector::Orb, Detector::Sift] {
-            let (img, n) = match_drawing(detector, &a.cr_image.to_gray8(), &b.cr_depth.to_gray8())?;
+            let (img, n) = match_drawing(
+                detector,
+                settings,
+                &a.cr_image.to_gray8(),
+                &b.cr_depth.to_gray8(),
+            )?;
             let title = format!(
                 "{} on the CRs: image of frame {} (left), depth of frame {} (right): {n} cross-checked matches",
                 detector.name(),

@@ -9,7 +9,9 @@ use commonrep_data::{Camera, DepthMap, ImageF32};
 
 use rayon::prelude::*;
 
-use crate::matching::{detect, match_features, ransac, Detector, Geometry, Match};
+use crate::matching::{
+    detect_with, match_features, ransac, Detector, DetectorSettings, Geometry, Match,
+};
 use crate::Result;
 
 /// Ground-truth errors under this many pixels count as correct matches.
@@ -221,17 +223,35 @@ pub fn gt_errors(
         .collect()
 }
 
-/// Evaluates one row with one detector on a pair.
+impl Row {
+    /// The detector settings of this row: `settings` for the CR, baseline and control rows,
+    /// OpenCV's defaults for the image-vs-image reference row.
+    pub fn detector_settings(&self, settings: &DetectorSettings) -> DetectorSettings {
+        match self {
+            Row::ImageVsImage => DetectorSettings::default(),
+            _ => *settings,
+        }
+    }
+}
+
+/// Evaluates one row with one detector on a pair; `settings` apply to every row but the
+/// image-vs-image one ([`Row::detector_settings`]).
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate_pair(
     row: Row,
     detector: Detector,
+    settings: &DetectorSettings,
     t: &EvalFrame,
     tk: &EvalFrame,
     camera: &Camera,
     canny: &CannyParams,
 ) -> Result<PairResult> {
     let (a, b) = sides(row, t, tk, canny);
-    let (fa, fb) = (detect(detector, &a)?, detect(detector, &b)?);
+    let settings = row.detector_settings(settings);
+    let (fa, fb) = (
+        detect_with(detector, &settings, &a)?,
+        detect_with(detector, &settings, &b)?,
+    );
     let (_, matches) = match_features(detector, &fa, &fb)?;
     let geometry = if row.across_frames() {
         Geometry::Fundamental
@@ -273,7 +293,9 @@ pub fn evaluate_pairs(
     gap: usize,
     camera: &Camera,
     canny: &CannyParams,
+    settings: &DetectorSettings,
 ) -> Result<Vec<PairResult>> {
+    settings.check()?;
     let per_pair: Vec<Vec<PairResult>> = (0..pairs)
         .into_par_iter()
         .map(|t| {
@@ -283,7 +305,7 @@ pub fn evaluate_pairs(
             for detector in [Detector::Orb, Detector::Sift] {
                 for row in Row::ALL {
                     let b = if row == Row::Control { far } else { b };
-                    out.push(evaluate_pair(row, detector, a, b, camera, canny)?);
+                    out.push(evaluate_pair(row, detector, settings, a, b, camera, canny)?);
                 }
             }
             Ok(out)

@@ -19,7 +19,7 @@ use crate::localization::pnp::{
 use crate::localization::report::{
     localisation_panel, summarise, write_report, FrameResult, ReportInputs, StageSummary,
 };
-use crate::matching::Detector;
+use crate::matching::{Detector, DetectorSettings};
 use crate::run_data::{test_data, TestSplit};
 use crate::{EvalError, Result};
 
@@ -45,6 +45,8 @@ pub struct LocalizeOptions {
     pub iterations: usize,
     /// The feature detector of every method.
     pub detector: Detector,
+    /// Its settings, the same for every method.
+    pub detector_settings: DetectorSettings,
     /// Seed of the perturbations.
     pub seed: u64,
     /// Map mode: merge the scans of this many frames on each side (needs poses); 0: the
@@ -75,6 +77,7 @@ impl Default for LocalizeOptions {
             max_rotation_deg: DEFAULT_MAX_ROTATION_DEG,
             iterations: 3,
             detector: Detector::Orb,
+            detector_settings: DetectorSettings::default(),
             seed: 0,
             map_radius: 0,
             backend: Backend::Flex,
@@ -193,6 +196,7 @@ pub fn localize_run(
             lifting: options.lifting,
             canny,
             detector: options.detector,
+            detector_settings: options.detector_settings,
             cr_image: Some(&cr_image),
             depth_cr: Some(&generate_depth),
         };

@@ -22,7 +22,7 @@ use commonrep_data::{project_scans, Camera, DepthRange, ImageF32, LidarScan, Poi
 use commonrep_data::{Projection, Sequence};
 
 use crate::evaluation::pairs::nearest_filled;
-use crate::matching::{detect, match_features, Detector, Features};
+use crate::matching::{detect_with, match_features, Detector, DetectorSettings, Features};
 use crate::{EvalError, Result};
 use commonrep_train::data::network_depth;
 
@@ -383,6 +383,7 @@ pub fn ground_truth_correspondences(
 #[allow(clippy::too_many_arguments)]
 pub fn matched_correspondences(
     detector: Detector,
+    settings: &DetectorSettings,
     image_features: &Features,
     rendered: &GrayImage,
     camera: &Camera,
@@ -391,7 +392,7 @@ pub fn matched_correspondences(
     camera_from_map: &Isometry3<f64>,
     lifting: Lifting,
 ) -> Result<(usize, Vec<Correspondence>)> {
-    let rendered_features = detect(detector, rendered)?;
+    let rendered_features = detect_with(detector, settings, rendered)?;
     let (_, matches) = match_features(detector, image_features, &rendered_features)?;
     let dense = match lifting {
         Lifting::Densified { .. } => Some(densify_depth(&projection.depth)),
@@ -743,6 +744,8 @@ pub struct LocalizeInput<'a> {
     pub canny: CannyParams,
     /// The feature detector.
     pub detector: Detector,
+    /// Its settings.
+    pub detector_settings: DetectorSettings,
     /// The image CR (needed by [`Method::Cr`]).
     pub cr_image: Option<&'a ImageF32>,
     /// The depth generator (needed by [`Method::Cr`]): encoded depth in, CR out.
@@ -805,7 +808,7 @@ pub fn localize_frame(
     };
     let image_features = image_side
         .as_ref()
-        .map(|img| detect(input.detector, img))
+        .map(|img| detect_with(input.detector, &input.detector_settings, img))
         .transpose()?;
     let mut current = *prior;
     let mut localised = false;
@@ -833,6 +836,7 @@ pub fn localize_frame(
                 };
                 matched_correspondences(
                     input.detector,
+                    &input.detector_settings,
                     features,
                     &rendered.to_gray8(),
                     input.camera,

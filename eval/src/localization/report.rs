@@ -482,7 +482,7 @@ pub fn write_report(
         options.max_translation,
         options.max_rotation_deg,
         options.seed,
-        options.detector.name(),
+        detector_text(options),
         crate::localization::pnp::PNP_REPROJECTION_PX,
         options.iterations,
         figure_limit(options.max_translation),
@@ -500,6 +500,14 @@ pub fn write_report(
             ("max_rotation_deg", options.max_rotation_deg.into()),
             ("iterations", options.iterations.into()),
             ("detector", options.detector.name().into()),
+            (
+                "orb_features",
+                options.detector_settings.orb_features.into(),
+            ),
+            (
+                "sift_contrast_threshold",
+                options.detector_settings.sift_contrast_threshold.into(),
+            ),
             ("seed", options.seed.into()),
             ("map_radius", options.map_radius.into()),
             ("gate_factor", options.gate_factor.into()),
@@ -573,4 +581,17 @@ pub fn localisation_panel(
         tiles.push((overlay_depth(&base, &depth, range.max_depth)?, caption));
     }
     Ok(captioned_grid(&tiles, 1)?)
+}
+
+/// The detector as the report names it, with its settings where they are not OpenCV's.
+fn detector_text(options: &LocalizeOptions) -> String {
+    let settings = &options.detector_settings;
+    match options.detector {
+        _ if settings.is_default() => options.detector.name().to_string(),
+        crate::matching::Detector::Orb => format!("ORB ({} features)", settings.orb_features),
+        crate::matching::Detector::Sift => format!(
+            "SIFT (contrast threshold {})",
+            settings.sift_contrast_threshold
+        ),
+    }
 }

@@ -1,0 +1,363 @@
+//! Training-time augmentation of Common Edges samples: where a sample is cut from its frame,
+//! how it is magnified and mirrored, and how its image is jittered. Image, depth and target
+//! always share one geometry, so they stay aligned.
+
+use commonrep_data::sampler::SplitMix64;
+use commonrep_data::ImageF32;
+
+use crate::config::AugmentConfig;
+
+/// A zoomed sample's source window: `crop / factor` pixels wide and high, its top-left corner
+/// at (`left`, `top`) in frame pixels (pixel edges, not centres).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Zoom {
+    factor: f64,
+    left: f64,
+    top: f64,
+}
+
+/// How one kind of map is carried into the sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Resample {
+    /// Bilinear interpolation: the camera image and the soft edge target.
+    Bilinear,
+    /// The nearest pixel: a dense (densified) depth map, whose values must not blend across
+    /// depth edges.
+    Nearest,
+    /// Each non-empty pixel moved to the sample pixel nearest its magnified position, the rest
+    /// left empty: a sparse depth map, which stays one return per pixel and gets sparser under
+    /// magnification, as the same scan would through a longer lens.
+    Scatter,
+}
+
+/// Where and how one training sample is cut and changed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Augmentation {
+    /// Top-left corner of a plain crop.
+    pub(crate) x0: usize,
+    pub(crate) y0: usize,
+    /// Crop width and height.
+    pub(crate) cw: usize,
+    pub(crate) ch: usize,
+    pub(crate) flip: bool,
+    gain: f32,
+    offset: f32,
+    /// `None`: a plain crop at (`x0`, `y0`).
+    zoom: Option<Zoom>,
+    /// Exponent of the image intensities (1: off).
+    gamma: f32,
+    /// Noise standard deviation and the seed of its pixels (0: off).
+    noise: f32,
+    noise_seed: u64,
+}
+
+/// Pixel `i` of a sample row, mirrored when flipping.
+fn column(i: usize, width: usize, flip: bool) -> usize {
+    if flip {
+        width - 1 - i
+    } else {
+        i
+    }
+}
+
+impl Augmentation {
+    /// Draws one sample's augmentation for a `w` x `h` frame. Draws happen in a fixed order and
+    /// the later options draw only when on, so a config without them draws exactly as before
+    /// they existed.
+    pub fn draw(r: &mut SplitMix64, augment: &AugmentConfig, w: usize, h: usize) -> Self {
+        let (cw, ch) = augment
+            .crop
+            .map_or((w, h), |[cw, ch]| (cw as usize, ch as usize));
+        let x0 = r.below(w - cw + 1);
+        let y0 = r.below(h - ch + 1);
+        let flip = augment.flip && r.next_f64() < 0.5;
+        let b = augment.brightness as f64;
+        let gain = r.uniform(1.0 - b, 1.0 + b) as f32;
+        let offset = r.uniform(-b / 2.0, b / 2.0) as f32;
+        let zoom = augment.zoom.map(|[lo, hi]| {
+            let factor = r.uniform(lo as f64, hi as f64).max(1.0);
+            let (sw, sh) = (cw as f64 / factor, ch as f64 / factor);
+            Zoom {
+                factor,
+                left: r.uniform(0.0, w as f64 - sw),
+                top: r.uniform(0.0, h as f64 - sh),
+            }
+        });
+        let gamma = if augment.gamma > 0.0 {
+            (1.0 + augment.gamma as f64).powf(r.uniform(-1.0, 1.0)) as f32
+        } else {
+            1.0
+        };
+        let noise_seed = if augment.noise > 0.0 { r.next_u64() } else { 0 };
+        Augmentation {
+            x0,
+            y0,
+            cw,
+            ch,
+            flip,
+            gain,
+            offset,
+            zoom,
+            gamma,
+            noise: augment.noise,
+            noise_seed,
+        }
+    }
+
+    /// Appends the sample of `map` (crop, zoom and mirror) to `out`.
+    pub fn cut(&self, map: &ImageF32, out: &mut Vec<f32>, how: Resample) {
+        let start = out.len();
+        let w = map.width as usize;
+        let Some(z) = self.zoom else {
+            for y in self.y0..self.y0 + self.ch {
+                let row = &map.data[y * w + self.x0..y * w + self.x0 + self.cw];
+                if self.flip {
+                    out.extend(row.iter().rev());
+                } else {
+                    out.extend_from_slice(row);
+                }
+            }
+            return;
+        };
+        out.resize(start + self.cw * self.ch, 0.0);
+        let sample = &mut out[start..];
+        match how {
+            Resample::Bilinear | Resample::Nearest => {
+                for j in 0..self.ch {
+                    let sy = z.top + (j as f64 + 0.5) / z.factor - 0.5;
+                    for i in 0..self.cw {
+                        let sx = z.left + (i as f64 + 0.5) / z.factor - 0.5;
+                        let v = if how == Resample::Bilinear {
+                            bilinear(map, sx, sy)
+                        } else {
+                            nearest(map, sx, sy)
+                        };
+                        sample[j * self.cw + column(i, self.cw, self.flip)] = v;
+                    }
+                }
+            }
+            Resample::Scatter => {
+                let h = map.height as usize;
+                let (sw, sh) = (self.cw as f64 / z.factor, self.ch as f64 / z.factor);
+                let (x_end, y_end) = (
+                    ((z.left + sw).ceil() as usize).min(w),
+                    ((z.top + sh).ceil() as usize).min(h),
+                );
+                for y in z.top.floor() as usize..y_end {
+                    let j = ((y as f64 + 0.5 - z.top) * z.factor - 0.5).round();
+                    if j < 0.0 || j >= self.ch as f64 {
+                        continue;
+                    }
+                    for x in z.left.floor() as usize..x_end {
+                        let v = map.data[y * w + x];
+                        let i = ((x as f64 + 0.5 - z.left) * z.factor - 0.5).round();
+                        if v > 0.0 && i >= 0.0 && i < self.cw as f64 {
+                            // With a factor of at least 1, neighbouring returns land on
+                            // distinct pixels, so no return overwrites another.
+                            sample[j as usize * self.cw + column(i as usize, self.cw, self.flip)] =
+                                v;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Appends the sample of the camera image `grey`, jittered: gamma, then gain and offset,
+    /// then noise, clamped to [0, 1].
+    pub fn cut_image(&self, grey: &ImageF32, out: &mut Vec<f32>) {
+        let start = out.len();
+        self.cut(grey, out, Resample::Bilinear);
+        let mut noise = (self.noise > 0.0).then(|| SplitMix64::new(self.noise_seed));
+        for v in &mut out[start..] {
+            let mut x = *v;
+            if self.gamma != 1.0 {
+                x = x.max(0.0).powf(self.gamma);
+            }
+            x = x * self.gain + self.offset;
+            if let Some(r) = noise.as_mut() {
+                x += self.noise * standard_normal(r);
+            }
+            *v = x.clamp(0.0, 1.0);
+        }
+    }
+}
+
+/// `map` at (x, y), pixel centres at integers, clamped at the border.
+fn bilinear(map: &ImageF32, x: f64, y: f64) -> f32 {
+    let (w, h) = (map.width as usize, map.height as usize);
+    let x = x.clamp(0.0, (w - 1) as f64);
+    let y = y.clamp(0.0, (h - 1) as f64);
+    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
+    let at = |x: usize, y: usize| map.data[y * w + x];
+    let top = at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx;
+    let bottom = at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx;
+    top * (1.0 - fy) + bottom * fy
+}
+
+/// `map` at the pixel nearest (x, y), clamped at the border.
+fn nearest(map: &ImageF32, x: f64, y: f64) -> f32 {
+    let (w, h) = (map.width as usize, map.height as usize);
+    let x = (x.round().max(0.0) as usize).min(w - 1);
+    let y = (y.round().max(0.0) as usize).min(h - 1);
+    map.data[y * w + x]
+}
+
+/// A standard normal draw (Box-Muller).
+fn standard_normal(r: &mut SplitMix64) -> f32 {
+    let u1 = r.next_f64().max(f64::MIN_POSITIVE);
+    let u2 = r.next_f64();
+    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every pixel holds its own coordinates, `x + 1000 y`.
+    fn coordinates(w: u32, h: u32) -> ImageF32 {
+        let data = (0..h)
+            .flat_map(|y| (0..w).map(move |x| (x + 1000 * y) as f32))
+            .collect();
+        ImageF32::from_vec(w, h, data).unwrap()
+    }
+
+    fn crop_config(zoom: Option<[f32; 2]>) -> AugmentConfig {
+        AugmentConfig {
+            crop: Some([16, 8]),
+            flip: true,
+            zoom,
+            ..AugmentConfig::default()
+        }
+    }
+
+    #[test]
+    fn crops_keep_image_depth_and_target_aligned() {
+        let augment = crop_config(None);
+        let frame = coordinates(48, 20);
+        let mut r = SplitMix64::new(5);
+        let mut flipped = 0;
+        for _ in 0..50 {
+            let a = Augmentation::draw(&mut r, &augment, 48, 20);
+            assert!(a.x0 + 16 <= 48 && a.y0 + 8 <= 20);
+            flipped += a.flip as usize;
+            let (mut image, mut depth, mut edges) = (Vec::new(), Vec::new(), Vec::new());
+            a.cut(&frame, &mut image, Resample::Bilinear);
+            a.cut(&frame, &mut depth, Resample::Scatter);
+            a.cut(&frame, &mut edges, Resample::Bilinear);
+            assert_eq!(image, depth);
+            assert_eq!(image, edges);
+            for j in 0..8 {
+                for i in 0..16 {
+                    let x = if a.flip { a.x0 + 15 - i } else { a.x0 + i };
+                    let expected = (x + 1000 * (a.y0 + j)) as f32;
+                    assert_eq!(
+                        image[j * 16 + i],
+                        expected,
+                        "({i}, {j}) of {:?}",
+                        (a.x0, a.y0, a.flip)
+                    );
+                }
+            }
+        }
+        assert!((10..40).contains(&flipped), "{flipped} of 50 flipped");
+    }
+
+    /// Under zoom the image and target sample the frame where the sample's pixel centres map
+    /// back to, and a sparse depth map's returns land on the sample pixel nearest their
+    /// magnified position: each return holds the coordinates of a frame pixel within half a
+    /// sample pixel of where the bilinear image says that sample pixel looks.
+    #[test]
+    fn zoomed_samples_keep_image_depth_and_target_aligned() {
+        let augment = crop_config(Some([1.3, 2.5]));
+        let (w, h) = (48u32, 20u32);
+        let plane = |f: fn(u32, u32) -> f32| {
+            ImageF32::from_vec(
+                w,
+                h,
+                (0..h).flat_map(|y| (0..w).map(move |x| f(x, y))).collect(),
+            )
+            .unwrap()
+        };
+        let (xs, ys) = (plane(|x, _| x as f32), plane(|_, y| y as f32));
+        // A sparse map: every third pixel of every second row holds a return, coded with its
+        // position.
+        let sparse = plane(|x, y| {
+            if y % 2 == 0 && x % 3 == 0 {
+                (x + 1000 * y) as f32 + 1.0
+            } else {
+                0.0
+            }
+        });
+        let mut r = SplitMix64::new(9);
+        for _ in 0..50 {
+            let a = Augmentation::draw(&mut r, &augment, w as usize, h as usize);
+            let z = a.zoom.unwrap();
+            assert!((1.3..=2.5).contains(&z.factor));
+            let (mut image_x, mut image_y, mut depth) = (Vec::new(), Vec::new(), Vec::new());
+            a.cut(&xs, &mut image_x, Resample::Bilinear);
+            a.cut(&ys, &mut image_y, Resample::Bilinear);
+            a.cut(&sparse, &mut depth, Resample::Scatter);
+            assert_eq!(image_x.len(), 16 * 8);
+            let mut returns = 0;
+            for j in 0..8 {
+                for i in 0..16 {
+                    // The sample pixel's centre mapped back to the frame.
+                    let fi = if a.flip { 15 - i } else { i };
+                    let ex = z.left + (fi as f64 + 0.5) / z.factor - 0.5;
+                    let ey = z.top + (j as f64 + 0.5) / z.factor - 0.5;
+                    let (sx, sy) = (image_x[j * 16 + i] as f64, image_y[j * 16 + i] as f64);
+                    assert!((sx - ex.clamp(0.0, 47.0)).abs() < 1e-3, "x {sx} vs {ex}");
+                    assert!((sy - ey.clamp(0.0, 19.0)).abs() < 1e-3, "y {sy} vs {ey}");
+                    let d = depth[j * 16 + i];
+                    if d > 0.0 {
+                        returns += 1;
+                        let d = d as f64 - 1.0;
+                        let (dx, dy) = (d % 1000.0, (d / 1000.0).floor());
+                        assert!(
+                            (dx - ex).abs() <= 0.5 / z.factor + 1e-9
+                                && (dy - ey).abs() <= 0.5 / z.factor + 1e-9,
+                            "return from ({dx}, {dy}) on sample pixel mapping to ({ex}, {ey})"
+                        );
+                    }
+                }
+            }
+            // Every return inside the window lands once: about one in six of its pixels.
+            let window = (16.0 / z.factor) * (8.0 / z.factor);
+            assert!(
+                (returns as f64) >= window / 6.0 - 8.0 && (returns as f64) <= window / 6.0 + 8.0,
+                "{returns} returns from a window of {window:.0} pixels"
+            );
+        }
+    }
+
+    #[test]
+    fn jittered_images_stay_in_range_and_are_reproducible() {
+        let augment = AugmentConfig {
+            brightness: 0.5,
+            gamma: 1.0,
+            noise: 0.2,
+            ..AugmentConfig::default()
+        };
+        let grey = ImageF32::from_vec(4, 2, vec![0.0, 0.3, 0.7, 1.0, 0.5, 0.5, 0.5, 0.5]).unwrap();
+        let mut r = SplitMix64::new(3);
+        let mut gammas = Vec::new();
+        for _ in 0..20 {
+            let a = Augmentation::draw(&mut r, &augment, 4, 2);
+            gammas.push(a.gamma);
+            let (mut out, mut again) = (Vec::new(), Vec::new());
+            a.cut_image(&grey, &mut out);
+            a.cut_image(&grey, &mut again);
+            assert_eq!(out, again);
+            assert!(out.iter().all(|v| (0.0..=1.0).contains(v)));
+            assert!(
+                out[4..].iter().any(|&v| v != out[4]),
+                "noise varies per pixel"
+            );
+        }
+        assert!(gammas.iter().all(|g| (0.5..=2.0).contains(g)));
+        assert!(gammas.iter().any(|&g| g < 0.9) && gammas.iter().any(|&g| g > 1.1));
+    }
+}
