@@ -735,3 +735,29 @@ fn the_shipped_weights_load_and_give_a_cr() {
         assert!(hi - lo > 0.05, "a flat CR: {lo}..{hi}");
     }
 }
+
+/// The names the code writes for a choice (`key()`, `Display`) are the names the config reads
+/// (serde's): the prepared-frame cache is keyed by the former, so a drift between them would
+/// silently invalidate or, worse, confuse caches.
+#[test]
+fn choice_names_are_the_config_names() {
+    use commonrep_data::preprocess::DepthEncoding;
+    use commonrep_data::targets::EdgeTarget;
+    use commonrep_train::config::Architecture;
+
+    let serde_name = |v: serde_json::Value| v.as_str().unwrap().to_string();
+    for a in [Architecture::DoubleSiamese, Architecture::CommonEdges] {
+        assert_eq!(serde_name(serde_json::to_value(a).unwrap()), a.key());
+    }
+    for t in [
+        EdgeTarget::Canny,
+        EdgeTarget::Depth,
+        EdgeTarget::Common,
+        EdgeTarget::Union,
+    ] {
+        assert_eq!(serde_name(serde_json::to_value(t).unwrap()), t.key());
+    }
+    for e in [DepthEncoding::Linear, DepthEncoding::Inverse] {
+        assert_eq!(serde_name(serde_json::to_value(e).unwrap()), e.to_string());
+    }
+}
