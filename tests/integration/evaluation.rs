@@ -327,6 +327,39 @@ fn end_to_end_report_and_bad_input() {
         md.contains("5 pairs") && md.contains("9 asked, 5 available"),
         "{md}"
     );
+    assert_eq!(
+        (
+            json["orb_features"].as_u64(),
+            json["sift_contrast_threshold"].as_f64()
+        ),
+        (Some(500), Some(0.04))
+    );
+    // Detector settings for the CR rows reach the report; impossible ones are refused by flag.
+    let out_orb = dir.path().join("report_orb");
+    assert_ok(&report_cli(
+        "eval",
+        &run,
+        &out_orb,
+        &["--pairs", "2", "--orb-features", "1500"],
+    ));
+    assert_eq!(
+        read_json(&out_orb.join("report.json"))["orb_features"].as_u64(),
+        Some(1500)
+    );
+    let md = std::fs::read_to_string(out_orb.join("report.md")).unwrap();
+    assert!(
+        md.contains("ORB 1500 features")
+            && md.contains("OpenCV's defaults on the image-vs-image row"),
+        "{md}"
+    );
+    let o = report_cli(
+        "eval",
+        &run,
+        &dir.path().join("report_bad"),
+        &["--sift-contrast-threshold", "0"],
+    );
+    assert_fails_with(&o, &["--sift-contrast-threshold", "above 0"]);
+    assert!(!dir.path().join("report_bad").exists());
     // A gap that leaves no pair: a clear error, no report folder.
     let out2 = dir.path().join("report2");
     let o = report_cli("eval", &run, &out2, &["--gap", "6"]);

@@ -181,6 +181,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             why: "must be at least 1".into(),
         });
     }
+    options.detector_settings.check()?;
     let run = Run::open(run_dir, options.backend)?;
     let (split, split_label) = match (options.training_source, &options.data) {
         (Some(_), Some(_)) => return Err(EvalError::Conflict("training_source", "data")),

@@ -141,6 +141,7 @@ pub fn localize_run(
 ) -> Result<LocalizeReport> {
     check_new_folder(out)?;
     check_options(options)?;
+    options.detector_settings.check()?;
     let run = Run::open(run_dir, options.backend)?;
     let (data, source, range) = test_data(
         &run,
