@@ -2,19 +2,12 @@
 //! how it is magnified and mirrored, and how its image is jittered. Image, depth and target
 //! always share one geometry, so they stay aligned.
 
+use commonrep_data::raster::fit_gray;
 use commonrep_data::sampler::SplitMix64;
-use commonrep_data::ImageF32;
+use commonrep_data::{FitToSize, ImageF32};
 
 use crate::config::AugmentConfig;
-
-/// A zoomed sample's source window: `crop / factor` pixels wide and high, its top-left corner
-/// at (`left`, `top`) in frame pixels (pixel edges, not centres).
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Zoom {
-    factor: f64,
-    left: f64,
-    top: f64,
-}
+use crate::error::Result;
 
 /// How one kind of map is carried into the sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -34,16 +27,17 @@ pub enum Resample {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Augmentation {
     /// Top-left corner of a plain crop.
-    pub(crate) x0: usize,
-    pub(crate) y0: usize,
+    x0: usize,
+    y0: usize,
     /// Crop width and height.
-    pub(crate) cw: usize,
-    pub(crate) ch: usize,
-    pub(crate) flip: bool,
+    cw: usize,
+    ch: usize,
+    flip: bool,
     gain: f32,
     offset: f32,
-    /// `None`: a plain crop at (`x0`, `y0`).
-    zoom: Option<Zoom>,
+    /// A zoomed sample: the frame scaled about pixel centres by the zoom factor, then cropped
+    /// to the sample (the network fit's convention); `None`: a plain crop at (`x0`, `y0`).
+    zoom: Option<FitToSize>,
     /// Exponent of the image intensities (1: off).
     gamma: f32,
     /// Noise standard deviation and the seed of its pixels (0: off).
@@ -77,10 +71,17 @@ impl Augmentation {
         let zoom = augment.zoom.map(|[lo, hi]| {
             let factor = r.uniform(lo as f64, hi as f64).max(1.0);
             let (sw, sh) = (cw as f64 / factor, ch as f64 / factor);
-            Zoom {
-                factor,
-                left: r.uniform(0.0, w as f64 - sw),
-                top: r.uniform(0.0, h as f64 - sh),
+            // The source window's top-left corner, in frame pixels (pixel edges).
+            let left = r.uniform(0.0, w as f64 - sw);
+            let top = r.uniform(0.0, h as f64 - sh);
+            FitToSize {
+                scale: factor,
+                offset_x: left * factor,
+                offset_y: top * factor,
+                source_width: w as u32,
+                source_height: h as u32,
+                width: cw as u32,
+                height: ch as u32,
             }
         });
         let gamma = if augment.gamma > 0.0 {
@@ -104,11 +105,11 @@ impl Augmentation {
         }
     }
 
-    /// Appends the sample of `map` (crop, zoom and mirror) to `out`.
-    pub fn cut(&self, map: &ImageF32, out: &mut Vec<f32>, how: Resample) {
-        let start = out.len();
+    /// Appends the sample of `map` (crop, zoom and mirror) to `out`; an error if `map` is not
+    /// the size the augmentation was drawn for.
+    pub fn cut(&self, map: &ImageF32, out: &mut Vec<f32>, how: Resample) -> Result<()> {
         let w = map.width as usize;
-        let Some(z) = self.zoom else {
+        let Some(fit) = self.zoom else {
             for y in self.y0..self.y0 + self.ch {
                 let row = &map.data[y * w + self.x0..y * w + self.x0 + self.cw];
                 if self.flip {
@@ -117,57 +118,69 @@ impl Augmentation {
                     out.extend_from_slice(row);
                 }
             }
-            return;
+            return Ok(());
         };
-        out.resize(start + self.cw * self.ch, 0.0);
-        let sample = &mut out[start..];
+        let start = out.len();
         match how {
-            Resample::Bilinear | Resample::Nearest => {
+            Resample::Bilinear => {
+                // Upscaling, the network fit's tent filter is bilinear.
+                let sample = fit_gray(map, &fit)?;
+                for row in sample.data.chunks_exact(self.cw) {
+                    if self.flip {
+                        out.extend(row.iter().rev());
+                    } else {
+                        out.extend_from_slice(row);
+                    }
+                }
+            }
+            Resample::Nearest => {
+                out.resize(start + self.cw * self.ch, 0.0);
+                let h = map.height as usize;
                 for j in 0..self.ch {
-                    let sy = z.top + (j as f64 + 0.5) / z.factor - 0.5;
                     for i in 0..self.cw {
-                        let sx = z.left + (i as f64 + 0.5) / z.factor - 0.5;
-                        let v = if how == Resample::Bilinear {
-                            bilinear(map, sx, sy)
-                        } else {
-                            nearest(map, sx, sy)
-                        };
-                        sample[j * self.cw + column(i, self.cw, self.flip)] = v;
+                        let (sx, sy) = fit.to_source(i as f64, j as f64);
+                        let x = (sx.round().max(0.0) as usize).min(w - 1);
+                        let y = (sy.round().max(0.0) as usize).min(h - 1);
+                        out[start + j * self.cw + column(i, self.cw, self.flip)] =
+                            map.data[y * w + x];
                     }
                 }
             }
             Resample::Scatter => {
+                out.resize(start + self.cw * self.ch, 0.0);
                 let h = map.height as usize;
-                let (sw, sh) = (self.cw as f64 / z.factor, self.ch as f64 / z.factor);
-                let (x_end, y_end) = (
-                    ((z.left + sw).ceil() as usize).min(w),
-                    ((z.top + sh).ceil() as usize).min(h),
-                );
-                for y in z.top.floor() as usize..y_end {
-                    let j = ((y as f64 + 0.5 - z.top) * z.factor - 0.5).round();
-                    if j < 0.0 || j >= self.ch as f64 {
-                        continue;
-                    }
-                    for x in z.left.floor() as usize..x_end {
+                // The frame pixels that can land in the sample: its corners mapped back.
+                let (x_lo, y_lo) = fit.to_source(-0.5, -0.5);
+                let (x_hi, y_hi) = fit.to_source(self.cw as f64 - 0.5, self.ch as f64 - 0.5);
+                let xs = x_lo.floor().max(0.0) as usize..(x_hi.ceil().max(0.0) as usize + 1).min(w);
+                let ys = y_lo.floor().max(0.0) as usize..(y_hi.ceil().max(0.0) as usize + 1).min(h);
+                for y in ys {
+                    for x in xs.clone() {
                         let v = map.data[y * w + x];
-                        let i = ((x as f64 + 0.5 - z.left) * z.factor - 0.5).round();
-                        if v > 0.0 && i >= 0.0 && i < self.cw as f64 {
+                        let (ti, tj) = fit.to_target(x as f64, y as f64);
+                        let (i, j) = (ti.round(), tj.round());
+                        if v > 0.0
+                            && (0.0..self.cw as f64).contains(&i)
+                            && (0.0..self.ch as f64).contains(&j)
+                        {
                             // With a factor of at least 1, neighbouring returns land on
                             // distinct pixels, so no return overwrites another.
-                            sample[j as usize * self.cw + column(i as usize, self.cw, self.flip)] =
-                                v;
+                            out[start
+                                + j as usize * self.cw
+                                + column(i as usize, self.cw, self.flip)] = v;
                         }
                     }
                 }
             }
         }
+        Ok(())
     }
 
     /// Appends the sample of the camera image `grey`, jittered: gamma, then gain and offset,
     /// then noise, clamped to [0, 1].
-    pub fn cut_image(&self, grey: &ImageF32, out: &mut Vec<f32>) {
+    pub fn cut_image(&self, grey: &ImageF32, out: &mut Vec<f32>) -> Result<()> {
         let start = out.len();
-        self.cut(grey, out, Resample::Bilinear);
+        self.cut(grey, out, Resample::Bilinear)?;
         let mut noise = (self.noise > 0.0).then(|| SplitMix64::new(self.noise_seed));
         for v in &mut out[start..] {
             let mut x = *v;
@@ -180,29 +193,8 @@ impl Augmentation {
             }
             *v = x.clamp(0.0, 1.0);
         }
+        Ok(())
     }
-}
-
-/// `map` at (x, y), pixel centres at integers, clamped at the border.
-fn bilinear(map: &ImageF32, x: f64, y: f64) -> f32 {
-    let (w, h) = (map.width as usize, map.height as usize);
-    let x = x.clamp(0.0, (w - 1) as f64);
-    let y = y.clamp(0.0, (h - 1) as f64);
-    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
-    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-    let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
-    let at = |x: usize, y: usize| map.data[y * w + x];
-    let top = at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx;
-    let bottom = at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx;
-    top * (1.0 - fy) + bottom * fy
-}
-
-/// `map` at the pixel nearest (x, y), clamped at the border.
-fn nearest(map: &ImageF32, x: f64, y: f64) -> f32 {
-    let (w, h) = (map.width as usize, map.height as usize);
-    let x = (x.round().max(0.0) as usize).min(w - 1);
-    let y = (y.round().max(0.0) as usize).min(h - 1);
-    map.data[y * w + x]
 }
 
 /// A standard normal draw (Box-Muller).
@@ -244,9 +236,9 @@ mod tests {
             assert!(a.x0 + 16 <= 48 && a.y0 + 8 <= 20);
             flipped += a.flip as usize;
             let (mut image, mut depth, mut edges) = (Vec::new(), Vec::new(), Vec::new());
-            a.cut(&frame, &mut image, Resample::Bilinear);
-            a.cut(&frame, &mut depth, Resample::Scatter);
-            a.cut(&frame, &mut edges, Resample::Bilinear);
+            a.cut(&frame, &mut image, Resample::Bilinear).unwrap();
+            a.cut(&frame, &mut depth, Resample::Scatter).unwrap();
+            a.cut(&frame, &mut edges, Resample::Bilinear).unwrap();
             assert_eq!(image, depth);
             assert_eq!(image, edges);
             for j in 0..8 {
@@ -294,20 +286,22 @@ mod tests {
         let mut r = SplitMix64::new(9);
         for _ in 0..50 {
             let a = Augmentation::draw(&mut r, &augment, w as usize, h as usize);
-            let z = a.zoom.unwrap();
-            assert!((1.3..=2.5).contains(&z.factor));
+            let fit = a.zoom.unwrap();
+            let factor = fit.scale;
+            let (left, top) = (fit.offset_x / factor, fit.offset_y / factor);
+            assert!((1.3..=2.5).contains(&factor));
             let (mut image_x, mut image_y, mut depth) = (Vec::new(), Vec::new(), Vec::new());
-            a.cut(&xs, &mut image_x, Resample::Bilinear);
-            a.cut(&ys, &mut image_y, Resample::Bilinear);
-            a.cut(&sparse, &mut depth, Resample::Scatter);
+            a.cut(&xs, &mut image_x, Resample::Bilinear).unwrap();
+            a.cut(&ys, &mut image_y, Resample::Bilinear).unwrap();
+            a.cut(&sparse, &mut depth, Resample::Scatter).unwrap();
             assert_eq!(image_x.len(), 16 * 8);
             let mut returns = 0;
             for j in 0..8 {
                 for i in 0..16 {
                     // The sample pixel's centre mapped back to the frame.
                     let fi = if a.flip { 15 - i } else { i };
-                    let ex = z.left + (fi as f64 + 0.5) / z.factor - 0.5;
-                    let ey = z.top + (j as f64 + 0.5) / z.factor - 0.5;
+                    let ex = left + (fi as f64 + 0.5) / factor - 0.5;
+                    let ey = top + (j as f64 + 0.5) / factor - 0.5;
                     let (sx, sy) = (image_x[j * 16 + i] as f64, image_y[j * 16 + i] as f64);
                     assert!((sx - ex.clamp(0.0, 47.0)).abs() < 1e-3, "x {sx} vs {ex}");
                     assert!((sy - ey.clamp(0.0, 19.0)).abs() < 1e-3, "y {sy} vs {ey}");
@@ -317,15 +311,15 @@ mod tests {
                         let d = d as f64 - 1.0;
                         let (dx, dy) = (d % 1000.0, (d / 1000.0).floor());
                         assert!(
-                            (dx - ex).abs() <= 0.5 / z.factor + 1e-9
-                                && (dy - ey).abs() <= 0.5 / z.factor + 1e-9,
+                            (dx - ex).abs() <= 0.5 / factor + 1e-9
+                                && (dy - ey).abs() <= 0.5 / factor + 1e-9,
                             "return from ({dx}, {dy}) on sample pixel mapping to ({ex}, {ey})"
                         );
                     }
                 }
             }
             // Every return inside the window lands once: about one in six of its pixels.
-            let window = (16.0 / z.factor) * (8.0 / z.factor);
+            let window = (16.0 / factor) * (8.0 / factor);
             assert!(
                 (returns as f64) >= window / 6.0 - 8.0 && (returns as f64) <= window / 6.0 + 8.0,
                 "{returns} returns from a window of {window:.0} pixels"
@@ -348,8 +342,8 @@ mod tests {
             let a = Augmentation::draw(&mut r, &augment, 4, 2);
             gammas.push(a.gamma);
             let (mut out, mut again) = (Vec::new(), Vec::new());
-            a.cut_image(&grey, &mut out);
-            a.cut_image(&grey, &mut again);
+            a.cut_image(&grey, &mut out).unwrap();
+            a.cut_image(&grey, &mut again).unwrap();
             assert_eq!(out, again);
             assert!(out.iter().all(|v| (0.0..=1.0).contains(v)));
             assert!(

@@ -336,14 +336,14 @@ pub fn edge_batch(
             Some(augment) => {
                 let (w, h) = (f.image.width as usize, f.image.height as usize);
                 let a = Augmentation::draw(&mut r, augment, w, h);
-                a.cut_image(&f.image, &mut b.image);
+                a.cut_image(&f.image, &mut b.image)?;
                 let depth = if sparse_depth {
                     Resample::Scatter
                 } else {
                     Resample::Nearest
                 };
-                a.cut(&f.depth, &mut b.depth, depth);
-                a.cut(&f.edges, &mut b.edges, Resample::Bilinear);
+                a.cut(&f.depth, &mut b.depth, depth)?;
+                a.cut(&f.edges, &mut b.edges, Resample::Bilinear)?;
             }
         }
     }

@@ -295,7 +295,6 @@ pub fn evaluate_pairs(
     canny: &CannyParams,
     settings: &DetectorSettings,
 ) -> Result<Vec<PairResult>> {
-    settings.check()?;
     let per_pair: Vec<Vec<PairResult>> = (0..pairs)
         .into_par_iter()
         .map(|t| {
