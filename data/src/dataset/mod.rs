@@ -323,6 +323,21 @@ pub fn parse_times(path: &Path, text: &str) -> Result<Vec<f64>> {
     Ok(out)
 }
 
+/// Reads a `poses.txt` of the reference camera's `world_from_camera`, one per frame, and gives
+/// each frame `pose * reference_from_camera`: the pose of the camera the sequence reads.
+fn attach_pose_file(
+    frames: &mut [FrameRecord],
+    path: PathBuf,
+    reference_from_camera: &Isometry3<f64>,
+) -> Result<PoseSource> {
+    let poses = load_poses(&path)?;
+    check_count(&path, "poses", poses.len(), frames.len())?;
+    for (f, pose) in frames.iter_mut().zip(poses) {
+        f.world_from_camera = Some(pose * reference_from_camera);
+    }
+    Ok(PoseSource::File(path))
+}
+
 pub(crate) fn check_count(path: &Path, what: &str, got: usize, frames: usize) -> Result<()> {
     if got != frames {
         return Err(DataError::invalid(
@@ -377,14 +392,9 @@ impl Sequence {
         let poses_path = drive.join("poses.txt");
         let mut pose_source = PoseSource::None;
         if poses_path.is_file() {
-            let poses = load_poses(&poses_path)?;
-            check_count(&poses_path, "poses", poses.len(), frames.len())?;
             // world_from_camera_c = world_from_camera_2 * camera2_from_lidar * lidar_from_camera_c
             let cam2_from_cam = calib.camera_from_lidar(2)? * camera_from_lidar.inverse();
-            for (f, pose) in frames.iter_mut().zip(poses) {
-                f.world_from_camera = Some(pose * cam2_from_cam);
-            }
-            pose_source = PoseSource::File(poses_path);
+            pose_source = attach_pose_file(&mut frames, poses_path, &cam2_from_cam)?;
         } else {
             let stems: Vec<String> = frames
                 .iter()
@@ -479,13 +489,8 @@ impl Sequence {
             .map(|root| root.join("poses").join(format!("{name}.txt")));
         let mut pose_source = PoseSource::None;
         if let Some(poses_path) = poses_path.filter(|p| p.is_file()) {
-            let poses = load_poses(&poses_path)?;
-            check_count(&poses_path, "poses", poses.len(), frames.len())?;
             let cam0_from_cam = calib.camera_from_lidar(0)? * camera_from_lidar.inverse();
-            for (f, pose) in frames.iter_mut().zip(poses) {
-                f.world_from_camera = Some(pose * cam0_from_cam);
-            }
-            pose_source = PoseSource::File(poses_path);
+            pose_source = attach_pose_file(&mut frames, poses_path, &cam0_from_cam)?;
         }
         Ok(Sequence {
             name,
