@@ -12,11 +12,12 @@ use commonrep_data::camera::ImageSize;
 use commonrep_data::synth::{Appearance, SceneKind, SynthCamera, SynthConfig};
 use commonrep_data::{DataError, FrameRange};
 use commonrep_eval::evaluation::command::{EvalOptions, PairLimit};
+use commonrep_eval::localization::align::DEFAULT_BLURS_PX;
 use commonrep_eval::localization::command::{
     LocalizeOptions, DEFAULT_GATE_FACTOR, DEFAULT_GATE_MIN_INLIERS, DEFAULT_MAX_ROTATION_DEG,
     DEFAULT_MAX_TRANSLATION_M,
 };
-use commonrep_eval::localization::pnp::Lifting;
+use commonrep_eval::localization::pnp::{Lifting, Solver};
 use commonrep_eval::matching::{
     Detector, DetectorSettings, ORB_DEFAULT_FEATURES, SIFT_DEFAULT_CONTRAST_THRESHOLD,
 };
@@ -387,11 +388,25 @@ pub struct LocalizeArgs {
     /// Plausibility gate: reject PnP answers with fewer inliers.
     #[arg(long, default_value_t = DEFAULT_GATE_MIN_INLIERS)]
     pub gate_min_inliers: usize,
+    /// pnp: keypoints matched between the two sides, lifted to map points, PnP with RANSAC;
+    /// align: direct alignment of the lifted rendered side to the camera side, no keypoints.
+    #[arg(long, value_enum, default_value_t = SolverName::Pnp)]
+    pub solver: SolverName,
+    /// Direct alignment: the camera side's Gaussian blurs, pixels, coarse to fine.
+    #[arg(long, value_delimiter = ',', default_values_t = DEFAULT_BLURS_PX)]
+    pub align_blurs: Vec<f32>,
     #[arg(long, default_value = "flex")]
     pub backend: Backend,
     /// Report folder (must not exist, or be empty).
     #[arg(long)]
     pub out: PathBuf,
+}
+
+/// The pose solvers of `commonrep localize`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SolverName {
+    Pnp,
+    Align,
 }
 
 impl LocalizeArgs {
@@ -411,6 +426,12 @@ impl LocalizeArgs {
             gate_factor: self.gate_factor,
             gate_min_inliers: self.gate_min_inliers,
             lifting: Lifting::from_radius(self.lift_radius),
+            solver: match self.solver {
+                SolverName::Pnp => Solver::Pnp,
+                SolverName::Align => Solver::Align {
+                    blurs_px: self.align_blurs.clone(),
+                },
+            },
         }
     }
 }

@@ -4,14 +4,17 @@
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
-use commonrep_data::preprocess::{encode_depth, CannyParams, DepthEncoding};
+use commonrep_data::preprocess::{canny_edges, encode_depth, CannyParams, DepthEncoding};
 use commonrep_data::sampler::SplitMix64;
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{Camera, DepthRange, ImageF32, Sequence};
+use commonrep_eval::localization::align::{
+    align, band_pass, lift_samples, score, DEFAULT_BLURS_PX,
+};
 use commonrep_eval::localization::pnp::{
     build_map, draw_perturbation, ground_truth_correspondences, lift, lift_densified,
     localize_frame, perturbed_prior, pose_error, render, solve_pnp, Correspondence, Failure,
-    Lifting, LocalMap, LocalizeInput, Method, PlausibilityGate, PnpFailure,
+    Lifting, LocalMap, LocalizeInput, Method, PlausibilityGate, PnpFailure, Solver,
 };
 use commonrep_eval::localization::report::{frames_csv, summarise, FrameResult};
 use commonrep_eval::matching::Detector;
@@ -34,6 +37,14 @@ fn scene(dir: &std::path::Path) -> (Sequence, Camera, LocalMap) {
     let (camera, _) = seq.camera.fit_to_size(248, 72).unwrap();
     let map = build_map(&seq, 1, 0).unwrap();
     (seq, camera, map)
+}
+
+fn canny() -> CannyParams {
+    CannyParams {
+        low: 50.0,
+        high: 150.0,
+        blur_sigma: 0.0,
+    }
 }
 
 fn range() -> DepthRange {
@@ -194,15 +205,156 @@ fn input<'a>(
         densify: false,
         gate: None,
         lifting: Lifting::Nearest,
-        canny: CannyParams {
-            low: 50.0,
-            high: 150.0,
-            blur_sigma: 0.0,
-        },
+        solver: Solver::Pnp,
+        canny: canny(),
         detector: Detector::Orb,
         detector_settings: Default::default(),
         cr_image,
         depth_cr,
+    }
+}
+
+/// The map's depth seen from `pose`, densified and encoded: a camera side of the same modality
+/// as the rendered side, so that the true pose is where the two agree best.
+fn dense_depth_view(camera: &Camera, map: &LocalMap, pose: &Isometry3<f64>) -> ImageF32 {
+    let p = render(camera, map, pose, &range()).unwrap();
+    encode_depth(
+        &commonrep_data::view::network_depth(&p.depth, true),
+        DepthEncoding::Linear,
+        &range(),
+    )
+}
+
+/// Canny edges of [`dense_depth_view`]: an edge map, like a CR.
+fn depth_edge_view(camera: &Camera, map: &LocalMap, pose: &Isometry3<f64>) -> ImageF32 {
+    canny_edges(&dense_depth_view(camera, map, pose), &canny())
+}
+
+/// 0.3 m right, 0.1 m up, 0.4 m forward, rotated 1.5, -2 and 2.5 degrees.
+fn small_perturbation() -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(0.3, -0.1, 0.4),
+        UnitQuaternion::from_euler_angles(
+            1.5f64.to_radians(),
+            -2f64.to_radians(),
+            2.5f64.to_radians(),
+        ),
+    )
+}
+
+#[test]
+fn direct_alignment_recovers_a_perturbation_and_keeps_the_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, camera, map) = scene(dir.path());
+    let truth = map.camera_from_map;
+    let camera_side = depth_edge_view(&camera, &map, &truth);
+    let prior = perturbed_prior(&truth, &small_perturbation());
+    let prior_error = pose_error(&truth, &prior);
+
+    // Samples lifted from the rendering at the prior land on their own pixels under that pose.
+    let projection = render(&camera, &map, &prior, &range()).unwrap();
+    let rendered = depth_edge_view(&camera, &map, &prior);
+    let samples = lift_samples(&camera, &projection, &map, &prior);
+    assert!(samples.len() > 1000, "{}", samples.len());
+    // At the prior the samples are the rendered side itself (up to the measured points' sub-pixel
+    // offsets), so the score against it is near 1.
+    let view = band_pass(&rendered, 1.0);
+    let values: Vec<f64> = samples
+        .iter()
+        .map(|s| view.get(s.pixel.0, s.pixel.1) as f64)
+        .collect();
+    let (own, _) = score(&camera, &view, &samples, &values, &prior).unwrap();
+    assert!(own > 0.9, "{own}");
+
+    let anywhere = |_: &Isometry3<f64>| true;
+    let a = align(
+        &camera,
+        &camera_side,
+        &rendered,
+        &samples,
+        &prior,
+        &DEFAULT_BLURS_PX,
+        &anywhere,
+    )
+    .unwrap();
+    let e = pose_error(&truth, &a.camera_from_map);
+    assert!(
+        e.translation_m < 0.15 && e.rotation_deg < 0.5,
+        "{e:?} from {prior_error:?}"
+    );
+    assert!(a.score > a.start_score.unwrap());
+
+    // Started at the truth, it stays there (within a fraction of a pixel's worth).
+    let projection = render(&camera, &map, &truth, &range()).unwrap();
+    let samples = lift_samples(&camera, &projection, &map, &truth);
+    let a = align(
+        &camera,
+        &camera_side,
+        &camera_side,
+        &samples,
+        &truth,
+        &DEFAULT_BLURS_PX,
+        &anywhere,
+    )
+    .unwrap();
+    let e = pose_error(&truth, &a.camera_from_map);
+    assert!(e.translation_m < 0.05 && e.rotation_deg < 0.2, "{e:?}");
+
+    // Too few samples in view give no answer, not a pose.
+    assert_eq!(
+        align(
+            &camera,
+            &camera_side,
+            &camera_side,
+            &samples[..10],
+            &truth,
+            &DEFAULT_BLURS_PX,
+            &anywhere
+        ),
+        None
+    );
+}
+
+#[test]
+fn direct_alignment_in_localize_frame_is_gated_and_iterates() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, camera, map) = scene(dir.path());
+    let truth = map.camera_from_map;
+    let camera_side = dense_depth_view(&camera, &map, &truth);
+    let _ = depth_edge_view;
+    let prior = perturbed_prior(&truth, &small_perturbation());
+    let mut inp = input(&camera, &camera_side, &map, None, None);
+    inp.densify = true;
+    inp.solver = Solver::Align {
+        blurs_px: DEFAULT_BLURS_PX.to_vec(),
+    };
+    // From 0.51 m and 3.6 degrees off, every iteration's estimate is within 0.15 m and 0.75
+    // degrees (measured: 0.14 m / 0.49 degrees after the first, 0.07 m / 0.14 degrees after the
+    // fourth; the 248x72 view limits the precision).
+    let r = localize_frame(&inp, Method::EdgesVsDepthEdges, &prior, 4).unwrap();
+    for k in 1..=4 {
+        let e = r.error_after(k).unwrap();
+        assert!(
+            e.translation_m < 0.15 && e.rotation_deg < 0.75,
+            "{k}: {e:?}"
+        );
+        let (start, end) = r.iterations[k - 1].alignment_score.unwrap();
+        assert!(end >= start.unwrap(), "{start:?} {end}");
+    }
+    // The gate bounds the search: with one that admits nothing farther than 5 cm and 0.5
+    // degrees from the prior, every estimate stays that close to the prior.
+    inp.gate = Some(PlausibilityGate {
+        max_translation_m: 0.05,
+        max_rotation_deg: 0.5,
+        min_inliers: 6,
+    });
+    let r = localize_frame(&inp, Method::EdgesVsDepthEdges, &prior, 2).unwrap();
+    for it in &r.iterations {
+        let from_prior = pose_error(&prior, &it.estimate.unwrap_or(prior));
+        assert!(
+            from_prior.translation_m <= 0.05 + 1e-9 && from_prior.rotation_deg <= 0.5 + 1e-9,
+            "{from_prior:?}"
+        );
     }
 }
 
@@ -387,7 +539,7 @@ fn frames_without_matches_are_failures_not_zero_error() {
     let csv = frames_csv(&frames);
     assert!(
         csv.lines()
-            .any(|l| l.ends_with(",too_few_matches,") && l.contains(",cr,2,,,")),
+            .any(|l| l.ends_with(",too_few_matches,,,") && l.contains(",cr,2,,,")),
         "{csv}"
     );
 }
@@ -455,6 +607,35 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
     assert!(gt["translation_median_m"].as_f64().unwrap() < 0.05, "{gt}");
     let csv = std::fs::read_to_string(out.join("frames.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 2 * 4 * 3);
+    assert_eq!(json["solver"], "pnp");
+
+    // Direct alignment: its own stage table and scores, the solver named in the JSON.
+    let aligned = dir.path().join("aligned");
+    let o = report_cli(
+        "localize",
+        &run,
+        &aligned,
+        &["--frames", "1", "--iterations", "2", "--solver", "align"],
+    );
+    assert_ok(&o);
+    let md = std::fs::read_to_string(aligned.join("report.md")).unwrap();
+    assert!(md.contains("Direct alignment per stage"), "{md}");
+    assert!(!md.contains("Why PnP gave no pose"));
+    let json: serde_json::Value = read_json(&aligned.join("report.json"));
+    assert_eq!(json["solver"], "align");
+    assert_eq!(
+        json["align_blurs_px"],
+        serde_json::json!([8.0, 4.0, 2.0, 1.0])
+    );
+    let csv = std::fs::read_to_string(aligned.join("frames.csv")).unwrap();
+    // The grey-vs-depth baseline's first iteration has an NCC at its answer, in [-1, 1] (the
+    // three-step run's CR may be too flat to score).
+    let first = csv
+        .lines()
+        .find(|l| l.contains(",grey_vs_depth,1,"))
+        .unwrap();
+    let ncc: f64 = first.rsplit(',').next().unwrap().parse().unwrap();
+    assert!((-1.0..=1.0).contains(&ncc), "{first}");
 
     let bad = dir.path().join("bad");
     for (args, needle) in [
@@ -462,6 +643,10 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
         (vec!["--frames", "0"], "--frames must be at least 1"),
         (vec!["--max-rotation", "200"], "[0, 180)"),
         (vec!["--detector", "surf"], "orb or sift"),
+        (
+            vec!["--solver", "align", "--align-blurs", "8,100"],
+            "--align-blurs [8.0, 100.0] must be one or more blurs in [0, 32] pixels",
+        ),
     ] {
         assert_fails_with(&report_cli("localize", &run, &bad, &args), &[needle]);
         assert!(!bad.exists());

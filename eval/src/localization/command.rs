@@ -14,7 +14,7 @@ use commonrep_train::Backend;
 
 use crate::localization::pnp::{
     build_map, draw_perturbation, localize_frame, perturbed_prior, Lifting, LocalizeInput, Method,
-    PlausibilityGate,
+    PlausibilityGate, Solver,
 };
 use crate::localization::report::{
     localisation_panel, summarise, write_report, FrameResult, ReportInputs, StageSummary,
@@ -60,7 +60,13 @@ pub struct LocalizeOptions {
     pub gate_min_inliers: usize,
     /// How matched rendered keypoints become map points.
     pub lifting: Lifting,
+    /// How each iteration turns the two sides into a pose.
+    pub solver: Solver,
 }
+
+/// The largest camera-side blur of direct alignment, pixels (a wider one spreads a network-size
+/// image into a constant).
+pub const MAX_ALIGN_BLUR_PX: f32 = 32.0;
 
 /// The gate's default margin over the farthest prior.
 pub const DEFAULT_GATE_FACTOR: f64 = 1.25;
@@ -84,6 +90,7 @@ impl Default for LocalizeOptions {
             gate_factor: DEFAULT_GATE_FACTOR,
             gate_min_inliers: DEFAULT_GATE_MIN_INLIERS,
             lifting: Lifting::Nearest,
+            solver: Solver::Pnp,
         }
     }
 }
@@ -126,6 +133,20 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
             "max_rotation_deg",
             format!("{} must be in [0, 180) degrees", options.max_rotation_deg),
         );
+    }
+    if let Solver::Align { blurs_px } = &options.solver {
+        if blurs_px.is_empty()
+            || !blurs_px
+                .iter()
+                .all(|b| b.is_finite() && (0.0..=MAX_ALIGN_BLUR_PX).contains(b))
+        {
+            return bad(
+                "align_blurs",
+                format!(
+                    "{blurs_px:?} must be one or more blurs in [0, {MAX_ALIGN_BLUR_PX}] pixels"
+                ),
+            );
+        }
     }
     if options.frames == Some(0) {
         return bad("frames", "must be at least 1".into());
@@ -200,6 +221,7 @@ pub fn localize_run(
             detector_settings: options.detector_settings,
             cr_image: Some(&cr_image),
             depth_cr: Some(&generate_depth),
+            solver: options.solver.clone(),
         };
         let mut results = Vec::with_capacity(Method::ALL.len());
         for method in Method::ALL {

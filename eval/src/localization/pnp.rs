@@ -22,6 +22,7 @@ use commonrep_data::{project_scans, Camera, DepthRange, ImageF32, LidarScan, Poi
 use commonrep_data::{Projection, Sequence};
 
 use crate::evaluation::pairs::nearest_filled;
+use crate::localization::align::{align, lift_samples};
 use crate::matching::{detect_with, match_features, Detector, DetectorSettings, Features};
 use crate::{EvalError, Result};
 use commonrep_train::data::network_depth;
@@ -692,10 +693,14 @@ impl PlausibilityGate {
 
     /// Whether PnP's `answer`, with its `inliers`, passes the gate when compared with the `prior`.
     pub fn admits(&self, prior: &Isometry3<f64>, answer: &Isometry3<f64>, inliers: usize) -> bool {
+        inliers >= self.min_inliers && self.admits_pose(prior, answer)
+    }
+
+    /// Whether `answer` lies within the gate's reach of the `prior` (the test of a direct
+    /// alignment's answer, which has no inliers to count).
+    pub fn admits_pose(&self, prior: &Isometry3<f64>, answer: &Isometry3<f64>) -> bool {
         let e = pose_error(prior, answer);
-        inliers >= self.min_inliers
-            && e.translation_m <= self.max_translation_m
-            && e.rotation_deg <= self.max_rotation_deg
+        e.translation_m <= self.max_translation_m && e.rotation_deg <= self.max_rotation_deg
     }
 }
 
@@ -720,6 +725,8 @@ pub struct Iteration {
     pub estimate: Option<Isometry3<f64>>,
     /// The estimate's error against the truth; `None` while no iteration has succeeded.
     pub error: Option<PoseError>,
+    /// Direct alignment only: the NCC at the starting pose and at the answer.
+    pub alignment_score: Option<(Option<f64>, f64)>,
 }
 
 /// Everything a frame's localisation needs besides the method.
@@ -750,6 +757,21 @@ pub struct LocalizeInput<'a> {
     pub cr_image: Option<&'a ImageF32>,
     /// The depth generator (needed by [`Method::Cr`]): encoded depth in, CR out.
     pub depth_cr: Option<DepthGenerator<'a>>,
+    /// How each iteration turns the two sides into a pose.
+    pub solver: Solver,
+}
+
+/// How an iteration turns the camera side and the rendered side into a pose.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Solver {
+    /// Keypoints matched between the two sides, lifted to map points, PnP with RANSAC.
+    Pnp,
+    /// Direct alignment of the lifted rendered side to the camera side ([`crate::localization::align`]),
+    /// through this blur schedule (pixels, coarse to fine).
+    Align {
+        /// Camera-side blurs, pixels at the network size, coarse to fine.
+        blurs_px: Vec<f32>,
+    },
 }
 
 /// The localisation of one frame with one method from `prior`.
@@ -786,6 +808,25 @@ fn missing(what: &'static str) -> EvalError {
     EvalError::MethodInput { method: "CR", what }
 }
 
+/// The rendered side of `method` for a rendering: the depth as the network sees it, encoded,
+/// then the depth CR, its Canny edges, or the encoded depth itself.
+fn rendered_side(
+    input: &LocalizeInput,
+    method: Method,
+    projection: &Projection,
+) -> Result<ImageF32> {
+    let seen = network_depth(&projection.depth, input.densify);
+    let encoded = encode_depth(&seen, input.encoding, &input.range);
+    Ok(match method {
+        Method::Cr => {
+            let generate = input.depth_cr.ok_or_else(|| missing("a depth generator"))?;
+            generate(&encoded)?
+        }
+        Method::EdgesVsDepthEdges => canny_edges(&encoded, &input.canny),
+        _ => encoded,
+    })
+}
+
 /// Localises one frame: `iterations` rounds of render, match, lift, PnP, each starting from the
 /// previous estimate.
 pub fn localize_frame(
@@ -795,27 +836,86 @@ pub fn localize_frame(
     iterations: usize,
 ) -> Result<FrameLocalization> {
     let truth = &input.map.camera_from_map;
-    let image_side = match method {
+    let camera_side = match method {
         Method::Cr => Some(
             input
                 .cr_image
                 .ok_or_else(|| missing("the image CR"))?
-                .to_gray8(),
+                .clone(),
         ),
-        Method::GreyVsDepth => Some(input.grey.to_gray8()),
-        Method::EdgesVsDepthEdges => Some(canny_edges(input.grey, &input.canny).to_gray8()),
+        Method::GreyVsDepth => Some(input.grey.clone()),
+        Method::EdgesVsDepthEdges => Some(canny_edges(input.grey, &input.canny)),
         Method::GroundTruth => None,
     };
-    let image_features = image_side
-        .as_ref()
-        .map(|img| detect_with(input.detector, &input.detector_settings, img))
-        .transpose()?;
+    let image_features = match (&input.solver, &camera_side) {
+        (Solver::Pnp, Some(side)) => Some(detect_with(
+            input.detector,
+            &input.detector_settings,
+            &side.to_gray8(),
+        )?),
+        _ => None,
+    };
     let mut current = *prior;
     let mut localised = false;
     let mut evidence: Vec<Correspondence> = Vec::new();
     let mut out = Vec::with_capacity(iterations);
     for _ in 0..iterations {
         let projection = render(input.camera, input.map, &current, &input.range)?;
+        if let (Solver::Align { blurs_px }, Some(side)) = (&input.solver, &camera_side) {
+            let rendered = rendered_side(input, method, &projection)?;
+            let samples = lift_samples(input.camera, &projection, input.map, &current);
+            // Later iterations start near an answer: the coarse levels, whose blur biases the
+            // optimum, would only move it away again.
+            let schedule = if out.is_empty() {
+                &blurs_px[..]
+            } else {
+                &blurs_px[blurs_px.len() / 2..]
+            };
+            let admissible =
+                |pose: &Isometry3<f64>| input.gate.is_none_or(|g| g.admits_pose(prior, pose));
+            let alignment = align(
+                input.camera,
+                side,
+                &rendered,
+                &samples,
+                &current,
+                schedule,
+                &admissible,
+            );
+            let mut taken = false;
+            let failure = match &alignment {
+                None => Some(Failure::TooFewMatches),
+                Some(a)
+                    if input
+                        .gate
+                        .is_some_and(|g| !g.admits_pose(prior, &a.camera_from_map)) =>
+                {
+                    Some(Failure::Implausible)
+                }
+                Some(a) => {
+                    // The same samples scored at the start and at the answer on the sharpest
+                    // level: an answer that agrees less than its start is not taken.
+                    if a.start_score.is_none_or(|s| a.score >= s) {
+                        current = a.camera_from_map;
+                        taken = true;
+                    }
+                    localised |= taken;
+                    None
+                }
+            };
+            out.push(Iteration {
+                matches: samples.len(),
+                correspondences: alignment.map_or(0, |a| a.in_view),
+                correct: 0,
+                inliers: 0,
+                failure,
+                taken,
+                estimate: localised.then_some(current),
+                error: localised.then(|| pose_error(truth, &current)),
+                alignment_score: alignment.map(|a| (a.start_score, a.score)),
+            });
+            continue;
+        }
         // Only the ground-truth check has no camera-side features.
         let (matches, correspondences) = match &image_features {
             None => {
@@ -823,17 +923,7 @@ pub fn localize_frame(
                 (c.len(), c)
             }
             Some(features) => {
-                let seen = network_depth(&projection.depth, input.densify);
-                let encoded = encode_depth(&seen, input.encoding, &input.range);
-                let rendered = match method {
-                    Method::Cr => {
-                        let generate =
-                            input.depth_cr.ok_or_else(|| missing("a depth generator"))?;
-                        generate(&encoded)?
-                    }
-                    Method::EdgesVsDepthEdges => canny_edges(&encoded, &input.canny),
-                    _ => encoded,
-                };
+                let rendered = rendered_side(input, method, &projection)?;
                 matched_correspondences(
                     input.detector,
                     &input.detector_settings,
@@ -885,6 +975,7 @@ pub fn localize_frame(
             taken,
             estimate: localised.then_some(current),
             error: localised.then(|| pose_error(truth, &current)),
+            alignment_score: None,
         });
     }
     Ok(FrameLocalization {

@@ -15,7 +15,7 @@ use commonrep_train::TrainConfig;
 use crate::localization::command::LocalizeOptions;
 use crate::localization::pnp::{
     pose_error, render, Failure, FrameLocalization, Iteration, Lifting, Method, PlausibilityGate,
-    PnpFailure, PoseError, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
+    PnpFailure, PoseError, Solver, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
 };
 use crate::report::{mean, median, opt, report_json, run_sentence};
 use crate::run_data::{commit, grey_rgb};
@@ -189,6 +189,44 @@ pub fn stages_table(summaries: &[StageSummary]) -> String {
     s
 }
 
+/// Direct alignment's stages, per method and iteration (means over the frames): samples lifted
+/// from the rendered side, samples in view at the answer, NCC at the start and at the answer
+/// (on the sharpest level), and how many answers became the estimate.
+pub fn alignment_table(frames: &[FrameResult], iterations: usize) -> String {
+    let mut s = String::from(
+        "| method | after | samples lifted | in view at the answer | NCC at the start | NCC at the answer | answers taken |\n\
+         |---|---|---|---|---|---|---|\n",
+    );
+    for method in Method::ALL {
+        for k in 0..iterations {
+            let its: Vec<&Iteration> = frames
+                .iter()
+                .flat_map(|f| f.results.iter().filter(|r| r.method == method))
+                .filter_map(|r| r.iterations.get(k))
+                .collect();
+            let scored: Vec<(Option<f64>, f64)> =
+                its.iter().filter_map(|i| i.alignment_score).collect();
+            if scored.is_empty() {
+                continue;
+            }
+            let n = its.len().max(1) as f64;
+            let _ = writeln!(
+                s,
+                "| {} | iteration {} | {:.0} | {:.0} | {} | {:.3} | {} of {} |",
+                method.label(),
+                k + 1,
+                its.iter().map(|i| i.matches).sum::<usize>() as f64 / n,
+                its.iter().map(|i| i.correspondences).sum::<usize>() as f64 / n,
+                opt(mean(scored.iter().filter_map(|(start, _)| *start)), 3),
+                mean(scored.iter().map(|(_, end)| *end)).unwrap_or(f64::NAN),
+                its.iter().filter(|i| i.taken).count(),
+                its.len()
+            );
+        }
+    }
+    s
+}
+
 /// The summary table: the prior once, then every method after each iteration.
 pub fn markdown_table(summaries: &[StageSummary]) -> String {
     let mut s = String::from(
@@ -229,13 +267,13 @@ pub fn markdown_table(summaries: &[StageSummary]) -> String {
 /// `frames.csv`: per frame and method, a line for the prior and one per iteration.
 pub fn frames_csv(frames: &[FrameResult]) -> String {
     let mut s = String::from(
-        "frame,method,after_iteration,translation_error_m,rotation_error_deg,matches,correspondences,correct_correspondences,pnp_inliers,pose_taken,failure,pnp_cause\n",
+        "frame,method,after_iteration,translation_error_m,rotation_error_deg,matches,correspondences,correct_correspondences,pnp_inliers,pose_taken,failure,pnp_cause,ncc_start,ncc_answer\n",
     );
     for f in frames {
         for r in &f.results {
             let _ = writeln!(
                 s,
-                "{},{},0,{:.6},{:.6},,,,,,,",
+                "{},{},0,{:.6},{:.6},,,,,,,,,",
                 f.frame,
                 r.method.key(),
                 r.prior_error.translation_m,
@@ -248,9 +286,17 @@ pub fn frames_csv(frames: &[FrameResult]) -> String {
                         format!("{:.6}", e.rotation_deg),
                     )
                 });
+                let (ncc_start, ncc_answer) =
+                    it.alignment_score
+                        .map_or((String::new(), String::new()), |(start, end)| {
+                            (
+                                start.map_or(String::new(), |v| format!("{v:.6}")),
+                                format!("{end:.6}"),
+                            )
+                        });
                 let _ = writeln!(
                     s,
-                    "{},{},{},{t},{rot},{},{},{},{},{},{},{}",
+                    "{},{},{},{t},{rot},{},{},{},{},{},{},{},{ncc_start},{ncc_answer}",
                     f.frame,
                     r.method.key(),
                     k + 1,
@@ -457,16 +503,59 @@ pub fn write_report(
             "a keypoint's own map point, else back-projected at the densified rendered depth where a measured pixel lies within {radius_px} px"
         ),
     };
+    let (solver_text, sections, gate_text) = match &options.solver {
+        Solver::Pnp => (
+            format!(
+                "Each iteration renders the map at the current estimate, matches with {} (cross-checked), lifts the rendered keypoints to map points through the index map \
+                 ({lift_text}), and solves PnP with RANSAC (OpenCV solvePnPRansac, {} px, from the current estimate) and Levenberg-Marquardt refinement; \
+                 {} iterations.",
+                detector_text(options),
+                crate::localization::pnp::PNP_REPROJECTION_PX,
+                options.iterations,
+            ),
+            format!(
+                "What each stage keeps, per frame (means; \"correct\": the true pose projects the map point within 3 px of the image keypoint, a diagnostic the method never sees):\n\n{stages}\n\
+                 Why PnP gave no pose (OpenCV's RANSAC found none; or fewer than 6 inliers; or the refinement was not finite; or the pose put inliers behind the camera):\n\n{causes}\n"
+            ),
+            gate_text,
+        ),
+        Solver::Align { blurs_px } => (
+            format!(
+                "Each iteration renders the map at the current estimate and aligns it directly, without keypoints: every {}nd rendered pixel in each direction with a measured map point within {} px \
+                 is lifted to its map point (through the densified rendered depth); a pose's score is the zero-normalised cross-correlation (NCC) of the rendered side's values at those pixels \
+                 with the camera side's at their projections, both sides band-passed (a Gaussian blur less one {} times as wide) and at least {:.0} % of the samples in view; \
+                 BFGS on central differences climbs it over the six pose increments through blurs of {} px (later iterations: the finer half); \
+                 an answer that scores less than its start is not taken; {} iterations.",
+                crate::localization::align::SAMPLE_STRIDE,
+                crate::localization::align::SUPPORT_RADIUS_PX,
+                crate::localization::align::BAND_PASS_RATIO,
+                100.0 * crate::localization::align::MIN_IN_VIEW,
+                blurs_px
+                    .iter()
+                    .map(|b| b.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                options.iterations,
+            ),
+            format!(
+                "Direct alignment per stage (means over the frames; NCC on the sharpest level of the schedule):\n\n{}\n",
+                alignment_table(frames, options.iterations)
+            ),
+            match gate {
+                Some(g) => format!(
+                    "The plausibility gate bounds the search: poses more than {:.2} m or {:.1} deg from the prior are never considered (the \"gate\" column stays 0).",
+                    g.max_translation_m, g.max_rotation_deg
+                ),
+                None => "No plausibility gate: the search is unbounded.".to_string(),
+            },
+        ),
+    };
     let markdown = format!(
         "# commonrep localisation\n\n\
          {} on {} frames {test} of {}, backend {}. \
          Map: {map_text}, {mean_points:.0} points on average. \
          Priors: the true `camera_from_lidar` perturbed by a translation uniform in ±{} m and roll, pitch and yaw uniform in ±{} deg per axis (seed {}). \
-         Each iteration renders the map at the current estimate, matches with {} (cross-checked), lifts the rendered keypoints to map points through the index map \
-         ({lift_text}), and solves PnP with RANSAC (OpenCV solvePnPRansac, {} px, from the current estimate) and Levenberg-Marquardt refinement; \
-         {} iterations. {gate_text}\n\n{table}\n\
-         What each stage keeps, per frame (means; \"correct\": the true pose projects the map point within 3 px of the image keypoint, a diagnostic the method never sees):\n\n{stages}\n\
-         Why PnP gave no pose (OpenCV's RANSAC found none; or fewer than 6 inliers; or the refinement was not finite; or the pose put inliers behind the camera):\n\n{causes}\n\
+         {solver_text} {gate_text}\n\n{table}\n{sections}\
          Translation error: distance between the estimated and the true camera centre; rotation error: angle of the rotation between them. \
          Medians and means are over the localised frames; a frame that has not been localised (too few matches lifted to map points, or no PnP pose) is counted as a failure, \
          and counts as outside the 0.5 m / 2 deg share. A later iteration that fails keeps the previous estimate. \
@@ -482,9 +571,6 @@ pub fn write_report(
         options.max_translation,
         options.max_rotation_deg,
         options.seed,
-        detector_text(options),
-        crate::localization::pnp::PNP_REPROJECTION_PX,
-        options.iterations,
         figure_limit(options.max_translation),
         figure_limit(options.max_rotation_deg),
     );
@@ -513,6 +599,21 @@ pub fn write_report(
             ("gate_factor", options.gate_factor.into()),
             ("gate_min_inliers", options.gate_min_inliers.into()),
             ("lifting", format!("{:?}", options.lifting).into()),
+            (
+                "solver",
+                match options.solver {
+                    Solver::Pnp => "pnp",
+                    Solver::Align { .. } => "align",
+                }
+                .into(),
+            ),
+            (
+                "align_blurs_px",
+                match &options.solver {
+                    Solver::Pnp => serde_json::Value::Null,
+                    Solver::Align { blurs_px } => serde_json::json!(blurs_px),
+                },
+            ),
             ("map_points_mean", mean_points.into()),
             ("map_agreement_m_mean", mean_agreement.into()),
             ("within_translation_m", WITHIN_TRANSLATION_M.into()),

@@ -1,0 +1,335 @@
+//! Direct alignment: the pose that makes the rendered side, carried into 3-D, agree best with
+//! the camera side, found without matching keypoints.
+//!
+//! Keypoint matching across a viewpoint change of up to 2 m and 10 degrees keeps almost no right
+//! match on real drives (docs/results.md, "Localisation"), while the two CRs do draw many of the
+//! same structures as soft bands. Alignment uses all of them at once, in the spirit of
+//! Wolcott and Eustice (2014, visual localisation in LiDAR maps by maximising the agreement of
+//! camera and rendered map images over the pose) and of edge-based camera-LiDAR registration
+//! (Levinson and Thrun, 2013): every rendered pixel with measured support is lifted to its map
+//! point; a candidate pose projects those points into the camera side, and the score is the
+//! zero-normalised cross-correlation (NCC) of the rendered side's values at the pixels with the
+//! camera side's values at the projections. NCC ignores the two sides' offset and scale, so the
+//! same score serves the CRs and the no-learning baselines. BFGS over the six pose increments
+//! climbs the score, coarse to fine: both sides band-passed around a blur of several pixels give
+//! a wide basin first, around one pixel the precision last. The search stays within the
+//! plausibility gate's reach of the prior.
+
+use nalgebra::{Isometry3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
+
+use commonrep_data::densify::densify_depth;
+use commonrep_data::preprocess::gaussian_blur;
+use commonrep_data::{Camera, ImageF32, Projection};
+
+use crate::localization::pnp::{lift_densified, LocalMap};
+
+/// Camera-side blurs of the coarse-to-fine schedule, pixels at the network size.
+pub const DEFAULT_BLURS_PX: [f32; 4] = [8.0, 4.0, 2.0, 1.0];
+/// Rendered pixels are sampled every this many pixels in each direction.
+pub const SAMPLE_STRIDE: u32 = 2;
+/// A sampled rendered pixel needs a measured map point within this many pixels (the densified
+/// depth between scan lines is trusted only that close to a measurement).
+pub const SUPPORT_RADIUS_PX: u32 = 3;
+/// Fewer samples in view than this give no score.
+pub const MIN_SAMPLES: usize = 200;
+/// Nor does a pose with less than this share of the samples in view.
+pub const MIN_IN_VIEW: f64 = 0.7;
+/// The band pass's local mean is blurred this many times the level's blur.
+pub const BAND_PASS_RATIO: f32 = 4.0;
+/// The depth at which a translation step is sized to move a point as far as a rotation step:
+/// a typical distance of the structures in a street view, metres.
+const STEP_REFERENCE_DEPTH_M: f64 = 10.0;
+/// The gradient's central differences step this many blur widths (search units, about pixels).
+const GRADIENT_STEP: f64 = 0.5;
+/// The first step of a level moves the image by about this many blur widths.
+const FIRST_STEP: f64 = 1.0;
+/// Blurs below this count as this for the step sizes, pixels.
+const MIN_BLUR_PX: f32 = 0.5;
+/// BFGS iterations per level at most.
+const BFGS_MAX_ITERATIONS: usize = 40;
+/// The line search's sufficient-increase constant.
+const ARMIJO: f64 = 1e-4;
+/// The line search gives up below this fraction of the proposed step.
+const MIN_LINE_STEP: f64 = 1.0 / 64.0;
+/// A level ends when a step moves less than this (search units, about pixels) ...
+const MIN_MOVE_UNITS: f64 = 0.02;
+/// ... or gains less NCC than this.
+const MIN_GAIN: f64 = 1e-6;
+
+/// A rendered pixel lifted into the map.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// The map point, metres in the map frame.
+    pub point: Point3<f64>,
+    /// The rendered pixel it was lifted from.
+    pub pixel: (u32, u32),
+}
+
+/// The view of a side at one level of the schedule: blurred by `blur`, less its local mean
+/// (blurred by [`BAND_PASS_RATIO`] times as much), so that the score compares edges and not
+/// where in the frame the edges are dense (a street view's layout alone correlates).
+pub fn band_pass(image: &ImageF32, blur: f32) -> ImageF32 {
+    let fine = gaussian_blur(image, blur);
+    let coarse = gaussian_blur(image, BAND_PASS_RATIO * blur.max(MIN_BLUR_PX));
+    ImageF32 {
+        width: image.width,
+        height: image.height,
+        data: fine
+            .data
+            .iter()
+            .zip(&coarse.data)
+            .map(|(f, c)| f - c)
+            .collect(),
+    }
+}
+
+/// Lifts every [`SAMPLE_STRIDE`]-th rendered pixel with measured support within
+/// [`SUPPORT_RADIUS_PX`] (through the densified rendered depth, as the lifting of matches).
+pub fn lift_samples(
+    camera: &Camera,
+    projection: &Projection,
+    map: &LocalMap,
+    camera_from_map: &Isometry3<f64>,
+) -> Vec<Sample> {
+    let dense = densify_depth(&projection.depth);
+    let (w, h) = (projection.depth.width, projection.depth.height);
+    let mut out = Vec::new();
+    for y in (0..h).step_by(SAMPLE_STRIDE as usize) {
+        for x in (0..w).step_by(SAMPLE_STRIDE as usize) {
+            let Some(point) = lift_densified(
+                camera,
+                projection,
+                &dense,
+                map,
+                camera_from_map,
+                x as f32,
+                y as f32,
+                SUPPORT_RADIUS_PX,
+            ) else {
+                continue;
+            };
+            out.push(Sample {
+                point,
+                pixel: (x, y),
+            });
+        }
+    }
+    out
+}
+
+/// The camera side's value at a continuous pixel coordinate, bilinear; `None` outside.
+fn bilinear(image: &ImageF32, x: f64, y: f64) -> Option<f64> {
+    let (w, h) = (image.width as f64, image.height as f64);
+    if !(x >= 0.0 && y >= 0.0 && x <= w - 1.0 && y <= h - 1.0) {
+        return None;
+    }
+    let (x0, y0) = (x.floor(), y.floor());
+    let (fx, fy) = (x - x0, y - y0);
+    let (x0, y0) = (x0 as u32, y0 as u32);
+    let x1 = (x0 + 1).min(image.width - 1);
+    let y1 = (y0 + 1).min(image.height - 1);
+    let at = |x, y| image.get(x, y) as f64;
+    Some(
+        (1.0 - fy) * ((1.0 - fx) * at(x0, y0) + fx * at(x1, y0))
+            + fy * ((1.0 - fx) * at(x0, y1) + fx * at(x1, y1)),
+    )
+}
+
+/// The NCC of the samples' rendered-side `values` with the camera side at their projections
+/// under `camera_from_map`, and how many samples were in view; `None` with fewer than
+/// [`MIN_SAMPLES`] or [`MIN_IN_VIEW`] of the samples in view (so that the search cannot pick
+/// the samples it likes by turning the others out of view), or a side without variation.
+pub fn score(
+    camera: &Camera,
+    camera_side: &ImageF32,
+    samples: &[Sample],
+    values: &[f64],
+    camera_from_map: &Isometry3<f64>,
+) -> Option<(f64, usize)> {
+    let (mut n, mut sa, mut sb, mut sab, mut saa, mut sbb) = (0usize, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for (s, &b) in samples.iter().zip(values) {
+        let Ok(uv) = camera.project(&(camera_from_map * s.point)) else {
+            continue;
+        };
+        let Some(a) = bilinear(camera_side, uv.x, uv.y) else {
+            continue;
+        };
+        n += 1;
+        sa += a;
+        sb += b;
+        sab += a * b;
+        saa += a * a;
+        sbb += b * b;
+    }
+    if n < MIN_SAMPLES || (n as f64) < MIN_IN_VIEW * samples.len() as f64 {
+        return None;
+    }
+    let nf = n as f64;
+    let var_a = nf * saa - sa * sa;
+    let var_b = nf * sbb - sb * sb;
+    if var_a <= f64::EPSILON * nf * saa.max(1.0) || var_b <= f64::EPSILON * nf * sbb.max(1.0) {
+        return None;
+    }
+    Some(((nf * sab - sa * sb) / (var_a * var_b).sqrt(), n))
+}
+
+/// The pose `delta * base`, with `delta` given in the search's units ([`Scaled`]).
+fn pose_at(base: &Isometry3<f64>, x: &Vector6<f64>, units: &Scaled) -> Isometry3<f64> {
+    let w = Vector3::new(x[0], x[1], x[2]) * units.rotation_rad;
+    let t = Vector3::new(x[3], x[4], x[5]) * units.translation_m;
+    Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(w)) * base
+}
+
+/// The search's units: one unit of rotation about a camera axis, or of translation along one,
+/// moves the image of a point at [`STEP_REFERENCE_DEPTH_M`] by about a pixel, so that the six
+/// directions are on one scale.
+struct Scaled {
+    rotation_rad: f64,
+    translation_m: f64,
+}
+
+/// A score below every NCC, for a pose that has none (too few samples in view).
+const NO_SCORE: f64 = -2.0;
+
+/// Maximises `objective` from 0 by BFGS on central-difference gradients (step `h`), with a
+/// backtracking line search; returns the best point and its value.
+fn bfgs_ascent(
+    objective: &mut dyn FnMut(&Vector6<f64>) -> f64,
+    h: f64,
+    first_step: f64,
+) -> (Vector6<f64>, f64) {
+    let gradient = |objective: &mut dyn FnMut(&Vector6<f64>) -> f64, x: &Vector6<f64>| {
+        let mut g = Vector6::zeros();
+        for i in 0..6 {
+            let mut e = Vector6::zeros();
+            e[i] = h;
+            g[i] = (objective(&(x + e)) - objective(&(x - e))) / (2.0 * h);
+        }
+        g
+    };
+    let mut x = Vector6::zeros();
+    let mut fx = objective(&x);
+    let mut g = gradient(objective, &x);
+    let fresh = |g: &Vector6<f64>| Matrix6::identity() * (first_step / g.norm().max(1e-12));
+    let mut inverse_hessian = fresh(&g);
+    for _ in 0..BFGS_MAX_ITERATIONS {
+        let mut p = inverse_hessian * g;
+        if g.dot(&p) <= 0.0 {
+            inverse_hessian = fresh(&g);
+            p = inverse_hessian * g;
+        }
+        let slope = g.dot(&p);
+        let mut alpha = 1.0;
+        let accepted = loop {
+            let candidate = x + p * alpha;
+            let fc = objective(&candidate);
+            if fc >= fx + ARMIJO * alpha * slope {
+                break Some((candidate, fc));
+            }
+            alpha /= 2.0;
+            if alpha < MIN_LINE_STEP {
+                break None;
+            }
+        };
+        let Some((x_new, f_new)) = accepted else {
+            break;
+        };
+        let g_new = gradient(objective, &x_new);
+        let s = x_new - x;
+        // The curvature pair of the minimised function, -objective.
+        let y = g - g_new;
+        let sy = s.dot(&y);
+        if sy > 1e-12 {
+            let rho = 1.0 / sy;
+            let i = Matrix6::identity();
+            inverse_hessian =
+                (i - s * y.transpose() * rho) * inverse_hessian * (i - y * s.transpose() * rho)
+                    + s * s.transpose() * rho;
+        }
+        let gain = f_new - fx;
+        x = x_new;
+        fx = f_new;
+        g = g_new;
+        if s.norm() < MIN_MOVE_UNITS || gain < MIN_GAIN {
+            break;
+        }
+    }
+    (x, fx)
+}
+
+/// What an alignment found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Alignment {
+    /// The best pose found.
+    pub camera_from_map: Isometry3<f64>,
+    /// Its score on the sharp camera side (the last level's blur).
+    pub score: f64,
+    /// The starting pose's score on the same side; `None` where it had none.
+    pub start_score: Option<f64>,
+    /// Samples lifted from the rendered side.
+    pub samples: usize,
+    /// Samples in view at the answer.
+    pub in_view: usize,
+    /// Scores evaluated.
+    pub evaluations: usize,
+}
+
+/// The samples' values on a level's view of the rendered side.
+fn sample_values(rendered: &ImageF32, samples: &[Sample]) -> Vec<f64> {
+    samples
+        .iter()
+        .map(|s| rendered.get(s.pixel.0, s.pixel.1) as f64)
+        .collect()
+}
+
+/// Aligns the samples (lifted from `rendered_side`) to the camera side from `start` through the
+/// blur schedule `blurs_px` (coarse to fine), searching only poses `admissible` admits; `None`
+/// when the start has no score at any level (too few samples in view).
+pub fn align(
+    camera: &Camera,
+    camera_side: &ImageF32,
+    rendered_side: &ImageF32,
+    samples: &[Sample],
+    start: &Isometry3<f64>,
+    blurs_px: &[f32],
+    admissible: &dyn Fn(&Isometry3<f64>) -> bool,
+) -> Option<Alignment> {
+    let f = camera.intrinsics().fx.max(f64::EPSILON);
+    let units = Scaled {
+        rotation_rad: 1.0 / f,
+        translation_m: STEP_REFERENCE_DEPTH_M / f,
+    };
+    let mut current = *start;
+    let mut evaluations = 0;
+    let mut last: Option<(ImageF32, Vec<f64>, f64, usize)> = None;
+    for &blur in blurs_px {
+        let side = band_pass(camera_side, blur);
+        let values = sample_values(&band_pass(rendered_side, blur), samples);
+        if score(camera, &side, samples, &values, &current).is_none() {
+            continue;
+        }
+        let base = current;
+        let mut objective = |x: &Vector6<f64>| {
+            evaluations += 1;
+            let pose = pose_at(&base, x, &units);
+            if !admissible(&pose) {
+                return NO_SCORE;
+            }
+            score(camera, &side, samples, &values, &pose).map_or(NO_SCORE, |(s, _)| s)
+        };
+        let width = blur.max(MIN_BLUR_PX) as f64;
+        let (x, _) = bfgs_ascent(&mut objective, GRADIENT_STEP * width, FIRST_STEP * width);
+        current = pose_at(&base, &x, &units);
+        let (best, in_view) = score(camera, &side, samples, &values, &current)?;
+        last = Some((side, values, best, in_view));
+    }
+    let (side, values, best, in_view) = last?;
+    Some(Alignment {
+        camera_from_map: current,
+        score: best,
+        start_score: score(camera, &side, samples, &values, start).map(|(s, _)| s),
+        samples: samples.len(),
+        in_view,
+        evaluations,
+    })
+}
