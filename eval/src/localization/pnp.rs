@@ -894,12 +894,13 @@ pub fn localize_frame(
                 }
                 Some(a) => {
                     // The same samples scored at the start and at the answer on the sharpest
-                    // level: an answer that agrees less than its start is not taken.
+                    // level: an answer that agrees less than its start is not taken, and the
+                    // start, the best-scoring pose the search knows, stays the estimate.
                     if a.start_score.is_none_or(|s| a.score >= s) {
                         current = a.camera_from_map;
                         taken = true;
                     }
-                    localised |= taken;
+                    localised = true;
                     None
                 }
             };
