@@ -377,6 +377,10 @@ pub struct LocalizeArgs {
     /// Map mode: merge the scans of N frames on each side with the ground-truth poses.
     #[arg(long, default_value_t = 0)]
     pub map_radius: usize,
+    /// Map mode without the frame's own scan: the map holds only the neighbours' scans, as a
+    /// map made at other times would.
+    #[arg(long)]
+    pub map_without_own_scan: bool,
     /// Plausibility gate: reject PnP answers farther from the prior than this many times the
     /// farthest prior (sqrt(3) times the per-axis bounds); 0 switches the gate off.
     #[arg(long, default_value_t = DEFAULT_GATE_FACTOR)]
@@ -422,6 +426,7 @@ impl LocalizeArgs {
             detector_settings: self.detectors.settings(),
             seed: self.seed,
             map_radius: self.map_radius,
+            map_without_own_scan: self.map_without_own_scan,
             backend: self.backend,
             gate_factor: self.gate_factor,
             gate_min_inliers: self.gate_min_inliers,

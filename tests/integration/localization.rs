@@ -35,7 +35,7 @@ fn scene(dir: &std::path::Path) -> (Sequence, Camera, LocalMap) {
     .unwrap();
     let seq = Sequence::kitti_raw(&out.join(drive_name(0)), 2).unwrap();
     let (camera, _) = seq.camera.fit_to_size(248, 72).unwrap();
-    let map = build_map(&seq, 1, 0).unwrap();
+    let map = build_map(&seq, 1, 0, true).unwrap();
     (seq, camera, map)
 }
 
@@ -158,7 +158,7 @@ fn ground_truth_correspondences_recover_a_perturbation_on_the_kitti_sample() {
     // The real calibration chain (velo -> cam0 -> rect -> cam2) and a real 114k-point scan.
     let seq = Sequence::kitti_raw(&drive, 2).unwrap();
     let (camera, _) = seq.camera.fit_to_size(496, 144).unwrap();
-    let map = build_map(&seq, 0, 0).unwrap();
+    let map = build_map(&seq, 0, 0, true).unwrap();
     let prior = perturbed_prior(&map.camera_from_map, &known_perturbation());
     let projection = render(&camera, &map, &prior, &range()).unwrap();
     let correspondences = ground_truth_correspondences(&camera, &projection, &map);
@@ -548,7 +548,7 @@ fn frames_without_matches_are_failures_not_zero_error() {
 fn map_mode_merges_neighbouring_scans_into_one_frame() {
     let dir = tempfile::tempdir().unwrap();
     let (seq, camera, single) = scene(dir.path());
-    let merged = build_map(&seq, 1, 1).unwrap();
+    let merged = build_map(&seq, 1, 1, true).unwrap();
     assert_eq!(merged.scans, 3);
     let clouds: usize = (0..3).map(|f| seq.load_clouds(f).unwrap()[0].len()).sum();
     assert_eq!(merged.cloud.len(), clouds);
@@ -568,10 +568,26 @@ fn map_mode_merges_neighbouring_scans_into_one_frame() {
         }
     }
     assert!(agree * 10 >= both * 9, "{agree} of {both}");
+    // Without the frame's own scan the map holds exactly the neighbours' points, and it still
+    // says how far they lie from the own scan; with radius 0 nothing would be left.
+    let others = build_map(&seq, 1, 1, false).unwrap();
+    assert_eq!(others.scans, 2);
+    assert_eq!(
+        others.cloud.len(),
+        clouds - seq.load_clouds(1).unwrap()[0].len()
+    );
+    assert_eq!(others.agreement_m, merged.agreement_m);
+    assert_eq!(
+        others.cloud.points[0],
+        merged.cloud.points[0],
+        "frame 0's scan comes first in both"
+    );
+    let e = build_map(&seq, 1, 0, false).unwrap_err().to_string();
+    assert!(e.contains("empty map"), "{e}");
     // A data set without poses refuses map mode.
     let fixture = write_kitti_fixture(dir.path(), 3);
     let no_poses = Sequence::kitti_raw(&fixture, 2).unwrap();
-    let e = build_map(&no_poses, 1, 1).unwrap_err().to_string();
+    let e = build_map(&no_poses, 1, 1, true).unwrap_err().to_string();
     assert!(e.contains("needs poses"), "{e}");
 }
 

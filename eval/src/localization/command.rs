@@ -52,6 +52,8 @@ pub struct LocalizeOptions {
     /// Map mode: merge the scans of this many frames on each side (needs poses); 0: the
     /// frame's own scan.
     pub map_radius: usize,
+    /// Map mode without the frame's own scans: the map holds only the neighbours' scans.
+    pub map_without_own_scan: bool,
     /// The backend the CRs are computed on.
     pub backend: Backend,
     /// The plausibility gate's margin over the priors' reach (0: no gate).
@@ -86,6 +88,7 @@ impl Default for LocalizeOptions {
             detector_settings: DetectorSettings::default(),
             seed: 0,
             map_radius: 0,
+            map_without_own_scan: false,
             backend: Backend::Flex,
             gate_factor: DEFAULT_GATE_FACTOR,
             gate_min_inliers: DEFAULT_GATE_MIN_INLIERS,
@@ -148,6 +151,12 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
             );
         }
     }
+    if options.map_without_own_scan && options.map_radius == 0 {
+        return bad(
+            "map_without_own_scan",
+            "leaves an empty map: it needs a map radius of at least 1".into(),
+        );
+    }
     if options.frames == Some(0) {
         return bad("frames", "must be at least 1".into());
     }
@@ -202,7 +211,12 @@ pub fn localize_run(
     let mut figure_frame = None;
     for (i, p) in prepared.iter().enumerate() {
         let index = test.start + i;
-        let map = build_map(&seq, index, options.map_radius)?;
+        let map = build_map(
+            &seq,
+            index,
+            options.map_radius,
+            !options.map_without_own_scan,
+        )?;
         let perturbation =
             draw_perturbation(&mut rng, options.max_translation, options.max_rotation_deg);
         let prior = perturbed_prior(&map.camera_from_map, &perturbation);

@@ -178,8 +178,14 @@ pub const MAP_AGREEMENT_RADIUS: f64 = 1.0;
 const MAP_AGREEMENT_SAMPLES: usize = 4000;
 
 /// The map of frame `frame` of `seq`: its own scans (`radius` 0), or the scans of the frames
-/// within `radius` of it moved into its map frame with the ground-truth poses.
-pub fn build_map(seq: &Sequence, frame: usize, radius: usize) -> Result<LocalMap> {
+/// within `radius` of it moved into its map frame with the ground-truth poses; without the
+/// frame's own scans when `own_scans` is false (a map made at other times, as a prior map is).
+pub fn build_map(
+    seq: &Sequence,
+    frame: usize,
+    radius: usize,
+    own_scans: bool,
+) -> Result<LocalMap> {
     let first = seq.lidars.first().ok_or_else(|| EvalError::NoLidar {
         sequence: seq.name.clone(),
     })?;
@@ -227,6 +233,19 @@ pub fn build_map(seq: &Sequence, frame: usize, radius: usize) -> Result<LocalMap
         }
     }
     let agreement_m = (radius > 0).then(|| map_agreement(&points, &own)).flatten();
+    if !own_scans {
+        // The own scans were loaded for the agreement measure only; they are contiguous.
+        if let (Some(first), Some(last)) = (own.first(), own.last()) {
+            points.drain(first.start..last.end);
+        }
+        scans -= own.len();
+        if points.is_empty() {
+            return Err(EvalError::Option {
+                option: "map_without_own_scan",
+                why: "leaves an empty map: it needs a map radius of at least 1".into(),
+            });
+        }
+    }
     Ok(LocalMap {
         cloud: PointCloud { points },
         camera_from_map,

@@ -481,10 +481,15 @@ pub fn write_report(
         "each frame's own scan".to_string()
     } else {
         format!(
-            "local maps of up to {} scans (frames within {} of the frame, merged with the ground-truth poses); \
+            "local maps of up to {} scans (frames within {} of the frame{}, merged with the ground-truth poses); \
              the neighbouring scans lie a median {} m from the frame's own scan (nearest point within {} m, farther counted as {} m; mean over frames)",
-            2 * options.map_radius + 1,
+            2 * options.map_radius + usize::from(!options.map_without_own_scan),
             options.map_radius,
+            if options.map_without_own_scan {
+                ", without the frame's own scan"
+            } else {
+                ""
+            },
             mean_agreement.map_or("-".to_string(), |a| format!("{a:.3}")),
             crate::localization::pnp::MAP_AGREEMENT_RADIUS,
             crate::localization::pnp::MAP_AGREEMENT_RADIUS,
@@ -596,6 +601,7 @@ pub fn write_report(
             ),
             ("seed", options.seed.into()),
             ("map_radius", options.map_radius.into()),
+            ("map_without_own_scan", options.map_without_own_scan.into()),
             ("gate_factor", options.gate_factor.into()),
             ("gate_min_inliers", options.gate_min_inliers.into()),
             ("lifting", format!("{:?}", options.lifting).into()),
