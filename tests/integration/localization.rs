@@ -660,6 +660,10 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
         (vec!["--max-rotation", "200"], "[0, 180)"),
         (vec!["--detector", "surf"], "orb or sift"),
         (
+            vec!["--map-without-own-scan"],
+            "--map-without-own-scan leaves an empty map: it needs a map radius of at least 1",
+        ),
+        (
             vec!["--solver", "align", "--align-blurs", "8,100"],
             "--align-blurs [8.0, 100.0] must be one or more blurs in [0, 32] pixels",
         ),
