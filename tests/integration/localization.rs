@@ -578,8 +578,7 @@ fn map_mode_merges_neighbouring_scans_into_one_frame() {
     );
     assert_eq!(others.agreement_m, merged.agreement_m);
     assert_eq!(
-        others.cloud.points[0],
-        merged.cloud.points[0],
+        others.cloud.points[0], merged.cloud.points[0],
         "frame 0's scan comes first in both"
     );
     let e = build_map(&seq, 1, 0, false).unwrap_err().to_string();

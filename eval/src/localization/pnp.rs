@@ -180,12 +180,7 @@ const MAP_AGREEMENT_SAMPLES: usize = 4000;
 /// The map of frame `frame` of `seq`: its own scans (`radius` 0), or the scans of the frames
 /// within `radius` of it moved into its map frame with the ground-truth poses; without the
 /// frame's own scans when `own_scans` is false (a map made at other times, as a prior map is).
-pub fn build_map(
-    seq: &Sequence,
-    frame: usize,
-    radius: usize,
-    own_scans: bool,
-) -> Result<LocalMap> {
+pub fn build_map(seq: &Sequence, frame: usize, radius: usize, own_scans: bool) -> Result<LocalMap> {
     let first = seq.lidars.first().ok_or_else(|| EvalError::NoLidar {
         sequence: seq.name.clone(),
     })?;
