@@ -9,7 +9,7 @@ use commonrep_data::sampler::SplitMix64;
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{Camera, DepthRange, ImageF32, Sequence};
 use commonrep_eval::localization::align::{
-    align, band_pass, lift_samples, score, DEFAULT_BLURS_PX,
+    align, band_pass, lift_samples, sample_values, score, DEFAULT_BLURS_PX,
 };
 use commonrep_eval::localization::pnp::{
     build_map, draw_perturbation, ground_truth_correspondences, lift, lift_densified,
@@ -259,10 +259,7 @@ fn direct_alignment_recovers_a_perturbation_and_keeps_the_truth() {
     // At the prior the samples are the rendered side itself (up to the measured points' sub-pixel
     // offsets), so the score against it is near 1.
     let view = band_pass(&rendered, 1.0);
-    let values: Vec<f64> = samples
-        .iter()
-        .map(|s| view.get(s.pixel.0, s.pixel.1) as f64)
-        .collect();
+    let values = sample_values(&view, &samples);
     let (own, _) = score(&camera, &view, &samples, &values, &prior).unwrap();
     assert!(own > 0.9, "{own}");
 
@@ -321,7 +318,6 @@ fn direct_alignment_in_localize_frame_is_gated_and_iterates() {
     let (_, camera, map) = scene(dir.path());
     let truth = map.camera_from_map;
     let camera_side = dense_depth_view(&camera, &map, &truth);
-    let _ = depth_edge_view;
     let prior = perturbed_prior(&truth, &small_perturbation());
     let mut inp = input(&camera, &camera_side, &map, None, None);
     inp.densify = true;

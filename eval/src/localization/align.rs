@@ -266,16 +266,12 @@ pub struct Alignment {
     pub score: f64,
     /// The starting pose's score on the same side; `None` where it had none.
     pub start_score: Option<f64>,
-    /// Samples lifted from the rendered side.
-    pub samples: usize,
     /// Samples in view at the answer.
     pub in_view: usize,
-    /// Scores evaluated.
-    pub evaluations: usize,
 }
 
 /// The samples' values on a level's view of the rendered side.
-fn sample_values(rendered: &ImageF32, samples: &[Sample]) -> Vec<f64> {
+pub fn sample_values(rendered: &ImageF32, samples: &[Sample]) -> Vec<f64> {
     samples
         .iter()
         .map(|s| rendered.get(s.pixel.0, s.pixel.1) as f64)
@@ -300,7 +296,6 @@ pub fn align(
         translation_m: STEP_REFERENCE_DEPTH_M / f,
     };
     let mut current = *start;
-    let mut evaluations = 0;
     let mut last: Option<(ImageF32, Vec<f64>, f64, usize)> = None;
     for &blur in blurs_px {
         let side = band_pass(camera_side, blur);
@@ -310,7 +305,6 @@ pub fn align(
         }
         let base = current;
         let mut objective = |x: &Vector6<f64>| {
-            evaluations += 1;
             let pose = pose_at(&base, x, &units);
             if !admissible(&pose) {
                 return NO_SCORE;
@@ -328,8 +322,6 @@ pub fn align(
         camera_from_map: current,
         score: best,
         start_score: score(camera, &side, samples, &values, start).map(|(s, _)| s),
-        samples: samples.len(),
         in_view,
-        evaluations,
     })
 }

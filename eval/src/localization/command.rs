@@ -14,7 +14,7 @@ use commonrep_train::Backend;
 
 use crate::localization::pnp::{
     build_map, draw_perturbation, localize_frame, perturbed_prior, Lifting, LocalizeInput, Method,
-    PlausibilityGate, Solver,
+    PlausibilityGate, Solver, EMPTY_MAP_WHY,
 };
 use crate::localization::report::{
     localisation_panel, summarise, write_report, FrameResult, ReportInputs, StageSummary,
@@ -152,10 +152,7 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
         }
     }
     if options.map_without_own_scan && options.map_radius == 0 {
-        return bad(
-            "map_without_own_scan",
-            "leaves an empty map: it needs a map radius of at least 1".into(),
-        );
+        return bad("map_without_own_scan", EMPTY_MAP_WHY.into());
     }
     if options.frames == Some(0) {
         return bad("frames", "must be at least 1".into());

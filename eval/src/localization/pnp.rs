@@ -172,6 +172,10 @@ pub struct LocalMap {
     pub agreement_m: Option<f64>,
 }
 
+/// Why a map without the frame's own scans needs neighbours: the refusal of `localize` and of
+/// [`build_map`] alike.
+pub const EMPTY_MAP_WHY: &str = "leaves an empty map: it needs a map radius of at least 1";
+
 /// Search radius of the map agreement measure (m).
 pub const MAP_AGREEMENT_RADIUS: f64 = 1.0;
 /// Points of the neighbouring scans sampled for the agreement measure.
@@ -237,7 +241,7 @@ pub fn build_map(seq: &Sequence, frame: usize, radius: usize, own_scans: bool) -
         if points.is_empty() {
             return Err(EvalError::Option {
                 option: "map_without_own_scan",
-                why: "leaves an empty map: it needs a map radius of at least 1".into(),
+                why: EMPTY_MAP_WHY.into(),
             });
         }
     }
@@ -899,6 +903,8 @@ pub fn localize_frame(
             let mut taken = false;
             let failure = match &alignment {
                 None => Some(Failure::TooFewMatches),
+                // The search only visits admissible poses; the gate is asked again so that no
+                // accepted pose lies beyond it whatever the optimiser does.
                 Some(a)
                     if input
                         .gate
