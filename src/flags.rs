@@ -399,6 +399,10 @@ pub struct LocalizeArgs {
     /// Direct alignment: the camera side's Gaussian blurs, pixels, coarse to fine.
     #[arg(long, value_delimiter = ',', default_values_t = DEFAULT_BLURS_PX)]
     pub align_blurs: Vec<f32>,
+    /// Direct alignment: before the first climb, score a grid of poses over the priors' reach
+    /// on a map rendered beyond the view, and climb from the best few.
+    #[arg(long)]
+    pub align_grid_search: bool,
     #[arg(long, default_value = "flex")]
     pub backend: Backend,
     /// Report folder (must not exist, or be empty).
@@ -435,6 +439,7 @@ impl LocalizeArgs {
                 SolverName::Pnp => Solver::Pnp,
                 SolverName::Align => Solver::Align {
                     blurs_px: self.align_blurs.clone(),
+                    grid_search: self.align_grid_search,
                 },
             },
         }

@@ -296,6 +296,27 @@ impl Camera {
         }
     }
 
+    /// The same camera on a canvas `margin_x` pixels wider on the left and on the right and
+    /// `margin_y` taller at the top and at the bottom: every pixel of the original image keeps
+    /// its ray, shifted by the margins, and the border sees what lies just outside the view.
+    pub fn with_margin(&self, margin_x: u32, margin_y: u32) -> Camera {
+        let k = self.intrinsics();
+        let wide = Pinhole {
+            cx: k.cx + margin_x as f64,
+            cy: k.cy + margin_y as f64,
+            width: k.width.saturating_add(margin_x.saturating_mul(2)),
+            height: k.height.saturating_add(margin_y.saturating_mul(2)),
+            ..*k
+        };
+        match self {
+            Camera::Pinhole(_) => Camera::Pinhole(wide),
+            Camera::Fisheye(f) => Camera::Fisheye(Fisheye {
+                intrinsics: wide,
+                k: f.k,
+            }),
+        }
+    }
+
     /// The same camera for an image fitted to `width` x `height` (scale, then centre crop), with
     /// exact intrinsics. Both models scale the same way: the fisheye distortion acts before K.
     pub fn fit_to_size(&self, width: u32, height: u32) -> Result<(Camera, FitToSize)> {
@@ -478,6 +499,29 @@ mod tests {
         assert!((u - small.x).abs() < 1e-9 && (v - small.y).abs() < 1e-9);
         let (su, sv) = fit.to_source(u, v);
         assert!((su - full.x).abs() < 1e-9 && (sv - full.y).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_margin_shifts_every_pixel_and_widens_the_view() {
+        let fisheye = Camera::Fisheye(Fisheye {
+            intrinsics: Pinhole::new(400.0, 410.0, 640.0, 400.0, 1280, 800),
+            k: [0.05, -0.01, 0.002, -0.0003],
+        });
+        for cam in [Camera::Pinhole(kitti_like()), fisheye] {
+            let wide = cam.with_margin(24, 8);
+            assert_eq!(
+                (wide.width(), wide.height()),
+                (cam.width() + 48, cam.height() + 16)
+            );
+            let p = Point3::new(1.5, -0.4, 12.0);
+            let (a, b) = (cam.project(&p).unwrap(), wide.project(&p).unwrap());
+            assert!((b.x - a.x - 24.0).abs() < 1e-9 && (b.y - a.y - 8.0).abs() < 1e-9);
+            // Just left of the original view: outside it, inside the wide one.
+            let k = cam.intrinsics();
+            let left = cam.unproject(&Point2::new(-10.0, k.cy), 5.0).unwrap();
+            assert!(cam.pixel(&cam.project(&left).unwrap()).is_err());
+            assert_eq!(wide.pixel(&wide.project(&left).unwrap()).unwrap().0, 14);
+        }
     }
 
     #[test]

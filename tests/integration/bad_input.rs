@@ -624,6 +624,30 @@ fn sizes_beyond_the_limit_in_config_and_generator() {
     );
 }
 
+#[test]
+fn a_local_map_without_scans_or_too_wide_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(tiny_config(dir.path(), "common_edges", 1)).unwrap();
+    for (table, needle) in [
+        (
+            "[data.local_map]\nown_scan = false\n",
+            "`data.local_map.own_scan`",
+        ),
+        ("[data.local_map]\nradius = 9\n", "`data.local_map.radius`"),
+        ("[data.local_map]\nradius = 1\nscans = 2\n", "scans"),
+    ] {
+        let e =
+            commonrep_train::config::TrainConfig::from_toml_str(&format!("{text}\n{table}"), &[])
+                .expect_err(table)
+                .to_string();
+        assert!(e.contains(needle), "{table}: {e}");
+    }
+    let ok = format!("{text}\n[data.local_map]\nradius = 1\nown_scan = false\n");
+    let config = commonrep_train::config::TrainConfig::from_toml_str(&ok, &[]).unwrap();
+    assert_eq!(config.data.local_map.radius, 1);
+    assert!(!config.data.local_map.own_scan);
+}
+
 /// CRC-32 (PNG's, ISO-HDLC) for hand-made chunks.
 fn crc32(bytes: &[u8]) -> u32 {
     let mut crc = !0u32;

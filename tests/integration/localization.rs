@@ -2,15 +2,16 @@
 //! checks the lifting, the frames and the signs), iteration keeps a converged estimate, frames
 //! without matches are failures, and the command's report and bad input.
 
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 
 use commonrep_data::preprocess::{canny_edges, encode_depth, CannyParams, DepthEncoding};
 use commonrep_data::sampler::SplitMix64;
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{Camera, DepthRange, ImageF32, Sequence};
 use commonrep_eval::localization::align::{
-    align, band_pass, lift_samples, sample_values, score, DEFAULT_BLURS_PX,
+    align, band_pass, lift_samples, sample_values, score, PriorReach, DEFAULT_BLURS_PX,
 };
+use commonrep_eval::localization::command::render_margin;
 use commonrep_eval::localization::pnp::{
     build_map, draw_perturbation, ground_truth_correspondences, lift, lift_densified,
     localize_frame, perturbed_prior, pose_error, render, solve_pnp, Correspondence, Failure,
@@ -211,6 +212,11 @@ fn input<'a>(
         detector_settings: Default::default(),
         cr_image,
         depth_cr,
+        reach: PriorReach {
+            translation_m: 2.0,
+            rotation_deg: 10.0,
+        },
+        render_margin_px: 0,
     }
 }
 
@@ -271,6 +277,7 @@ fn direct_alignment_recovers_a_perturbation_and_keeps_the_truth() {
         &samples,
         &prior,
         &DEFAULT_BLURS_PX,
+        None,
         &anywhere,
     )
     .unwrap();
@@ -291,6 +298,7 @@ fn direct_alignment_recovers_a_perturbation_and_keeps_the_truth() {
         &samples,
         &truth,
         &DEFAULT_BLURS_PX,
+        None,
         &anywhere,
     )
     .unwrap();
@@ -306,6 +314,7 @@ fn direct_alignment_recovers_a_perturbation_and_keeps_the_truth() {
             &samples[..10],
             &truth,
             &DEFAULT_BLURS_PX,
+            None,
             &anywhere
         ),
         None
@@ -323,6 +332,7 @@ fn direct_alignment_in_localize_frame_is_gated_and_iterates() {
     inp.densify = true;
     inp.solver = Solver::Align {
         blurs_px: DEFAULT_BLURS_PX.to_vec(),
+        grid_search: false,
     };
     // From 0.51 m and 3.6 degrees off, every iteration's estimate is within 0.15 m and 0.75
     // degrees (measured: 0.14 m / 0.49 degrees after the first, 0.07 m / 0.14 degrees after the
@@ -352,6 +362,101 @@ fn direct_alignment_in_localize_frame_is_gated_and_iterates() {
             "{from_prior:?}"
         );
     }
+}
+
+/// 1.8 m left, 0.6 m down, 1.5 m back, rotated 9, -9.5 and 8 degrees: near the corner of
+/// the 2 m / 10 degree priors.
+fn large_perturbation() -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(-1.8, 0.6, -1.5),
+        UnitQuaternion::from_euler_angles(
+            9f64.to_radians(),
+            -9.5f64.to_radians(),
+            8f64.to_radians(),
+        ),
+    )
+}
+
+#[test]
+fn the_grid_search_reaches_a_prior_the_climb_alone_does_not() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, camera, map) = scene(dir.path());
+    let truth = map.camera_from_map;
+    let camera_side = dense_depth_view(&camera, &map, &truth);
+    let prior = perturbed_prior(&truth, &large_perturbation());
+    let prior_error = pose_error(&truth, &prior);
+    let mut inp = input(&camera, &camera_side, &map, None, None);
+    inp.densify = true;
+    let reach = inp.reach;
+    inp.solver = Solver::Align {
+        blurs_px: DEFAULT_BLURS_PX.to_vec(),
+        grid_search: true,
+    };
+    inp.render_margin_px = render_margin(&inp.solver, &camera, &reach, 16);
+    // f tan(10 deg) of the 248x72 view, rounded up to a multiple of 8.
+    let f = camera.intrinsics().fx;
+    assert_eq!(inp.render_margin_px % 8, 0);
+    assert!(inp.render_margin_px as f64 >= f * 10f64.to_radians().tan());
+    assert!((inp.render_margin_px as f64) < f * 10f64.to_radians().tan() + 8.0);
+    let searched = localize_frame(&inp, Method::EdgesVsDepthEdges, &prior, 3).unwrap();
+    let e = searched.error_after(3).unwrap();
+
+    let climb_only = Solver::Align {
+        blurs_px: DEFAULT_BLURS_PX.to_vec(),
+        grid_search: false,
+    };
+    assert_eq!(render_margin(&climb_only, &camera, &reach, 16), 0);
+    inp.solver = climb_only;
+    inp.render_margin_px = 0;
+    let climbed = localize_frame(&inp, Method::EdgesVsDepthEdges, &prior, 3).unwrap();
+    let c = climbed.error_after(3).unwrap();
+    // Measured: 0.58 degrees and 1.31 m from 15.7 degrees and 2.42 m; the climb alone ends
+    // 16.7 degrees off. The translation along the optical axis is what a view of distant
+    // structure constrains least, and the later iterations' finer levels close it slowly.
+    assert!(
+        e.rotation_deg < 1.0 && e.translation_m < 0.6 * prior_error.translation_m,
+        "{e:?} from {prior_error:?}"
+    );
+    assert!(c.rotation_deg > 2.0, "{c:?}");
+}
+
+#[test]
+fn a_training_local_map_holds_the_points_of_the_localisation_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, _, _) = scene(dir.path());
+    // The two neighbours of frame 1, carried into its camera: the same points, in the same
+    // camera, as localisation's map without the own scan.
+    let clouds = seq.local_map_clouds(1, 1, false).unwrap();
+    assert_eq!(clouds.len(), 2 * seq.lidars.len());
+    let map = build_map(&seq, 1, 1, false).unwrap();
+    let in_camera: Vec<_> = clouds
+        .iter()
+        .flat_map(|(cloud, camera_from_lidar)| {
+            cloud.points.iter().map(move |p| {
+                camera_from_lidar * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+            })
+        })
+        .collect();
+    assert_eq!(in_camera.len(), map.cloud.points.len());
+    for (a, p) in in_camera.iter().zip(&map.cloud.points) {
+        let b = map.camera_from_map * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+        assert!((a - b).norm() < 1e-4, "{a} {b}");
+    }
+    // With the own scan and radius 0: the frame's scans through their mounts alone.
+    let own = seq.local_map_clouds(1, 0, true).unwrap();
+    assert_eq!(own.len(), seq.lidars.len());
+    assert_eq!(own[0].1, seq.lidars[0].camera_from_lidar);
+    assert_eq!(own[0].0, seq.load_clouds(1).unwrap()[0]);
+    // The first frame has one neighbour; nothing at all is an error naming the source.
+    assert_eq!(
+        seq.local_map_clouds(0, 1, false).unwrap().len(),
+        seq.lidars.len()
+    );
+    let e = seq.local_map_clouds(1, 0, false).unwrap_err().to_string();
+    assert!(
+        e.contains(&seq.source.display().to_string()) && e.contains("no scan"),
+        "{e}"
+    );
 }
 
 #[test]

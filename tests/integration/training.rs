@@ -478,6 +478,35 @@ fn several_sources_train_through_the_prepared_frame_cache() {
 }
 
 #[test]
+fn a_local_map_depth_input_comes_from_the_neighbouring_scans() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(tiny_config(dir.path(), "common_edges", 1)).unwrap();
+    let with_map = |table: &str| {
+        let cfg = TrainConfig::from_toml_str(&format!("{text}\n{table}"), &[]).unwrap();
+        let source = cfg.data.source.clone().unwrap();
+        let seq = commonrep_train::data::open_source(&source).unwrap();
+        commonrep_train::data::prepare(&seq, &cfg.data, &source, "0..3".parse().unwrap()).unwrap()
+    };
+    let filled = |d: &commonrep_data::DepthMap| d.data.iter().filter(|&&z| z > 0.0).count();
+    let own = with_map("");
+    let merged = with_map("[data.local_map]\nradius = 1\n");
+    let neighbours = with_map("[data.local_map]\nradius = 1\nown_scan = false\n");
+    // The image is the frame's own in every case; the depth is not.
+    assert_eq!(own[1].image, neighbours[1].image);
+    assert_ne!(own[1].depth, neighbours[1].depth);
+    // A map holding the own scan and its neighbours fills every pixel the own scan fills, and
+    // more: the nearest point of more points.
+    let (a, b) = (&own[1].metric_depth, &merged[1].metric_depth);
+    assert!(a
+        .data
+        .iter()
+        .zip(&b.data)
+        .all(|(&x, &y)| x == 0.0 || y > 0.0));
+    assert!(filled(b) > filled(a), "{} {}", filled(b), filled(a));
+    assert!(filled(&neighbours[1].metric_depth) > 0);
+}
+
+#[test]
 fn source_lists_and_one_source_do_not_mix() {
     let dir = tempfile::tempdir().unwrap();
     let config = tiny_config(dir.path(), "double_siamese", 3);

@@ -75,6 +75,9 @@ pub struct DataConfig {
     /// The Common Edges target.
     #[serde(default)]
     pub target: TargetConfig,
+    /// The depth input as a local map of neighbouring scans instead of the frame's own.
+    #[serde(default, skip_serializing_if = "LocalMapConfig::is_own_scan")]
+    pub local_map: LocalMapConfig,
     /// Training-time augmentation of Common Edges samples.
     #[serde(default)]
     pub augment: AugmentConfig,
@@ -121,6 +124,39 @@ impl TargetConfig {
             common_radius: self.common_radius,
             soft_sigma: self.soft_sigma,
         }
+    }
+}
+
+/// The largest `data.local_map.radius`: each frame's map loads `2 radius + 1` scans.
+pub const MAX_LOCAL_MAP_RADIUS: usize = 8;
+
+/// Where each frame's depth input comes from: its own scans (the default, radius 0), or a local
+/// map, the scans of the frames within `radius` moved into its camera with the poses, as a
+/// LiDAR map is seen by a camera localised in it (`commonrep localize --map-radius`). A depth
+/// network trained on such maps sees, in training, the kind of depth it is given when
+/// localising; evaluation then scores the image against the map seen from the true pose.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LocalMapConfig {
+    /// Frames on each side whose scans join the map (0: the frame's own scans only).
+    pub radius: usize,
+    /// Whether the frame's own scans are part of its map (false: a map made at other times).
+    pub own_scan: bool,
+}
+
+impl Default for LocalMapConfig {
+    fn default() -> Self {
+        LocalMapConfig {
+            radius: 0,
+            own_scan: true,
+        }
+    }
+}
+
+impl LocalMapConfig {
+    /// The default: the frame's own scans, as the paper trains.
+    pub fn is_own_scan(&self) -> bool {
+        *self == LocalMapConfig::default()
     }
 }
 
@@ -715,6 +751,19 @@ impl TrainConfig {
             return bad(
                 "loss.cross_weight",
                 format!("{} is not a non-negative number", self.loss.cross_weight),
+            );
+        }
+        let m = &self.data.local_map;
+        if m.radius > MAX_LOCAL_MAP_RADIUS {
+            return bad(
+                "data.local_map.radius",
+                format!("{} is more than {MAX_LOCAL_MAP_RADIUS}", m.radius),
+            );
+        }
+        if m.radius == 0 && !m.own_scan {
+            return bad(
+                "data.local_map.own_scan",
+                "false leaves an empty map: it needs data.local_map.radius of at least 1".into(),
             );
         }
         let a = &self.data.augment;

@@ -13,7 +13,9 @@ use commonrep_data::preprocess::{canny_edges, chebyshev_distance, encode_depth};
 use commonrep_data::sampler::{uniform_frame, PairSampler, PairSamplerConfig, SplitMix64};
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::targets::edge_target;
-use commonrep_data::{project_scans, DepthRange, FrameRange, ImageF32, NetworkView, Sequence};
+use commonrep_data::{
+    project_scans, DepthRange, FrameRange, ImageF32, LidarScan, NetworkView, Sequence,
+};
 
 use crate::augment::{Augmentation, Resample};
 use crate::cache::{prepare_cached, FrameSet};
@@ -138,8 +140,15 @@ fn preparation_settings(config: &DataConfig, source: &DataSource) -> String {
         t.common_radius,
         t.soft_sigma
     );
+    // The own-scan default adds nothing, so that caches made before local maps stay valid.
+    let map = &config.local_map;
+    let local_map = if map.is_own_scan() {
+        String::new()
+    } else {
+        format!(" local map radius {} own scan {}", map.radius, map.own_scan)
+    };
     format!(
-        "{}x{} depth {} {}..{} m densify {} canny {:?} target {} undistort {}",
+        "{}x{} depth {} {}..{} m densify {} canny {:?} target {} undistort {}{local_map}",
         config.width,
         config.height,
         config.depth_encoding,
@@ -166,10 +175,23 @@ fn preparer(
     let canny = config.canny.params();
     let target = config.target.params();
     let densify = config.densify;
+    let map = config.local_map.clone();
     Ok(move |split: &Sequence, i: usize| -> Result<PreparedFrame> {
         let image = ImageF32::from_gray8(&rgb_to_gray(&view.image(&split.load_image(i)?)?));
-        let clouds = split.load_clouds(i)?;
-        let projection = project_scans(&view.camera, &split.scans(&clouds), &depth_range)?;
+        let projection = if map.is_own_scan() {
+            let clouds = split.load_clouds(i)?;
+            project_scans(&view.camera, &split.scans(&clouds), &depth_range)?
+        } else {
+            let clouds = split.local_map_clouds(i, map.radius, map.own_scan)?;
+            let scans: Vec<LidarScan> = clouds
+                .iter()
+                .map(|(cloud, camera_from_lidar)| LidarScan {
+                    cloud,
+                    camera_from_lidar: *camera_from_lidar,
+                })
+                .collect();
+            project_scans(&view.camera, &scans, &depth_range)?
+        };
         let seen = network_depth(&projection.depth, densify);
         let depth = encode_depth(&seen, encoding, &depth_range);
         let edges = edge_target(&canny_edges(&image, &canny), &seen, &target);

@@ -50,13 +50,24 @@ impl Run {
         (self.config.data.width, self.config.data.height)
     }
 
-    /// The CR of a network-size input: a grey image (`image_side`) or an encoded depth map.
+    /// Input sides must be multiples of this: 2^levels.
+    pub fn size_multiple(&self) -> u32 {
+        self.config.model.generator.size_multiple() as u32
+    }
+
+    /// The CR of an input: a grey image (`image_side`) or an encoded depth map.
+    ///
+    /// The networks are fully convolutional, so any size whose sides are multiples of
+    /// 2^levels runs (localisation renders a map wider than the view); the training size is
+    /// the one the weights were fitted at.
     pub fn generate(&self, input: &ImageF32, image_side: bool) -> Result<ImageF32> {
-        let (w, h) = self.size();
-        if (input.width, input.height) != (w, h) {
+        let (w, h) = (input.width, input.height);
+        let multiple = self.size_multiple();
+        if w == 0 || h == 0 || w % multiple != 0 || h % multiple != 0 {
+            let (tw, th) = self.size();
             return Err(TrainError::Model(format!(
-                "input is {}x{}, the network was trained at {w}x{h}",
-                input.width, input.height
+                "input is {w}x{h}: its sides must be multiples of 2^levels = {multiple} \
+                 (the network was trained at {tw}x{th})"
             )));
         }
         let x = Tensor::<4>::from_data(

@@ -568,6 +568,56 @@ impl Sequence {
             .collect()
     }
 
+    /// A local map seen from `frame`: the clouds of the frames within `radius` of it (those
+    /// that exist), without the frame's own when `own_scan` is false, each with the transform
+    /// that carries its points into `frame`'s camera through the poses (`camera_from_lidar`
+    /// of the frame's camera). An error names the source when a pose is missing or nothing is
+    /// left.
+    pub fn local_map_clouds(
+        &self,
+        frame: usize,
+        radius: usize,
+        own_scan: bool,
+    ) -> Result<Vec<(PointCloud, Isometry3<f64>)>> {
+        let pose = |j: usize| {
+            self.record(j)?.world_from_camera.ok_or_else(|| {
+                DataError::invalid(
+                    &self.source,
+                    format!("frame {j} has no pose, and a local map needs the poses"),
+                )
+            })
+        };
+        let first = frame.saturating_sub(radius);
+        let end = frame
+            .saturating_add(radius)
+            .saturating_add(1)
+            .min(self.frames.len());
+        // The frame's own scans need no pose (and get the mounts' transforms exactly).
+        let camera_from_world = if radius == 0 {
+            Isometry3::identity()
+        } else {
+            pose(frame)?.inverse()
+        };
+        let mut out = Vec::new();
+        for j in (first..end).filter(|&j| own_scan || j != frame) {
+            let camera_from_other = if j == frame {
+                Isometry3::identity()
+            } else {
+                camera_from_world * pose(j)?
+            };
+            for (cloud, mount) in self.load_clouds(j)?.into_iter().zip(&self.lidars) {
+                out.push((cloud, camera_from_other * mount.camera_from_lidar));
+            }
+        }
+        if out.is_empty() {
+            return Err(DataError::invalid(
+                &self.source,
+                format!("the local map of frame {frame} (radius {radius}, own scan {own_scan}) holds no scan"),
+            ));
+        }
+        Ok(out)
+    }
+
     /// The clouds paired with their mounts, ready for `project_scans`.
     pub fn scans<'a>(&self, clouds: &'a [PointCloud]) -> Vec<LidarScan<'a>> {
         clouds

@@ -32,8 +32,13 @@ pub const SAMPLE_STRIDE: u32 = 2;
 pub const SUPPORT_RADIUS_PX: u32 = 3;
 /// Fewer samples in view than this give no score.
 pub const MIN_SAMPLES: usize = 200;
-/// Nor does a pose with less than this share of the samples in view.
-pub const MIN_IN_VIEW: f64 = 0.7;
+/// The grid search's offsets per rotation axis, spread evenly over the priors' reach (odd, so
+/// that the prior itself is one of them).
+pub const GRID_ROTATIONS: usize = 5;
+/// The grid search's offsets per translation axis.
+pub const GRID_TRANSLATIONS: usize = 3;
+/// The grid's best offsets that are climbed at the first level; the best climb goes on.
+pub const GRID_CLIMBS: usize = 4;
 /// The band pass's local mean is blurred this many times the level's blur.
 pub const BAND_PASS_RATIO: f32 = 4.0;
 /// The depth at which a translation step is sized to move a point as far as a rotation step:
@@ -137,8 +142,12 @@ fn bilinear(image: &ImageF32, x: f64, y: f64) -> Option<f64> {
 
 /// The NCC of the samples' rendered-side `values` with the camera side at their projections
 /// under `camera_from_map`, and how many samples were in view; `None` with fewer than
-/// [`MIN_SAMPLES`] or [`MIN_IN_VIEW`] of the samples in view (so that the search cannot pick
-/// the samples it likes by turning the others out of view), or a side without variation.
+/// [`MIN_SAMPLES`] in view or a side without variation.
+///
+/// A sample out of view counts with a camera-side value of 0, the band-passed side's mean:
+/// the NCC is that of the rendered samples with the camera side extended by zeros, so a pose
+/// neither gains by turning samples it agrees with badly out of view nor loses the samples a
+/// wide rendering holds beyond the view.
 pub fn score(
     camera: &Camera,
     camera_side: &ImageF32,
@@ -146,31 +155,32 @@ pub fn score(
     values: &[f64],
     camera_from_map: &Isometry3<f64>,
 ) -> Option<(f64, usize)> {
-    let (mut n, mut sa, mut sb, mut sab, mut saa, mut sbb) = (0usize, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut in_view, mut sa, mut sb, mut sab, mut saa, mut sbb) =
+        (0usize, 0.0, 0.0, 0.0, 0.0, 0.0);
     for (s, &b) in samples.iter().zip(values) {
+        sb += b;
+        sbb += b * b;
         let Ok(uv) = camera.project(&(camera_from_map * s.point)) else {
             continue;
         };
         let Some(a) = bilinear(camera_side, uv.x, uv.y) else {
             continue;
         };
-        n += 1;
+        in_view += 1;
         sa += a;
-        sb += b;
         sab += a * b;
         saa += a * a;
-        sbb += b * b;
     }
-    if n < MIN_SAMPLES || (n as f64) < MIN_IN_VIEW * samples.len() as f64 {
+    if in_view < MIN_SAMPLES {
         return None;
     }
-    let nf = n as f64;
+    let nf = samples.len() as f64;
     let var_a = nf * saa - sa * sa;
     let var_b = nf * sbb - sb * sb;
     if var_a <= f64::EPSILON * nf * saa.max(1.0) || var_b <= f64::EPSILON * nf * sbb.max(1.0) {
         return None;
     }
-    Some(((nf * sab - sa * sb) / (var_a * var_b).sqrt(), n))
+    Some(((nf * sab - sa * sb) / (var_a * var_b).sqrt(), in_view))
 }
 
 /// The pose `delta * base`, with `delta` given in the search's units ([`Scaled`]).
@@ -191,10 +201,11 @@ struct Scaled {
 /// A score below every NCC, for a pose that has none (too few samples in view).
 const NO_SCORE: f64 = -2.0;
 
-/// Maximises `objective` from 0 by BFGS on central-difference gradients (step `h`), with a
+/// Maximises `objective` from `x0` by BFGS on central-difference gradients (step `h`), with a
 /// backtracking line search; returns the best point and its value.
 fn bfgs_ascent(
     objective: &mut dyn FnMut(&Vector6<f64>) -> f64,
+    x0: Vector6<f64>,
     h: f64,
     first_step: f64,
 ) -> (Vector6<f64>, f64) {
@@ -207,7 +218,7 @@ fn bfgs_ascent(
         }
         g
     };
-    let mut x = Vector6::zeros();
+    let mut x = x0;
     let mut fx = objective(&x);
     let mut g = gradient(objective, &x);
     let fresh = |g: &Vector6<f64>| Matrix6::identity() * (first_step / g.norm().max(1e-12));
@@ -257,6 +268,74 @@ fn bfgs_ascent(
     (x, fx)
 }
 
+/// How far a prior may lie from the truth, per axis, as the priors were drawn: the reach of
+/// the grid search that precedes the first climb.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PriorReach {
+    /// Along each camera axis, metres.
+    pub translation_m: f64,
+    /// About each camera axis, degrees.
+    pub rotation_deg: f64,
+}
+
+/// `count` offsets spread evenly over `[-reach, reach]`; the single offset 0 for a count of 1.
+fn grid_axis(count: usize, reach: f64) -> Vec<f64> {
+    if count <= 1 {
+        return vec![0.0];
+    }
+    (0..count)
+        .map(|i| reach * (2.0 * i as f64 / (count - 1) as f64 - 1.0))
+        .collect()
+}
+
+/// The samples (and their values) on a grid `step` pixels wide: a coarse level's blur
+/// makes its neighbours redundant, and the grid search scores thousands of poses.
+fn thinned(samples: &[Sample], values: &[f64], step: u32) -> (Vec<Sample>, Vec<f64>) {
+    samples
+        .iter()
+        .zip(values)
+        .filter(|(s, _)| s.pixel.0 % step == 0 && s.pixel.1 % step == 0)
+        .map(|(s, &v)| (*s, v))
+        .unzip()
+}
+
+/// The offsets (search units) to climb from: the [`GRID_CLIMBS`] best of a grid over the
+/// priors' reach ([`GRID_ROTATIONS`] per rotation axis, [`GRID_TRANSLATIONS`] per translation
+/// axis), best first, and the start itself (offset 0) if it is not among them. Offsets the
+/// `objective` gives no score are never chosen.
+fn grid_starts(
+    objective: &mut dyn FnMut(&Vector6<f64>) -> f64,
+    rotation_units: f64,
+    translation_units: f64,
+) -> Vec<Vector6<f64>> {
+    let rotations = grid_axis(GRID_ROTATIONS, rotation_units);
+    let translations = grid_axis(GRID_TRANSLATIONS, translation_units);
+    let mut scored = Vec::new();
+    for &rx in &rotations {
+        for &ry in &rotations {
+            for &rz in &rotations {
+                for &tx in &translations {
+                    for &ty in &translations {
+                        for &tz in &translations {
+                            let x = Vector6::new(rx, ry, rz, tx, ty, tz);
+                            let value = objective(&x);
+                            if value > NO_SCORE {
+                                scored.push((value, x));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut starts: Vec<Vector6<f64>> = scored.iter().take(GRID_CLIMBS).map(|s| s.1).collect();
+    if !starts.contains(&Vector6::zeros()) {
+        starts.push(Vector6::zeros());
+    }
+    starts
+}
+
 /// What an alignment found.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Alignment {
@@ -280,7 +359,10 @@ pub fn sample_values(rendered: &ImageF32, samples: &[Sample]) -> Vec<f64> {
 
 /// Aligns the samples (lifted from `rendered_side`) to the camera side from `start` through the
 /// blur schedule `blurs_px` (coarse to fine), searching only poses `admissible` admits; `None`
-/// when the start has no score at any level (too few samples in view).
+/// when the start has no score at any level (too few samples in view). With a `reach`, the
+/// first level first scores a grid of poses over it ([`grid_starts`]), climbs from the best
+/// few and goes on from the best climb.
+#[allow(clippy::too_many_arguments)]
 pub fn align(
     camera: &Camera,
     camera_side: &ImageF32,
@@ -288,6 +370,7 @@ pub fn align(
     samples: &[Sample],
     start: &Isometry3<f64>,
     blurs_px: &[f32],
+    reach: Option<&PriorReach>,
     admissible: &dyn Fn(&Isometry3<f64>) -> bool,
 ) -> Option<Alignment> {
     let f = camera.intrinsics().fx.max(f64::EPSILON);
@@ -304,15 +387,38 @@ pub fn align(
             continue;
         }
         let base = current;
-        let mut objective = |x: &Vector6<f64>| {
+        let scored = |samples: &[Sample], values: &[f64], x: &Vector6<f64>| {
             let pose = pose_at(&base, x, &units);
             if !admissible(&pose) {
                 return NO_SCORE;
             }
-            score(camera, &side, samples, &values, &pose).map_or(NO_SCORE, |(s, _)| s)
+            score(camera, &side, samples, values, &pose).map_or(NO_SCORE, |(s, _)| s)
+        };
+        let mut objective = |x: &Vector6<f64>| scored(samples, &values, x);
+        let starts = match reach {
+            Some(reach) if last.is_none() => {
+                let step = SAMPLE_STRIDE * ((blur / 2.0).round() as u32 / SAMPLE_STRIDE).max(1);
+                let (few, few_values) = thinned(samples, &values, step);
+                grid_starts(
+                    &mut |x| scored(&few, &few_values, x),
+                    reach.rotation_deg.to_radians() / units.rotation_rad,
+                    reach.translation_m / units.translation_m,
+                )
+            }
+            _ => vec![Vector6::zeros()],
         };
         let width = blur.max(MIN_BLUR_PX) as f64;
-        let (x, _) = bfgs_ascent(&mut objective, GRADIENT_STEP * width, FIRST_STEP * width);
+        let (x, _) = starts
+            .into_iter()
+            .map(|x0| {
+                bfgs_ascent(
+                    &mut objective,
+                    x0,
+                    GRADIENT_STEP * width,
+                    FIRST_STEP * width,
+                )
+            })
+            .max_by(|a, b| a.1.total_cmp(&b.1))?;
         current = pose_at(&base, &x, &units);
         let (best, in_view) = score(camera, &side, samples, &values, &current)?;
         last = Some((side, values, best, in_view));

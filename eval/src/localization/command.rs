@@ -6,12 +6,13 @@ use std::path::Path;
 
 use commonrep_data::image_io::check_new_folder;
 use commonrep_data::sampler::SplitMix64;
-use commonrep_data::{DepthRange, FrameRange, ImageF32};
+use commonrep_data::{Camera, DepthRange, FrameRange, ImageF32};
 use commonrep_train::config::DataSource;
 use commonrep_train::data::{network_camera, open_source, prepare};
 use commonrep_train::inference::Run;
 use commonrep_train::Backend;
 
+use crate::localization::align::PriorReach;
 use crate::localization::pnp::{
     build_map, draw_perturbation, localize_frame, perturbed_prior, Lifting, LocalizeInput, Method,
     PlausibilityGate, Solver, EMPTY_MAP_WHY,
@@ -137,7 +138,7 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
             format!("{} must be in [0, 180) degrees", options.max_rotation_deg),
         );
     }
-    if let Solver::Align { blurs_px } = &options.solver {
+    if let Solver::Align { blurs_px, .. } = &options.solver {
         if blurs_px.is_empty()
             || !blurs_px
                 .iter()
@@ -158,6 +159,32 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
         return bad("frames", "must be at least 1".into());
     }
     Ok(())
+}
+
+/// The margin direct alignment's grid search renders beyond each side of the view: as far as
+/// the priors' largest rotation turns the view (`f tan(rotation)`), at most the view's larger
+/// side, rounded up to keep the wide canvas a multiple of the network's `size_multiple`.
+/// Without the grid search, 0: the climb alone starts close enough for the view itself.
+pub fn render_margin(
+    solver: &Solver,
+    camera: &Camera,
+    reach: &PriorReach,
+    size_multiple: u32,
+) -> u32 {
+    if !matches!(
+        solver,
+        Solver::Align {
+            grid_search: true,
+            ..
+        }
+    ) {
+        return 0;
+    }
+    let k = camera.intrinsics();
+    let largest = k.width.max(k.height) as f64;
+    let turn = k.fx.max(k.fy) * reach.rotation_deg.to_radians().tan();
+    let step = (size_multiple / 2).max(1) as f64;
+    ((turn.clamp(0.0, largest) / step).ceil() * step) as u32
 }
 
 /// Localises the test frames of `run_dir` and writes the report into `out` (absent or empty).
@@ -203,6 +230,11 @@ pub fn localize_run(
             options.gate_min_inliers,
         )
     });
+    let reach = PriorReach {
+        translation_m: options.max_translation,
+        rotation_deg: options.max_rotation_deg,
+    };
+    let render_margin_px = render_margin(&options.solver, &camera, &reach, run.size_multiple());
     let mut rng = SplitMix64::new(options.seed);
     let mut frames = Vec::with_capacity(count);
     let mut figure_frame = None;
@@ -233,6 +265,8 @@ pub fn localize_run(
             cr_image: Some(&cr_image),
             depth_cr: Some(&generate_depth),
             solver: options.solver.clone(),
+            reach,
+            render_margin_px,
         };
         let mut results = Vec::with_capacity(Method::ALL.len());
         for method in Method::ALL {
@@ -270,6 +304,7 @@ pub fn localize_run(
             test,
             options,
             gate,
+            render_margin_px,
         },
         &frames,
         &summaries,

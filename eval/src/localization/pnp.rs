@@ -22,7 +22,7 @@ use commonrep_data::{project_scans, Camera, DepthRange, ImageF32, LidarScan, Poi
 use commonrep_data::{Projection, Sequence};
 
 use crate::evaluation::pairs::nearest_filled;
-use crate::localization::align::{align, lift_samples};
+use crate::localization::align::{align, lift_samples, PriorReach};
 use crate::matching::{detect_with, match_features, Detector, DetectorSettings, Features};
 use crate::{EvalError, Result};
 use commonrep_train::data::network_depth;
@@ -777,6 +777,13 @@ pub struct LocalizeInput<'a> {
     pub depth_cr: Option<DepthGenerator<'a>>,
     /// How each iteration turns the two sides into a pose.
     pub solver: Solver,
+    /// How far the priors were drawn from the truth: the reach of direct alignment's grid
+    /// search.
+    pub reach: PriorReach,
+    /// Direct alignment renders the map this many pixels beyond each side of the view, so that
+    /// the points a rotated prior misses are still there to align (the depth generator must
+    /// accept the wider size).
+    pub render_margin_px: u32,
 }
 
 /// How an iteration turns the camera side and the rendered side into a pose.
@@ -789,6 +796,10 @@ pub enum Solver {
     Align {
         /// Camera-side blurs, pixels at the network size, coarse to fine.
         blurs_px: Vec<f32>,
+        /// Before the first climb, score a grid of poses over the priors' reach
+        /// ([`LocalizeInput::reach`]) on a map rendered [`LocalizeInput::render_margin_px`]
+        /// beyond the view, and climb from the best few.
+        grid_search: bool,
     },
 }
 
@@ -878,10 +889,19 @@ pub fn localize_frame(
     let mut evidence: Vec<Correspondence> = Vec::new();
     let mut out = Vec::with_capacity(iterations);
     for _ in 0..iterations {
-        let projection = render(input.camera, input.map, &current, &input.range)?;
-        if let (Solver::Align { blurs_px }, Some(side)) = (&input.solver, &camera_side) {
-            let rendered = rendered_side(input, method, &projection)?;
-            let samples = lift_samples(input.camera, &projection, input.map, &current);
+        if let (
+            Solver::Align {
+                blurs_px,
+                grid_search,
+            },
+            Some(side),
+        ) = (&input.solver, &camera_side)
+        {
+            let margin = input.render_margin_px;
+            let wide_camera = input.camera.with_margin(margin, margin);
+            let wide = render(&wide_camera, input.map, &current, &input.range)?;
+            let rendered = rendered_side(input, method, &wide)?;
+            let samples = lift_samples(&wide_camera, &wide, input.map, &current);
             // Later iterations start near an answer: the coarse levels, whose blur biases the
             // optimum, would only move it away again.
             let schedule = if out.is_empty() {
@@ -898,6 +918,7 @@ pub fn localize_frame(
                 &samples,
                 &current,
                 schedule,
+                (*grid_search && out.is_empty()).then_some(&input.reach),
                 &admissible,
             );
             let mut taken = false;
@@ -937,6 +958,7 @@ pub fn localize_frame(
             });
             continue;
         }
+        let projection = render(input.camera, input.map, &current, &input.range)?;
         // Only the ground-truth check has no camera-side features.
         let (matches, correspondences) = match &image_features {
             None => {

@@ -451,6 +451,8 @@ pub struct ReportInputs<'a> {
     pub options: &'a LocalizeOptions,
     /// The plausibility gate, if any.
     pub gate: Option<PlausibilityGate>,
+    /// How far beyond the view direct alignment rendered the map, pixels.
+    pub render_margin_px: u32,
 }
 
 /// Writes the report folder `out` (whole or not at all) and returns its Markdown.
@@ -468,6 +470,7 @@ pub fn write_report(
         test,
         options,
         gate,
+        render_margin_px,
     } = *inputs;
     let commit = commit();
     let table = markdown_table(summaries);
@@ -524,17 +527,32 @@ pub fn write_report(
             ),
             gate_text,
         ),
-        Solver::Align { blurs_px } => (
+        Solver::Align {
+            blurs_px,
+            grid_search,
+        } => (
             format!(
                 "Each iteration renders the map at the current estimate and aligns it directly, without keypoints: every {}nd rendered pixel in each direction with a measured map point within {} px \
                  is lifted to its map point (through the densified rendered depth); a pose's score is the zero-normalised cross-correlation (NCC) of the rendered side's values at those pixels \
-                 with the camera side's at their projections, both sides band-passed (a Gaussian blur less one {} times as wide) and at least {:.0} % of the samples in view; \
-                 BFGS on central differences climbs it over the six pose increments through blurs of {} px (later iterations: the finer half); \
+                 with the camera side's at their projections (0 out of view), both sides band-passed (a Gaussian blur less one {} times as wide), with at least {} samples in view; \
+                 {}BFGS on central differences climbs it over the six pose increments through blurs of {} px (later iterations: the finer half); \
                  an answer that scores less than its start is not taken; {} iterations.",
                 crate::localization::align::SAMPLE_STRIDE,
                 crate::localization::align::SUPPORT_RADIUS_PX,
                 crate::localization::align::BAND_PASS_RATIO,
-                100.0 * crate::localization::align::MIN_IN_VIEW,
+                crate::localization::align::MIN_SAMPLES,
+                if *grid_search {
+                    format!(
+                        "the map is rendered {} px beyond each side of the view; the first iteration first scores a grid of {} rotations and {} translations per axis over the priors' reach \
+                         and climbs from its {} best poses and the prior; ",
+                        render_margin_px,
+                        crate::localization::align::GRID_ROTATIONS,
+                        crate::localization::align::GRID_TRANSLATIONS,
+                        crate::localization::align::GRID_CLIMBS,
+                    )
+                } else {
+                    String::new()
+                },
                 blurs_px
                     .iter()
                     .map(|b| b.to_string())
@@ -617,9 +635,21 @@ pub fn write_report(
                 "align_blurs_px",
                 match &options.solver {
                     Solver::Pnp => serde_json::Value::Null,
-                    Solver::Align { blurs_px } => serde_json::json!(blurs_px),
+                    Solver::Align { blurs_px, .. } => serde_json::json!(blurs_px),
                 },
             ),
+            (
+                "align_grid_search",
+                matches!(
+                    options.solver,
+                    Solver::Align {
+                        grid_search: true,
+                        ..
+                    }
+                )
+                .into(),
+            ),
+            ("render_margin_px", render_margin_px.into()),
             ("map_points_mean", mean_points.into()),
             ("map_agreement_m_mean", mean_agreement.into()),
             ("within_translation_m", WITHIN_TRANSLATION_M.into()),
