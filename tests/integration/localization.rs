@@ -344,8 +344,10 @@ fn direct_alignment_in_localize_frame_is_gated_and_iterates() {
             e.translation_m < 0.15 && e.rotation_deg < 0.75,
             "{k}: {e:?}"
         );
-        let (start, end) = r.iterations[k - 1].alignment_score.unwrap();
-        assert!(end >= start.unwrap(), "{start:?} {end}");
+        let a = r.iterations[k - 1].alignment_score.unwrap();
+        assert!(a.answer >= a.start.unwrap(), "{a:?}");
+        // The truth, scored on the same samples, is reported beside them.
+        assert!(a.truth.is_some_and(|t| t > 0.5), "{a:?}");
     }
     // The gate bounds the search: with one that admits nothing farther than 5 cm and 0.5
     // degrees from the prior, every estimate stays that close to the prior.
@@ -640,7 +642,7 @@ fn frames_without_matches_are_failures_not_zero_error() {
     let csv = frames_csv(&frames);
     assert!(
         csv.lines()
-            .any(|l| l.ends_with(",too_few_matches,,,") && l.contains(",cr,2,,,")),
+            .any(|l| l.ends_with(",too_few_matches,,,,") && l.contains(",cr,2,,,")),
         "{csv}"
     );
 }
@@ -750,8 +752,37 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
         .lines()
         .find(|l| l.contains(",grey_vs_depth,1,"))
         .unwrap();
-    let ncc: f64 = first.rsplit(',').next().unwrap().parse().unwrap();
+    let ncc: f64 = first.rsplit(',').nth(1).unwrap().parse().unwrap();
     assert!((-1.0..=1.0).contains(&ncc), "{first}");
+    assert_eq!(json["align_grid_search"], false);
+    assert_eq!(json["render_margin_px"], 0);
+    // The grid search renders beyond the view, and the run's depth network runs on the wider
+    // canvas (a multiple of its size multiple).
+    let searched = dir.path().join("searched");
+    let o = report_cli(
+        "localize",
+        &run,
+        &searched,
+        &[
+            "--frames",
+            "1",
+            "--iterations",
+            "1",
+            "--solver",
+            "align",
+            "--align-grid-search",
+        ],
+    );
+    assert_ok(&o);
+    let json: serde_json::Value = read_json(&searched.join("report.json"));
+    assert_eq!(json["align_grid_search"], true);
+    let margin = json["render_margin_px"].as_u64().unwrap();
+    assert!(margin > 0, "{json}");
+    let md = std::fs::read_to_string(searched.join("report.md")).unwrap();
+    assert!(
+        md.contains(&format!("rendered {margin} px beyond each side")),
+        "{md}"
+    );
 
     let bad = dir.path().join("bad");
     for (args, needle) in [

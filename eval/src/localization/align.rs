@@ -357,11 +357,76 @@ pub fn sample_values(rendered: &ImageF32, samples: &[Sample]) -> Vec<f64> {
         .collect()
 }
 
+/// The score of `camera_from_map` with both sides band-passed around `blur` (as one level of
+/// [`align`] scores it).
+pub fn sharp_score(
+    camera: &Camera,
+    camera_side: &ImageF32,
+    rendered_side: &ImageF32,
+    samples: &[Sample],
+    blur: f32,
+    camera_from_map: &Isometry3<f64>,
+) -> Option<f64> {
+    let side = band_pass(camera_side, blur);
+    let values = sample_values(&band_pass(rendered_side, blur), samples);
+    score(camera, &side, samples, &values, camera_from_map).map(|(s, _)| s)
+}
+
+/// One level of the schedule: the band-passed camera side and the samples' values on the
+/// band-passed rendered side.
+struct Level {
+    blur: f32,
+    side: ImageF32,
+    values: Vec<f64>,
+}
+
+/// Climbs from `start` moved by `first_offset` (search units) through every level, each
+/// level from the previous one's answer; `None` when no level scores its starting pose.
+/// Returns the answer, its score and samples in view on the last level climbed.
+fn climb(
+    camera: &Camera,
+    samples: &[Sample],
+    levels: &[Level],
+    start: &Isometry3<f64>,
+    first_offset: Vector6<f64>,
+    units: &Scaled,
+    admissible: &dyn Fn(&Isometry3<f64>) -> bool,
+) -> Option<(Isometry3<f64>, f64, usize)> {
+    let mut current = pose_at(start, &first_offset, units);
+    let mut last = None;
+    for level in levels {
+        if score(camera, &level.side, samples, &level.values, &current).is_none() {
+            continue;
+        }
+        let base = current;
+        let mut objective = |x: &Vector6<f64>| {
+            let pose = pose_at(&base, x, units);
+            if !admissible(&pose) {
+                return NO_SCORE;
+            }
+            score(camera, &level.side, samples, &level.values, &pose).map_or(NO_SCORE, |(s, _)| s)
+        };
+        let width = level.blur.max(MIN_BLUR_PX) as f64;
+        let (x, _) = bfgs_ascent(
+            &mut objective,
+            Vector6::zeros(),
+            GRADIENT_STEP * width,
+            FIRST_STEP * width,
+        );
+        current = pose_at(&base, &x, units);
+        let (best, in_view) = score(camera, &level.side, samples, &level.values, &current)?;
+        last = Some((current, best, in_view));
+    }
+    last
+}
+
 /// Aligns the samples (lifted from `rendered_side`) to the camera side from `start` through the
 /// blur schedule `blurs_px` (coarse to fine), searching only poses `admissible` admits; `None`
-/// when the start has no score at any level (too few samples in view). With a `reach`, the
-/// first level first scores a grid of poses over it ([`grid_starts`]), climbs from the best
-/// few and goes on from the best climb.
+/// when the start has no score at any level (too few samples in view). With a `reach`, a grid
+/// of poses over it is scored first on the coarsest level ([`grid_starts`]), and the best few
+/// and the start each climb through the whole schedule; the climb that ends with the best
+/// score on the sharpest level wins (the coarse levels' wide basins also let wrong poses score
+/// well; the sharp level tells them apart best).
 #[allow(clippy::too_many_arguments)]
 pub fn align(
     camera: &Camera,
@@ -378,56 +443,43 @@ pub fn align(
         rotation_rad: 1.0 / f,
         translation_m: STEP_REFERENCE_DEPTH_M / f,
     };
-    let mut current = *start;
-    let mut last: Option<(ImageF32, Vec<f64>, f64, usize)> = None;
-    for &blur in blurs_px {
-        let side = band_pass(camera_side, blur);
-        let values = sample_values(&band_pass(rendered_side, blur), samples);
-        if score(camera, &side, samples, &values, &current).is_none() {
-            continue;
+    let levels: Vec<Level> = blurs_px
+        .iter()
+        .map(|&blur| Level {
+            blur,
+            side: band_pass(camera_side, blur),
+            values: sample_values(&band_pass(rendered_side, blur), samples),
+        })
+        .collect();
+    let sharpest = levels.last()?;
+    let starts = match (reach, levels.first()) {
+        (Some(reach), Some(coarse)) => {
+            let step = SAMPLE_STRIDE * ((coarse.blur / 2.0).round() as u32 / SAMPLE_STRIDE).max(1);
+            let (few, few_values) = thinned(samples, &coarse.values, step);
+            grid_starts(
+                &mut |x| {
+                    let pose = pose_at(start, x, &units);
+                    if !admissible(&pose) {
+                        return NO_SCORE;
+                    }
+                    score(camera, &coarse.side, &few, &few_values, &pose)
+                        .map_or(NO_SCORE, |(s, _)| s)
+                },
+                reach.rotation_deg.to_radians() / units.rotation_rad,
+                reach.translation_m / units.translation_m,
+            )
         }
-        let base = current;
-        let scored = |samples: &[Sample], values: &[f64], x: &Vector6<f64>| {
-            let pose = pose_at(&base, x, &units);
-            if !admissible(&pose) {
-                return NO_SCORE;
-            }
-            score(camera, &side, samples, values, &pose).map_or(NO_SCORE, |(s, _)| s)
-        };
-        let mut objective = |x: &Vector6<f64>| scored(samples, &values, x);
-        let starts = match reach {
-            Some(reach) if last.is_none() => {
-                let step = SAMPLE_STRIDE * ((blur / 2.0).round() as u32 / SAMPLE_STRIDE).max(1);
-                let (few, few_values) = thinned(samples, &values, step);
-                grid_starts(
-                    &mut |x| scored(&few, &few_values, x),
-                    reach.rotation_deg.to_radians() / units.rotation_rad,
-                    reach.translation_m / units.translation_m,
-                )
-            }
-            _ => vec![Vector6::zeros()],
-        };
-        let width = blur.max(MIN_BLUR_PX) as f64;
-        let (x, _) = starts
-            .into_iter()
-            .map(|x0| {
-                bfgs_ascent(
-                    &mut objective,
-                    x0,
-                    GRADIENT_STEP * width,
-                    FIRST_STEP * width,
-                )
-            })
-            .max_by(|a, b| a.1.total_cmp(&b.1))?;
-        current = pose_at(&base, &x, &units);
-        let (best, in_view) = score(camera, &side, samples, &values, &current)?;
-        last = Some((side, values, best, in_view));
-    }
-    let (side, values, best, in_view) = last?;
+        _ => vec![Vector6::zeros()],
+    };
+    let (answer, best, in_view) = starts
+        .into_iter()
+        .filter_map(|x0| climb(camera, samples, &levels, start, x0, &units, admissible))
+        .max_by(|a, b| a.1.total_cmp(&b.1))?;
     Some(Alignment {
-        camera_from_map: current,
+        camera_from_map: answer,
         score: best,
-        start_score: score(camera, &side, samples, &values, start).map(|(s, _)| s),
+        start_score: score(camera, &sharpest.side, samples, &sharpest.values, start)
+            .map(|(s, _)| s),
         in_view,
     })
 }

@@ -22,7 +22,7 @@ use commonrep_data::{project_scans, Camera, DepthRange, ImageF32, LidarScan, Poi
 use commonrep_data::{Projection, Sequence};
 
 use crate::evaluation::pairs::nearest_filled;
-use crate::localization::align::{align, lift_samples, PriorReach};
+use crate::localization::align::{align, lift_samples, sharp_score, PriorReach};
 use crate::matching::{detect_with, match_features, Detector, DetectorSettings, Features};
 use crate::{EvalError, Result};
 use commonrep_train::data::network_depth;
@@ -743,8 +743,21 @@ pub struct Iteration {
     pub estimate: Option<Isometry3<f64>>,
     /// The estimate's error against the truth; `None` while no iteration has succeeded.
     pub error: Option<PoseError>,
-    /// Direct alignment only: the NCC at the starting pose and at the answer.
-    pub alignment_score: Option<(Option<f64>, f64)>,
+    /// Direct alignment only: the NCC at the starting pose, at the answer and at the truth.
+    pub alignment_score: Option<AlignmentScores>,
+}
+
+/// The scores of one direct alignment, all on the same samples and the sharpest level.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AlignmentScores {
+    /// At the pose the iteration started from (`None`: too few samples in view there).
+    pub start: Option<f64>,
+    /// At the answer.
+    pub answer: f64,
+    /// At the true pose, a diagnostic the method never sees: a truth that scores higher than
+    /// the answer means the search missed the optimum; a lower one, that the score itself
+    /// prefers a wrong pose.
+    pub truth: Option<f64>,
 }
 
 /// Everything a frame's localisation needs besides the method.
@@ -954,7 +967,18 @@ pub fn localize_frame(
                 taken,
                 estimate: localised.then_some(current),
                 error: localised.then(|| pose_error(truth, &current)),
-                alignment_score: alignment.map(|a| (a.start_score, a.score)),
+                alignment_score: alignment.map(|a| AlignmentScores {
+                    start: a.start_score,
+                    answer: a.score,
+                    truth: sharp_score(
+                        input.camera,
+                        side,
+                        &rendered,
+                        &samples,
+                        schedule.last().copied().unwrap_or(0.0),
+                        truth,
+                    ),
+                }),
             });
             continue;
         }

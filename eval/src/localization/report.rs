@@ -14,8 +14,8 @@ use commonrep_train::TrainConfig;
 
 use crate::localization::command::LocalizeOptions;
 use crate::localization::pnp::{
-    pose_error, render, Failure, FrameLocalization, Iteration, Lifting, Method, PlausibilityGate,
-    PnpFailure, PoseError, Solver, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
+    pose_error, render, AlignmentScores, Failure, FrameLocalization, Iteration, Lifting, Method,
+    PlausibilityGate, PnpFailure, PoseError, Solver, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
 };
 use crate::report::{mean, median, opt, report_json, run_sentence};
 use crate::run_data::{commit, grey_rgb};
@@ -194,8 +194,8 @@ pub fn stages_table(summaries: &[StageSummary]) -> String {
 /// (on the sharpest level), and how many answers became the estimate.
 pub fn alignment_table(frames: &[FrameResult], iterations: usize) -> String {
     let mut s = String::from(
-        "| method | after | samples lifted | in view at the answer | NCC at the start | NCC at the answer | answers taken |\n\
-         |---|---|---|---|---|---|---|\n",
+        "| method | after | samples lifted | in view at the answer | NCC at the start | NCC at the answer | NCC at the true pose | answers scoring below the truth | answers taken |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
     );
     for method in Method::ALL {
         for k in 0..iterations {
@@ -204,7 +204,7 @@ pub fn alignment_table(frames: &[FrameResult], iterations: usize) -> String {
                 .flat_map(|f| f.results.iter().filter(|r| r.method == method))
                 .filter_map(|r| r.iterations.get(k))
                 .collect();
-            let scored: Vec<(Option<f64>, f64)> =
+            let scored: Vec<AlignmentScores> =
                 its.iter().filter_map(|i| i.alignment_score).collect();
             if scored.is_empty() {
                 continue;
@@ -212,13 +212,19 @@ pub fn alignment_table(frames: &[FrameResult], iterations: usize) -> String {
             let n = its.len().max(1) as f64;
             let _ = writeln!(
                 s,
-                "| {} | iteration {} | {:.0} | {:.0} | {} | {:.3} | {} of {} |",
+                "| {} | iteration {} | {:.0} | {:.0} | {} | {:.3} | {} | {} of {} | {} of {} |",
                 method.label(),
                 k + 1,
                 its.iter().map(|i| i.matches).sum::<usize>() as f64 / n,
                 its.iter().map(|i| i.correspondences).sum::<usize>() as f64 / n,
-                opt(mean(scored.iter().filter_map(|(start, _)| *start)), 3),
-                mean(scored.iter().map(|(_, end)| *end)).unwrap_or(f64::NAN),
+                opt(mean(scored.iter().filter_map(|a| a.start)), 3),
+                mean(scored.iter().map(|a| a.answer)).unwrap_or(f64::NAN),
+                opt(mean(scored.iter().filter_map(|a| a.truth)), 3),
+                scored
+                    .iter()
+                    .filter(|a| a.truth.is_some_and(|t| t > a.answer))
+                    .count(),
+                scored.len(),
                 its.iter().filter(|i| i.taken).count(),
                 its.len()
             );
@@ -267,13 +273,13 @@ pub fn markdown_table(summaries: &[StageSummary]) -> String {
 /// `frames.csv`: per frame and method, a line for the prior and one per iteration.
 pub fn frames_csv(frames: &[FrameResult]) -> String {
     let mut s = String::from(
-        "frame,method,after_iteration,translation_error_m,rotation_error_deg,matches,correspondences,correct_correspondences,pnp_inliers,pose_taken,failure,pnp_cause,ncc_start,ncc_answer\n",
+        "frame,method,after_iteration,translation_error_m,rotation_error_deg,matches,correspondences,correct_correspondences,pnp_inliers,pose_taken,failure,pnp_cause,ncc_start,ncc_answer,ncc_truth\n",
     );
     for f in frames {
         for r in &f.results {
             let _ = writeln!(
                 s,
-                "{},{},0,{:.6},{:.6},,,,,,,,,",
+                "{},{},0,{:.6},{:.6},,,,,,,,,,",
                 f.frame,
                 r.method.key(),
                 r.prior_error.translation_m,
@@ -286,17 +292,15 @@ pub fn frames_csv(frames: &[FrameResult]) -> String {
                         format!("{:.6}", e.rotation_deg),
                     )
                 });
-                let (ncc_start, ncc_answer) =
-                    it.alignment_score
-                        .map_or((String::new(), String::new()), |(start, end)| {
-                            (
-                                start.map_or(String::new(), |v| format!("{v:.6}")),
-                                format!("{end:.6}"),
-                            )
-                        });
+                let value = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.6}"));
+                let (ncc_start, ncc_answer, ncc_truth) = it
+                    .alignment_score
+                    .map_or((String::new(), String::new(), String::new()), |a| {
+                        (value(a.start), value(Some(a.answer)), value(a.truth))
+                    });
                 let _ = writeln!(
                     s,
-                    "{},{},{},{t},{rot},{},{},{},{},{},{},{},{ncc_start},{ncc_answer}",
+                    "{},{},{},{t},{rot},{},{},{},{},{},{},{},{ncc_start},{ncc_answer},{ncc_truth}",
                     f.frame,
                     r.method.key(),
                     k + 1,
