@@ -438,6 +438,33 @@ pub fn align(
     reach: Option<&PriorReach>,
     admissible: &dyn Fn(&Isometry3<f64>) -> bool,
 ) -> Option<Alignment> {
+    align_all(
+        camera,
+        camera_side,
+        rendered_side,
+        samples,
+        start,
+        blurs_px,
+        reach,
+        admissible,
+    )
+    .into_iter()
+    .next()
+}
+
+/// Every climb of [`align`], best score first (one without a `reach`); empty when the start
+/// has no score at any level.
+#[allow(clippy::too_many_arguments)]
+pub fn align_all(
+    camera: &Camera,
+    camera_side: &ImageF32,
+    rendered_side: &ImageF32,
+    samples: &[Sample],
+    start: &Isometry3<f64>,
+    blurs_px: &[f32],
+    reach: Option<&PriorReach>,
+    admissible: &dyn Fn(&Isometry3<f64>) -> bool,
+) -> Vec<Alignment> {
     let f = camera.intrinsics().fx.max(f64::EPSILON);
     let units = Scaled {
         rotation_rad: 1.0 / f,
@@ -451,7 +478,9 @@ pub fn align(
             values: sample_values(&band_pass(rendered_side, blur), samples),
         })
         .collect();
-    let sharpest = levels.last()?;
+    let Some(sharpest) = levels.last() else {
+        return Vec::new();
+    };
     let starts = match (reach, levels.first()) {
         (Some(reach), Some(coarse)) => {
             let step = SAMPLE_STRIDE * ((coarse.blur / 2.0).round() as u32 / SAMPLE_STRIDE).max(1);
@@ -471,15 +500,18 @@ pub fn align(
         }
         _ => vec![Vector6::zeros()],
     };
-    let (answer, best, in_view) = starts
+    let start_score =
+        score(camera, &sharpest.side, samples, &sharpest.values, start).map(|(s, _)| s);
+    let mut found: Vec<Alignment> = starts
         .into_iter()
         .filter_map(|x0| climb(camera, samples, &levels, start, x0, &units, admissible))
-        .max_by(|a, b| a.1.total_cmp(&b.1))?;
-    Some(Alignment {
-        camera_from_map: answer,
-        score: best,
-        start_score: score(camera, &sharpest.side, samples, &sharpest.values, start)
-            .map(|(s, _)| s),
-        in_view,
-    })
+        .map(|(answer, best, in_view)| Alignment {
+            camera_from_map: answer,
+            score: best,
+            start_score,
+            in_view,
+        })
+        .collect();
+    found.sort_by(|a, b| b.score.total_cmp(&a.score));
+    found
 }

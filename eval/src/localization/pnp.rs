@@ -22,7 +22,9 @@ use commonrep_data::{project_scans, Camera, DepthRange, ImageF32, LidarScan, Poi
 use commonrep_data::{Projection, Sequence};
 
 use crate::evaluation::pairs::nearest_filled;
-use crate::localization::align::{align, lift_samples, sharp_score, PriorReach};
+use crate::localization::align::{
+    align_all, lift_samples, sharp_score, Alignment, PriorReach, Sample,
+};
 use crate::matching::{detect_with, match_features, Detector, DetectorSettings, Features};
 use crate::{EvalError, Result};
 use commonrep_train::data::network_depth;
@@ -869,6 +871,173 @@ fn rendered_side(
     })
 }
 
+/// One round of direct alignment from a pose: the samples lifted from the map rendered there
+/// (with the input's margin), the rendered side, and the alignments found, best first
+/// (several with a `reach`: the climbs from the grid's best poses).
+struct AlignRound {
+    samples: Vec<Sample>,
+    rendered: ImageF32,
+    alignments: Vec<Alignment>,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn align_round(
+    input: &LocalizeInput,
+    method: Method,
+    side: &ImageF32,
+    prior: &Isometry3<f64>,
+    current: &Isometry3<f64>,
+    schedule: &[f32],
+    reach: Option<&PriorReach>,
+) -> Result<AlignRound> {
+    let margin = input.render_margin_px;
+    let wide_camera = input.camera.with_margin(margin, margin);
+    let wide = render(&wide_camera, input.map, current, &input.range)?;
+    let rendered = rendered_side(input, method, &wide)?;
+    let samples = lift_samples(&wide_camera, &wide, input.map, current);
+    let admissible = |pose: &Isometry3<f64>| input.gate.is_none_or(|g| g.admits_pose(prior, pose));
+    let alignments = align_all(
+        input.camera,
+        side,
+        &rendered,
+        &samples,
+        current,
+        schedule,
+        reach,
+        &admissible,
+    );
+    Ok(AlignRound {
+        samples,
+        rendered,
+        alignments,
+    })
+}
+
+/// The estimate after one alignment `a` (or none) from `current`, recorded as an iteration;
+/// `localised` says whether any earlier iteration gave an estimate, and is updated.
+#[allow(clippy::too_many_arguments)]
+fn align_iteration(
+    input: &LocalizeInput,
+    side: &ImageF32,
+    prior: &Isometry3<f64>,
+    round: &AlignRound,
+    a: Option<&Alignment>,
+    current: &mut Isometry3<f64>,
+    localised: &mut bool,
+    sharpest_blur: f32,
+) -> Iteration {
+    let truth = &input.map.camera_from_map;
+    let mut taken = false;
+    let failure = match a {
+        None => Some(Failure::TooFewMatches),
+        // The search only visits admissible poses; the gate is asked again so that no accepted
+        // pose lies beyond it whatever the optimiser does.
+        Some(a)
+            if input
+                .gate
+                .is_some_and(|g| !g.admits_pose(prior, &a.camera_from_map)) =>
+        {
+            Some(Failure::Implausible)
+        }
+        Some(a) => {
+            // The same samples scored at the start and at the answer on the sharpest level: an
+            // answer that agrees less than its start is not taken, and the start, the
+            // best-scoring pose the search knows, stays the estimate.
+            if a.start_score.is_none_or(|s| a.score >= s) {
+                *current = a.camera_from_map;
+                taken = true;
+            }
+            *localised = true;
+            None
+        }
+    };
+    Iteration {
+        matches: round.samples.len(),
+        correspondences: a.map_or(0, |a| a.in_view),
+        correct: 0,
+        inliers: 0,
+        failure,
+        taken,
+        estimate: localised.then_some(*current),
+        error: localised.then(|| pose_error(truth, current)),
+        alignment_score: a.map(|a| AlignmentScores {
+            start: a.start_score,
+            answer: a.score,
+            truth: sharp_score(
+                input.camera,
+                side,
+                &round.rendered,
+                &round.samples,
+                sharpest_blur,
+                truth,
+            ),
+        }),
+    }
+}
+
+/// Direct alignment's iterations from `prior`. Each later iteration re-renders at the estimate
+/// and runs the finer half of the schedule (the coarse levels, whose blur biases the optimum,
+/// would only move a near answer away again). With the grid search, every climb of the first
+/// iteration is a hypothesis followed through the later iterations, and the one whose estimate
+/// scores best at the end, on the map rendered at that estimate, is the answer: scored from
+/// the prior's rendering, wrong poses can agree better than the truth (the report's truth
+/// column shows it), while a rendering at the pose itself compares like with like.
+#[allow(clippy::too_many_arguments)]
+fn align_iterations(
+    input: &LocalizeInput,
+    method: Method,
+    side: &ImageF32,
+    prior: &Isometry3<f64>,
+    iterations: usize,
+    blurs_px: &[f32],
+    grid_search: bool,
+) -> Result<Vec<Iteration>> {
+    let sharpest = blurs_px.last().copied().unwrap_or(0.0);
+    let finer = &blurs_px[blurs_px.len() / 2..];
+    let first = align_round(
+        input,
+        method,
+        side,
+        prior,
+        prior,
+        blurs_px,
+        grid_search.then_some(&input.reach),
+    )?;
+    let hypotheses: Vec<Option<&Alignment>> = if first.alignments.is_empty() {
+        vec![None]
+    } else {
+        first.alignments.iter().map(Some).collect()
+    };
+    let mut best: Option<(f64, Vec<Iteration>)> = None;
+    for a in hypotheses {
+        let mut current = *prior;
+        let mut localised = false;
+        let mut out = vec![align_iteration(
+            input, side, prior, &first, a, &mut current, &mut localised, sharpest,
+        )];
+        for _ in 1..iterations {
+            let round = align_round(input, method, side, prior, &current, finer, None)?;
+            let a = round.alignments.first();
+            out.push(align_iteration(
+                input, side, prior, &round, a, &mut current, &mut localised, sharpest,
+            ));
+        }
+        // The score of the final estimate on the last rendering: the answer's if it was
+        // taken, else the start's (the estimate stayed there).
+        let last = out.last().and_then(|it| it.alignment_score);
+        let end = last.map_or(NO_SCORE_RANK, |s| {
+            s.start.map_or(s.answer, |start| start.max(s.answer))
+        });
+        if best.as_ref().is_none_or(|(b, _)| end > *b) {
+            best = Some((end, out));
+        }
+    }
+    Ok(best.map(|(_, out)| out).unwrap_or_default())
+}
+
+/// Ranks a hypothesis without any score below every NCC.
+const NO_SCORE_RANK: f64 = -2.0;
+
 /// Localises one frame: `iterations` rounds of render, match, lift, PnP, each starting from the
 /// previous estimate.
 pub fn localize_frame(
@@ -897,91 +1066,25 @@ pub fn localize_frame(
         )?),
         _ => None,
     };
+    if let (
+        Solver::Align {
+            blurs_px,
+            grid_search,
+        },
+        Some(side),
+    ) = (&input.solver, &camera_side)
+    {
+        return Ok(FrameLocalization {
+            method,
+            prior_error: pose_error(truth, prior),
+            iterations: align_iterations(input, method, side, prior, iterations, blurs_px, *grid_search)?,
+        });
+    }
     let mut current = *prior;
     let mut localised = false;
     let mut evidence: Vec<Correspondence> = Vec::new();
     let mut out = Vec::with_capacity(iterations);
     for _ in 0..iterations {
-        if let (
-            Solver::Align {
-                blurs_px,
-                grid_search,
-            },
-            Some(side),
-        ) = (&input.solver, &camera_side)
-        {
-            let margin = input.render_margin_px;
-            let wide_camera = input.camera.with_margin(margin, margin);
-            let wide = render(&wide_camera, input.map, &current, &input.range)?;
-            let rendered = rendered_side(input, method, &wide)?;
-            let samples = lift_samples(&wide_camera, &wide, input.map, &current);
-            // Later iterations start near an answer: the coarse levels, whose blur biases the
-            // optimum, would only move it away again.
-            let schedule = if out.is_empty() {
-                &blurs_px[..]
-            } else {
-                &blurs_px[blurs_px.len() / 2..]
-            };
-            let admissible =
-                |pose: &Isometry3<f64>| input.gate.is_none_or(|g| g.admits_pose(prior, pose));
-            let alignment = align(
-                input.camera,
-                side,
-                &rendered,
-                &samples,
-                &current,
-                schedule,
-                (*grid_search && out.is_empty()).then_some(&input.reach),
-                &admissible,
-            );
-            let mut taken = false;
-            let failure = match &alignment {
-                None => Some(Failure::TooFewMatches),
-                // The search only visits admissible poses; the gate is asked again so that no
-                // accepted pose lies beyond it whatever the optimiser does.
-                Some(a)
-                    if input
-                        .gate
-                        .is_some_and(|g| !g.admits_pose(prior, &a.camera_from_map)) =>
-                {
-                    Some(Failure::Implausible)
-                }
-                Some(a) => {
-                    // The same samples scored at the start and at the answer on the sharpest
-                    // level: an answer that agrees less than its start is not taken, and the
-                    // start, the best-scoring pose the search knows, stays the estimate.
-                    if a.start_score.is_none_or(|s| a.score >= s) {
-                        current = a.camera_from_map;
-                        taken = true;
-                    }
-                    localised = true;
-                    None
-                }
-            };
-            out.push(Iteration {
-                matches: samples.len(),
-                correspondences: alignment.map_or(0, |a| a.in_view),
-                correct: 0,
-                inliers: 0,
-                failure,
-                taken,
-                estimate: localised.then_some(current),
-                error: localised.then(|| pose_error(truth, &current)),
-                alignment_score: alignment.map(|a| AlignmentScores {
-                    start: a.start_score,
-                    answer: a.score,
-                    truth: sharp_score(
-                        input.camera,
-                        side,
-                        &rendered,
-                        &samples,
-                        schedule.last().copied().unwrap_or(0.0),
-                        truth,
-                    ),
-                }),
-            });
-            continue;
-        }
         let projection = render(input.camera, input.map, &current, &input.range)?;
         // Only the ground-truth check has no camera-side features.
         let (matches, correspondences) = match &image_features {
