@@ -71,3 +71,61 @@ fn flex_ndarray_and_wgpu_agree_on_the_same_weights() {
         }
     }
 }
+
+/// The gradient of a convolution's input on `backend`: `sum(conv2d(x, w) * r)` for fixed `x`,
+/// `w` and `r`, differentiated by Burn's autodiff.
+fn conv_input_gradient(
+    backend: Backend,
+    kernel: usize,
+    options: burn::tensor::ops::ConvOptions<2>,
+) -> Vec<f32> {
+    let device = backend.device().autodiff();
+    let (c_in, c_out, h, w) = (3, 5, 9, 11);
+    let values = |n: usize, k: usize| -> Vec<f32> {
+        (0..n)
+            .map(|i| (((i * k) % 97) as f32 / 48.0) - 1.0)
+            .collect()
+    };
+    let x = Tensor::<4>::from_data(
+        TensorData::new(values(2 * c_in * h * w, 31), [2, c_in, h, w]),
+        &device,
+    )
+    .require_grad();
+    let weight = Tensor::<4>::from_data(
+        TensorData::new(
+            values(c_out * c_in * kernel * kernel, 17),
+            [c_out, c_in, kernel, kernel],
+        ),
+        &device,
+    );
+    let y = burn::tensor::module::conv2d(x.clone(), weight, None, options);
+    let r = Tensor::<4>::from_data(
+        TensorData::new(values(y.shape().num_elements(), 13), y.shape()),
+        &device,
+    );
+    let grads = (y * r).sum().backward();
+    x.grad(&grads).unwrap().try_into_vec_as::<f32>().unwrap()
+}
+
+#[test]
+fn flex_convolution_input_gradients_match_ndarray() {
+    use burn::tensor::ops::ConvOptions;
+    // The gradients that training takes through every convolution, on both CPU backends'
+    // own convolution kernels (flex: direct transposed-convolution loops; ndarray: its own),
+    // for the padding, dilation and stride cases a network can configure.
+    for (kernel, options) in [
+        (3, ConvOptions::new([1, 1], [1, 1], [1, 1], 1)),
+        (3, ConvOptions::new([1, 1], [0, 0], [1, 1], 1)),
+        (3, ConvOptions::new([1, 1], [2, 2], [2, 2], 1)),
+        (1, ConvOptions::new([1, 1], [0, 0], [1, 1], 1)),
+        (3, ConvOptions::new([2, 2], [1, 1], [1, 1], 1)),
+        (3, ConvOptions::new([1, 1], [3, 3], [1, 1], 1)),
+    ] {
+        let flex = conv_input_gradient(Backend::Flex, kernel, options.clone());
+        let ndarray = conv_input_gradient(Backend::Ndarray, kernel, options.clone());
+        assert_eq!(flex.len(), ndarray.len());
+        assert!(flex.iter().any(|v| v.abs() > 1e-3), "{options:?}");
+        let d = max_difference(&flex, &ndarray);
+        assert!(d < 1e-4, "{kernel}x{kernel} {options:?}: {d}");
+    }
+}
