@@ -1013,13 +1013,27 @@ fn align_iterations(
         let mut current = *prior;
         let mut localised = false;
         let mut out = vec![align_iteration(
-            input, side, prior, &first, a, &mut current, &mut localised, sharpest,
+            input,
+            side,
+            prior,
+            &first,
+            a,
+            &mut current,
+            &mut localised,
+            sharpest,
         )];
         for _ in 1..iterations {
             let round = align_round(input, method, side, prior, &current, finer, None)?;
             let a = round.alignments.first();
             out.push(align_iteration(
-                input, side, prior, &round, a, &mut current, &mut localised, sharpest,
+                input,
+                side,
+                prior,
+                &round,
+                a,
+                &mut current,
+                &mut localised,
+                sharpest,
             ));
         }
         // The score of the final estimate on the last rendering: the answer's if it was
@@ -1077,7 +1091,15 @@ pub fn localize_frame(
         return Ok(FrameLocalization {
             method,
             prior_error: pose_error(truth, prior),
-            iterations: align_iterations(input, method, side, prior, iterations, blurs_px, *grid_search)?,
+            iterations: align_iterations(
+                input,
+                method,
+                side,
+                prior,
+                iterations,
+                blurs_px,
+                *grid_search,
+            )?,
         });
     }
     let mut current = *prior;
