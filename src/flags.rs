@@ -12,7 +12,7 @@ use commonrep_data::camera::ImageSize;
 use commonrep_data::synth::{Appearance, SceneKind, SynthCamera, SynthConfig};
 use commonrep_data::{DataError, FrameRange};
 use commonrep_eval::evaluation::command::{EvalOptions, PairLimit};
-use commonrep_eval::localization::align::DEFAULT_BLURS_PX;
+use commonrep_eval::localization::align::{DEFAULT_BLURS_PX, GRID_CLIMBS};
 use commonrep_eval::localization::command::{
     LocalizeOptions, DEFAULT_GATE_FACTOR, DEFAULT_GATE_MIN_INLIERS, DEFAULT_MAX_ROTATION_DEG,
     DEFAULT_MAX_TRANSLATION_M,
@@ -403,6 +403,10 @@ pub struct LocalizeArgs {
     /// on a map rendered beyond the view, and climb from the best few.
     #[arg(long)]
     pub align_grid_search: bool,
+    /// Direct alignment's grid search: how many of the grid's best poses climb and are
+    /// followed as hypotheses (besides the prior).
+    #[arg(long, default_value_t = GRID_CLIMBS)]
+    pub align_grid_climbs: usize,
     #[arg(long, default_value = "flex")]
     pub backend: Backend,
     /// Report folder (must not exist, or be empty).
@@ -440,6 +444,7 @@ impl LocalizeArgs {
                 SolverName::Align => Solver::Align {
                     blurs_px: self.align_blurs.clone(),
                     grid_search: self.align_grid_search,
+                    grid_climbs: self.align_grid_climbs,
                 },
             },
         }

@@ -9,7 +9,7 @@ use commonrep_data::sampler::SplitMix64;
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{Camera, DepthRange, ImageF32, Sequence};
 use commonrep_eval::localization::align::{
-    align, band_pass, lift_samples, sample_values, score, PriorReach, DEFAULT_BLURS_PX,
+    align, band_pass, lift_samples, sample_values, score, PriorReach, DEFAULT_BLURS_PX, GRID_CLIMBS,
 };
 use commonrep_eval::localization::command::render_margin;
 use commonrep_eval::localization::pnp::{
@@ -333,6 +333,7 @@ fn direct_alignment_in_localize_frame_is_gated_and_iterates() {
     inp.solver = Solver::Align {
         blurs_px: DEFAULT_BLURS_PX.to_vec(),
         grid_search: false,
+        grid_climbs: 0,
     };
     // From 0.51 m and 3.6 degrees off, every iteration's estimate is within 0.15 m and 0.75
     // degrees (measured: 0.14 m / 0.49 degrees after the first, 0.07 m / 0.14 degrees after the
@@ -393,6 +394,7 @@ fn the_grid_search_reaches_a_prior_the_climb_alone_does_not() {
     inp.solver = Solver::Align {
         blurs_px: DEFAULT_BLURS_PX.to_vec(),
         grid_search: true,
+        grid_climbs: GRID_CLIMBS,
     };
     inp.render_margin_px = render_margin(&inp.solver, &camera, &reach, 16);
     // f tan(10 deg) of the 248x72 view, rounded up to a multiple of 8.
@@ -406,6 +408,7 @@ fn the_grid_search_reaches_a_prior_the_climb_alone_does_not() {
     let climb_only = Solver::Align {
         blurs_px: DEFAULT_BLURS_PX.to_vec(),
         grid_search: false,
+        grid_climbs: 0,
     };
     assert_eq!(render_margin(&climb_only, &camera, &reach, 16), 0);
     inp.solver = climb_only;
@@ -776,6 +779,7 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
     assert_ok(&o);
     let json: serde_json::Value = read_json(&searched.join("report.json"));
     assert_eq!(json["align_grid_search"], true);
+    assert_eq!(json["align_grid_climbs"], GRID_CLIMBS);
     let margin = json["render_margin_px"].as_u64().unwrap();
     assert!(margin > 0, "{json}");
     let md = std::fs::read_to_string(searched.join("report.md")).unwrap();
@@ -793,6 +797,16 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
         (
             vec!["--map-without-own-scan"],
             "--map-without-own-scan leaves an empty map: it needs a map radius of at least 1",
+        ),
+        (
+            vec![
+                "--solver",
+                "align",
+                "--align-grid-search",
+                "--align-grid-climbs",
+                "0",
+            ],
+            "--align-grid-climbs 0 must be in [1, 64]",
         ),
         (
             vec!["--solver", "align", "--align-blurs", "8,100"],

@@ -37,7 +37,7 @@ pub const MIN_SAMPLES: usize = 200;
 pub const GRID_ROTATIONS: usize = 5;
 /// The grid search's offsets per translation axis.
 pub const GRID_TRANSLATIONS: usize = 3;
-/// The grid's best offsets that are climbed at the first level; the best climb goes on.
+/// The grid's best offsets that climb, by default (`--align-grid-climbs`).
 pub const GRID_CLIMBS: usize = 4;
 /// The band pass's local mean is blurred this many times the level's blur.
 pub const BAND_PASS_RATIO: f32 = 4.0;
@@ -278,6 +278,15 @@ pub struct PriorReach {
     pub rotation_deg: f64,
 }
 
+/// A grid search before the climbs: over the priors' `reach`, keeping the `climbs` best poses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GridSearch {
+    /// How far the priors may lie from the truth.
+    pub reach: PriorReach,
+    /// How many of the grid's best poses climb (besides the start).
+    pub climbs: usize,
+}
+
 /// `count` offsets spread evenly over `[-reach, reach]`; the single offset 0 for a count of 1.
 fn grid_axis(count: usize, reach: f64) -> Vec<f64> {
     if count <= 1 {
@@ -299,7 +308,7 @@ fn thinned(samples: &[Sample], values: &[f64], step: u32) -> (Vec<Sample>, Vec<f
         .unzip()
 }
 
-/// The offsets (search units) to climb from: the [`GRID_CLIMBS`] best of a grid over the
+/// The offsets (search units) to climb from: the `climbs` best of a grid over the
 /// priors' reach ([`GRID_ROTATIONS`] per rotation axis, [`GRID_TRANSLATIONS`] per translation
 /// axis), best first, and the start itself (offset 0) if it is not among them. Offsets the
 /// `objective` gives no score are never chosen.
@@ -307,6 +316,7 @@ fn grid_starts(
     objective: &mut dyn FnMut(&Vector6<f64>) -> f64,
     rotation_units: f64,
     translation_units: f64,
+    climbs: usize,
 ) -> Vec<Vector6<f64>> {
     let rotations = grid_axis(GRID_ROTATIONS, rotation_units);
     let translations = grid_axis(GRID_TRANSLATIONS, translation_units);
@@ -329,7 +339,7 @@ fn grid_starts(
         }
     }
     scored.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let mut starts: Vec<Vector6<f64>> = scored.iter().take(GRID_CLIMBS).map(|s| s.1).collect();
+    let mut starts: Vec<Vector6<f64>> = scored.iter().take(climbs).map(|s| s.1).collect();
     if !starts.contains(&Vector6::zeros()) {
         starts.push(Vector6::zeros());
     }
@@ -422,7 +432,7 @@ fn climb(
 
 /// Aligns the samples (lifted from `rendered_side`) to the camera side from `start` through the
 /// blur schedule `blurs_px` (coarse to fine), searching only poses `admissible` admits; `None`
-/// when the start has no score at any level (too few samples in view). With a `reach`, a grid
+/// when the start has no score at any level (too few samples in view). With a `grid`, a grid
 /// of poses over it is scored first on the coarsest level ([`grid_starts`]), and the best few
 /// and the start each climb through the whole schedule; the climb that ends with the best
 /// score on the sharpest level wins (the coarse levels' wide basins also let wrong poses score
@@ -435,7 +445,7 @@ pub fn align(
     samples: &[Sample],
     start: &Isometry3<f64>,
     blurs_px: &[f32],
-    reach: Option<&PriorReach>,
+    grid: Option<&GridSearch>,
     admissible: &dyn Fn(&Isometry3<f64>) -> bool,
 ) -> Option<Alignment> {
     align_all(
@@ -445,14 +455,14 @@ pub fn align(
         samples,
         start,
         blurs_px,
-        reach,
+        grid,
         admissible,
     )
     .into_iter()
     .next()
 }
 
-/// Every climb of [`align`], best score first (one without a `reach`); empty when the start
+/// Every climb of [`align`], best score first (one without a `grid`); empty when the start
 /// has no score at any level.
 #[allow(clippy::too_many_arguments)]
 pub fn align_all(
@@ -462,7 +472,7 @@ pub fn align_all(
     samples: &[Sample],
     start: &Isometry3<f64>,
     blurs_px: &[f32],
-    reach: Option<&PriorReach>,
+    grid: Option<&GridSearch>,
     admissible: &dyn Fn(&Isometry3<f64>) -> bool,
 ) -> Vec<Alignment> {
     let f = camera.intrinsics().fx.max(f64::EPSILON);
@@ -481,8 +491,8 @@ pub fn align_all(
     let Some(sharpest) = levels.last() else {
         return Vec::new();
     };
-    let starts = match (reach, levels.first()) {
-        (Some(reach), Some(coarse)) => {
+    let starts = match (grid, levels.first()) {
+        (Some(grid), Some(coarse)) => {
             let step = SAMPLE_STRIDE * ((coarse.blur / 2.0).round() as u32 / SAMPLE_STRIDE).max(1);
             let (few, few_values) = thinned(samples, &coarse.values, step);
             grid_starts(
@@ -494,8 +504,9 @@ pub fn align_all(
                     score(camera, &coarse.side, &few, &few_values, &pose)
                         .map_or(NO_SCORE, |(s, _)| s)
                 },
-                reach.rotation_deg.to_radians() / units.rotation_rad,
-                reach.translation_m / units.translation_m,
+                grid.reach.rotation_deg.to_radians() / units.rotation_rad,
+                grid.reach.translation_m / units.translation_m,
+                grid.climbs,
             )
         }
         _ => vec![Vector6::zeros()],

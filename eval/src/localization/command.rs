@@ -71,6 +71,10 @@ pub struct LocalizeOptions {
 /// image into a constant).
 pub const MAX_ALIGN_BLUR_PX: f32 = 32.0;
 
+/// The most grid poses that climb: each is followed through every iteration, at the cost of
+/// a climb and a rendering (and a depth CR) per iteration.
+pub const MAX_GRID_CLIMBS: usize = 64;
+
 /// The gate's default margin over the farthest prior.
 pub const DEFAULT_GATE_FACTOR: f64 = 1.25;
 /// The gate's default least number of PnP inliers.
@@ -149,6 +153,19 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
                 format!(
                     "{blurs_px:?} must be one or more blurs in [0, {MAX_ALIGN_BLUR_PX}] pixels"
                 ),
+            );
+        }
+    }
+    if let Solver::Align {
+        grid_search: true,
+        grid_climbs,
+        ..
+    } = &options.solver
+    {
+        if !(1..=MAX_GRID_CLIMBS).contains(grid_climbs) {
+            return bad(
+                "align_grid_climbs",
+                format!("{grid_climbs} must be in [1, {MAX_GRID_CLIMBS}]"),
             );
         }
     }

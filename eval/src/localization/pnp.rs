@@ -23,7 +23,7 @@ use commonrep_data::{Projection, Sequence};
 
 use crate::evaluation::pairs::nearest_filled;
 use crate::localization::align::{
-    align_all, lift_samples, sharp_score, Alignment, PriorReach, Sample,
+    align_all, lift_samples, sharp_score, Alignment, GridSearch, PriorReach, Sample,
 };
 use crate::matching::{detect_with, match_features, Detector, DetectorSettings, Features};
 use crate::{EvalError, Result};
@@ -815,6 +815,8 @@ pub enum Solver {
         /// ([`LocalizeInput::reach`]) on a map rendered [`LocalizeInput::render_margin_px`]
         /// beyond the view, and climb from the best few.
         grid_search: bool,
+        /// How many of the grid's best poses climb and are followed as hypotheses.
+        grid_climbs: usize,
     },
 }
 
@@ -873,7 +875,7 @@ fn rendered_side(
 
 /// One round of direct alignment from a pose: the samples lifted from the map rendered there
 /// (with the input's margin), the rendered side, and the alignments found, best first
-/// (several with a `reach`: the climbs from the grid's best poses).
+/// (several with a grid search: the climbs from the grid's best poses).
 struct AlignRound {
     samples: Vec<Sample>,
     rendered: ImageF32,
@@ -888,7 +890,7 @@ fn align_round(
     prior: &Isometry3<f64>,
     current: &Isometry3<f64>,
     schedule: &[f32],
-    reach: Option<&PriorReach>,
+    grid: Option<&GridSearch>,
 ) -> Result<AlignRound> {
     let margin = input.render_margin_px;
     let wide_camera = input.camera.with_margin(margin, margin);
@@ -903,7 +905,7 @@ fn align_round(
         &samples,
         current,
         schedule,
-        reach,
+        grid,
         &admissible,
     );
     Ok(AlignRound {
@@ -990,19 +992,11 @@ fn align_iterations(
     prior: &Isometry3<f64>,
     iterations: usize,
     blurs_px: &[f32],
-    grid_search: bool,
+    grid: Option<GridSearch>,
 ) -> Result<Vec<Iteration>> {
     let sharpest = blurs_px.last().copied().unwrap_or(0.0);
     let finer = &blurs_px[blurs_px.len() / 2..];
-    let first = align_round(
-        input,
-        method,
-        side,
-        prior,
-        prior,
-        blurs_px,
-        grid_search.then_some(&input.reach),
-    )?;
+    let first = align_round(input, method, side, prior, prior, blurs_px, grid.as_ref())?;
     let hypotheses: Vec<Option<&Alignment>> = if first.alignments.is_empty() {
         vec![None]
     } else {
@@ -1084,6 +1078,7 @@ pub fn localize_frame(
         Solver::Align {
             blurs_px,
             grid_search,
+            grid_climbs,
         },
         Some(side),
     ) = (&input.solver, &camera_side)
@@ -1098,7 +1093,10 @@ pub fn localize_frame(
                 prior,
                 iterations,
                 blurs_px,
-                *grid_search,
+                grid_search.then_some(GridSearch {
+                    reach: input.reach,
+                    climbs: *grid_climbs,
+                }),
             )?,
         });
     }

@@ -534,6 +534,7 @@ pub fn write_report(
         Solver::Align {
             blurs_px,
             grid_search,
+            grid_climbs,
         } => (
             format!(
                 "Each iteration renders the map at the current estimate and aligns it directly, without keypoints: every {}nd rendered pixel in each direction with a measured map point within {} px \
@@ -552,7 +553,7 @@ pub fn write_report(
                         render_margin_px,
                         crate::localization::align::GRID_ROTATIONS,
                         crate::localization::align::GRID_TRANSLATIONS,
-                        crate::localization::align::GRID_CLIMBS,
+                        grid_climbs,
                     )
                 } else {
                     String::new()
@@ -652,6 +653,17 @@ pub fn write_report(
                     }
                 )
                 .into(),
+            ),
+            (
+                "align_grid_climbs",
+                match options.solver {
+                    Solver::Align {
+                        grid_search: true,
+                        grid_climbs,
+                        ..
+                    } => grid_climbs.into(),
+                    _ => serde_json::Value::Null,
+                },
             ),
             ("render_margin_px", render_margin_px.into()),
             ("map_points_mean", mean_points.into()),
