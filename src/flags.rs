@@ -299,6 +299,13 @@ pub struct EvalArgs {
     /// validation split: how well it fits what it trained on, next to the held-out figures.
     #[arg(long, value_name = "K")]
     pub training_source: Option<usize>,
+    /// Score against local maps of the scans within R frames instead of the run's depth input
+    /// (as `data.local_map.radius`; 0: the own scans).
+    #[arg(long, value_name = "R")]
+    pub local_map_radius: Option<usize>,
+    /// With --local-map-radius: leave each frame's own scan out of its map.
+    #[arg(long)]
+    pub local_map_without_own_scan: bool,
     #[command(flatten)]
     pub detectors: DetectorArgs,
     #[arg(long, default_value = "flex")]
@@ -339,6 +346,13 @@ impl EvalArgs {
             data: self.data.source(),
             training_source: self.training_source,
             detector_settings: self.detectors.settings(),
+            // The own-scan flag alone still asks for a map, so that it is refused, not ignored.
+            local_map: (self.local_map_radius.is_some() || self.local_map_without_own_scan).then(
+                || commonrep_train::config::LocalMapConfig {
+                    radius: self.local_map_radius.unwrap_or(0),
+                    own_scan: !self.local_map_without_own_scan,
+                },
+            ),
             ..EvalOptions::default()
         }
     }

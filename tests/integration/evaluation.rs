@@ -360,6 +360,56 @@ fn end_to_end_report_and_bad_input() {
     );
     assert_fails_with(&o, &["--sift-contrast-threshold", "above 0"]);
     assert!(!dir.path().join("report_bad").exists());
+    // The run trained on own scans, scored against local maps of the neighbouring scans: the
+    // report says so, and the depth side differs from the own-scan evaluation's.
+    let out_map = dir.path().join("report_map");
+    assert_ok(&report_cli(
+        "eval",
+        &run,
+        &out_map,
+        &[
+            "--pairs",
+            "9",
+            "--local-map-radius",
+            "1",
+            "--local-map-without-own-scan",
+        ],
+    ));
+    let json = read_json(&out_map.join("report.json"));
+    assert_eq!(
+        (
+            json["local_map_radius"].as_u64(),
+            json["local_map_own_scan"].as_bool()
+        ),
+        (Some(1), Some(false))
+    );
+    let md = std::fs::read_to_string(out_map.join("report.md")).unwrap();
+    assert!(
+        md.contains("depth input: local maps of the scans within 1 frames, without the own scan"),
+        "{md}"
+    );
+    assert_ne!(
+        std::fs::read(out_map.join("cr_panel_0.png")).unwrap(),
+        std::fs::read(out_all.join("cr_panel_0.png")).unwrap()
+    );
+    assert_eq!(
+        read_json(&out_all.join("report.json"))["local_map_radius"],
+        0
+    );
+    for (args, needle) in [
+        (
+            vec!["--local-map-without-own-scan"],
+            "--local-map-without-own-scan leaves an empty map",
+        ),
+        (
+            vec!["--local-map-radius", "9"],
+            "--local-map-radius 9 is more than 8",
+        ),
+    ] {
+        let bad = dir.path().join("report_bad_map");
+        assert_fails_with(&report_cli("eval", &run, &bad, &args), &[needle]);
+        assert!(!bad.exists());
+    }
     // A gap that leaves no pair: a clear error, no report folder.
     let out2 = dir.path().join("report2");
     let o = report_cli("eval", &run, &out2, &["--gap", "6"]);

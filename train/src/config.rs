@@ -158,6 +158,36 @@ impl LocalMapConfig {
     pub fn is_own_scan(&self) -> bool {
         *self == LocalMapConfig::default()
     }
+
+    /// What is wrong with these settings, as `(key below data.local_map, why)`.
+    pub fn problem(&self) -> Option<(&'static str, String)> {
+        if self.radius > MAX_LOCAL_MAP_RADIUS {
+            return Some((
+                "radius",
+                format!("{} is more than {MAX_LOCAL_MAP_RADIUS}", self.radius),
+            ));
+        }
+        if self.radius == 0 && !self.own_scan {
+            return Some((
+                "own_scan",
+                "false leaves an empty map: it needs a radius of at least 1".into(),
+            ));
+        }
+        None
+    }
+
+    /// The depth input in words, for reports.
+    pub fn describe(&self) -> String {
+        match (self.radius, self.own_scan) {
+            (0, _) => "each frame's own scans".into(),
+            (r, true) => {
+                format!("local maps of the scans within {r} frames, the own scan included")
+            }
+            (r, false) => {
+                format!("local maps of the scans within {r} frames, without the own scan")
+            }
+        }
+    }
 }
 
 /// Augmentation of Common Edges training samples; validation and evaluation stay full-size and
@@ -753,17 +783,13 @@ impl TrainConfig {
                 format!("{} is not a non-negative number", self.loss.cross_weight),
             );
         }
-        let m = &self.data.local_map;
-        if m.radius > MAX_LOCAL_MAP_RADIUS {
+        if let Some((key, why)) = self.data.local_map.problem() {
             return bad(
-                "data.local_map.radius",
-                format!("{} is more than {MAX_LOCAL_MAP_RADIUS}", m.radius),
-            );
-        }
-        if m.radius == 0 && !m.own_scan {
-            return bad(
-                "data.local_map.own_scan",
-                "false leaves an empty map: it needs data.local_map.radius of at least 1".into(),
+                match key {
+                    "radius" => "data.local_map.radius",
+                    _ => "data.local_map.own_scan",
+                },
+                why,
             );
         }
         let a = &self.data.augment;

@@ -8,7 +8,7 @@ use opencv::prelude::*;
 
 use commonrep_data::image_io::{check_new_folder, colorize_depth, save_rgb, write_folder_atomic};
 use commonrep_data::FrameRange;
-use commonrep_train::config::DataSource;
+use commonrep_train::config::{DataSource, LocalMapConfig};
 use commonrep_train::data::{network_camera, open_source, prepare};
 use commonrep_train::inference::Run;
 use commonrep_train::plot::{captioned_grid, titled};
@@ -63,6 +63,9 @@ pub struct EvalOptions {
     /// Detector settings of the CR, baseline and control rows (the image-vs-image row keeps
     /// OpenCV's defaults).
     pub detector_settings: DetectorSettings,
+    /// Another depth input than the run's: score the image against these local maps (a run
+    /// trained on own scans against the maps it would localise in, or the reverse).
+    pub local_map: Option<LocalMapConfig>,
 }
 
 impl Default for EvalOptions {
@@ -76,6 +79,7 @@ impl Default for EvalOptions {
             data: None,
             training_source: None,
             detector_settings: DetectorSettings::default(),
+            local_map: None,
         }
     }
 }
@@ -198,7 +202,23 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             "the run's validation split".to_string(),
         ),
     };
-    let (data, source, range) = test_data(&run, split, options.frames)?;
+    let (mut data, source, range) = test_data(&run, split, options.frames)?;
+    if let Some(map) = &options.local_map {
+        if let Some((key, why)) = map.problem() {
+            return Err(match key {
+                "radius" => EvalError::Option {
+                    option: "local_map_radius",
+                    why,
+                },
+                _ => EvalError::Option {
+                    option: "local_map_without_own_scan",
+                    why: "leaves an empty map: it needs a local map radius of at least 1".into(),
+                },
+            });
+        }
+        data.local_map = map.clone();
+    }
+    let depth_input = data.local_map.describe();
     let data = &data;
     let seq = open_source(&source)?;
     let camera = network_camera(&seq, data, &source)?;
@@ -237,7 +257,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     let commit = commit();
     let table = markdown_table(&rows);
     let markdown = format!(
-        "# commonrep evaluation\n\n{}, {pairs} pairs of frames t and t+{} ({pairs_asked}) from {} frames {range} ({split_label}), on {}.\n\n{table}\n\
+        "# commonrep evaluation\n\n{}, {pairs} pairs of frames t and t+{} ({pairs_asked}) from {} frames {range} ({split_label}), on {}; depth input: {depth_input}.\n\n{table}\n\
          Distances are mean descriptor distances of the cross-checked matches divided by the image-vs-image row's (paper table 1). \
          Reprojection error: mean over RANSAC inliers under the fitted model (homography for t vs t, fundamental matrix for t vs t+k), 3 px threshold. \
          Ground-truth error: pixel distance for t vs t; for t vs t+k the depth-side keypoint lifted with its depth, moved with the relative pose and projected (only where poses are known). \
@@ -262,6 +282,8 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             ("pairs_asked", options.pairs.into()),
             ("pairs_available", available.into()),
             ("gap", options.gap.into()),
+            ("local_map_radius", data.local_map.radius.into()),
+            ("local_map_own_scan", data.local_map.own_scan.into()),
             ("orb_features", settings.orb_features.into()),
             (
                 "sift_contrast_threshold",
