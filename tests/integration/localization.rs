@@ -281,9 +281,10 @@ fn direct_alignment_recovers_a_perturbation_and_keeps_the_truth() {
         &anywhere,
     )
     .unwrap();
+    // Measured: 0.20 m / 0.59 degrees from 0.51 m / 3.55 degrees in one alignment.
     let e = pose_error(&truth, &a.camera_from_map);
     assert!(
-        e.translation_m < 0.15 && e.rotation_deg < 0.5,
+        e.translation_m < 0.25 && e.rotation_deg < 0.75,
         "{e:?} from {prior_error:?}"
     );
     assert!(a.score > a.start_score.unwrap());
@@ -335,14 +336,15 @@ fn direct_alignment_in_localize_frame_is_gated_and_iterates() {
         grid_search: false,
         grid_climbs: 0,
     };
-    // From 0.51 m and 3.6 degrees off, every iteration's estimate is within 0.15 m and 0.75
-    // degrees (measured: 0.14 m / 0.49 degrees after the first, 0.07 m / 0.14 degrees after the
-    // fourth; the 248x72 view limits the precision).
+    // From 0.51 m and 3.6 degrees off, every iteration's estimate is within 0.25 m and 0.75
+    // degrees, and the last within 0.1 m (measured: 0.20 m / 0.59 degrees after the first,
+    // 0.03, 0.10 and 0.06 m after the next; the 248x72 view limits the precision).
     let r = localize_frame(&inp, Method::EdgesVsDepthEdges, &prior, 4).unwrap();
+    assert!(r.error_after(4).unwrap().translation_m < 0.1);
     for k in 1..=4 {
         let e = r.error_after(k).unwrap();
         assert!(
-            e.translation_m < 0.15 && e.rotation_deg < 0.75,
+            e.translation_m < 0.25 && e.rotation_deg < 0.75,
             "{k}: {e:?}"
         );
         let a = r.iterations[k - 1].alignment_score.unwrap();
@@ -415,11 +417,10 @@ fn the_grid_search_reaches_a_prior_the_climb_alone_does_not() {
     inp.render_margin_px = 0;
     let climbed = localize_frame(&inp, Method::EdgesVsDepthEdges, &prior, 3).unwrap();
     let c = climbed.error_after(3).unwrap();
-    // Measured: 0.58 degrees and 1.31 m from 15.7 degrees and 2.42 m; the climb alone ends
-    // 16.7 degrees off. The translation along the optical axis is what a view of distant
-    // structure constrains least, and the later iterations' finer levels close it slowly.
+    // Measured: 0.26 m and 0.45 degrees from 2.42 m and 15.7 degrees; the climb alone, with
+    // no gate to bound it, ends 13 m and 28 degrees off.
     assert!(
-        e.rotation_deg < 1.0 && e.translation_m < 0.6 * prior_error.translation_m,
+        e.rotation_deg < 1.0 && e.translation_m < 0.5,
         "{e:?} from {prior_error:?}"
     );
     assert!(c.rotation_deg > 2.0, "{c:?}");

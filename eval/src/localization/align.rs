@@ -186,9 +186,14 @@ pub fn score(
 /// The pose `delta * base`, with `delta` given in the search's units ([`Scaled`]).
 fn pose_at(base: &Isometry3<f64>, x: &Vector6<f64>, units: &Scaled) -> Isometry3<f64> {
     let w = Vector3::new(x[0], x[1], x[2]) * units.rotation_rad;
-    let t = Vector3::new(x[3], x[4], x[5]) * units.translation_m;
+    let t = Vector3::new(x[3], x[4], x[5] * FORWARD_UNIT_SCALE) * units.translation_m;
     Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(w)) * base
 }
+
+/// A step along the optical axis moves a point at the reference depth by (its distance from
+/// the principal point) / f times a lateral step's pixels, about half at a typical pixel: its
+/// unit is this many lateral units, so that the six directions stay on one scale.
+const FORWARD_UNIT_SCALE: f64 = 2.0;
 
 /// The search's units: one unit of rotation about a camera axis, or of translation along one,
 /// moves the image of a point at [`STEP_REFERENCE_DEPTH_M`] by about a pixel, so that the six
