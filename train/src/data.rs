@@ -178,20 +178,16 @@ fn preparer(
     let map = config.local_map.clone();
     Ok(move |split: &Sequence, i: usize| -> Result<PreparedFrame> {
         let image = ImageF32::from_gray8(&rgb_to_gray(&view.image(&split.load_image(i)?)?));
-        let projection = if map.is_own_scan() {
-            let clouds = split.load_clouds(i)?;
-            project_scans(&view.camera, &split.scans(&clouds), &depth_range)?
-        } else {
-            let clouds = split.local_map_clouds(i, map.radius, map.own_scan)?;
-            let scans: Vec<LidarScan> = clouds
-                .iter()
-                .map(|(cloud, camera_from_lidar)| LidarScan {
-                    cloud,
-                    camera_from_lidar: *camera_from_lidar,
-                })
-                .collect();
-            project_scans(&view.camera, &scans, &depth_range)?
-        };
+        // Radius 0 with the own scan is the frame's own scans through their mounts exactly.
+        let clouds = split.local_map_clouds(i, map.radius, map.own_scan)?;
+        let scans: Vec<LidarScan> = clouds
+            .iter()
+            .map(|(cloud, camera_from_lidar)| LidarScan {
+                cloud,
+                camera_from_lidar: *camera_from_lidar,
+            })
+            .collect();
+        let projection = project_scans(&view.camera, &scans, &depth_range)?;
         let seen = network_depth(&projection.depth, densify);
         let depth = encode_depth(&seen, encoding, &depth_range);
         let edges = edge_target(&canny_edges(&image, &canny), &seen, &target);

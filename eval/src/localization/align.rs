@@ -372,27 +372,41 @@ pub fn sample_values(rendered: &ImageF32, samples: &[Sample]) -> Vec<f64> {
         .collect()
 }
 
-/// The score of `camera_from_map` with both sides band-passed around `blur` (as one level of
-/// [`align`] scores it).
-pub fn sharp_score(
-    camera: &Camera,
-    camera_side: &ImageF32,
-    rendered_side: &ImageF32,
-    samples: &[Sample],
-    blur: f32,
-    camera_from_map: &Isometry3<f64>,
-) -> Option<f64> {
-    let side = band_pass(camera_side, blur);
-    let values = sample_values(&band_pass(rendered_side, blur), samples);
-    score(camera, &side, samples, &values, camera_from_map).map(|(s, _)| s)
-}
-
 /// One level of the schedule: the band-passed camera side and the samples' values on the
 /// band-passed rendered side.
-struct Level {
+pub struct Level {
     blur: f32,
     side: ImageF32,
     values: Vec<f64>,
+}
+
+impl Level {
+    /// The score of `camera_from_map` on this level.
+    pub fn score(
+        &self,
+        camera: &Camera,
+        samples: &[Sample],
+        camera_from_map: &Isometry3<f64>,
+    ) -> Option<f64> {
+        score(camera, &self.side, samples, &self.values, camera_from_map).map(|(s, _)| s)
+    }
+}
+
+/// The levels of the blur schedule `blurs_px` for samples lifted from `rendered_side`.
+pub fn levels(
+    camera_side: &ImageF32,
+    rendered_side: &ImageF32,
+    samples: &[Sample],
+    blurs_px: &[f32],
+) -> Vec<Level> {
+    blurs_px
+        .iter()
+        .map(|&blur| Level {
+            blur,
+            side: band_pass(camera_side, blur),
+            values: sample_values(&band_pass(rendered_side, blur), samples),
+        })
+        .collect()
 }
 
 /// Climbs from `start` moved by `first_offset` (search units) through every level, each
@@ -436,12 +450,8 @@ fn climb(
 }
 
 /// Aligns the samples (lifted from `rendered_side`) to the camera side from `start` through the
-/// blur schedule `blurs_px` (coarse to fine), searching only poses `admissible` admits; `None`
-/// when the start has no score at any level (too few samples in view). With a `grid`, a grid
-/// of poses over it is scored first on the coarsest level ([`grid_starts`]), and the best few
-/// and the start each climb through the whole schedule; the climb that ends with the best
-/// score on the sharpest level wins (the coarse levels' wide basins also let wrong poses score
-/// well; the sharp level tells them apart best).
+/// blur schedule `blurs_px` (coarse to fine), searching only poses `admissible` admits: the
+/// best of [`climbs`] on the schedule's [`levels`].
 #[allow(clippy::too_many_arguments)]
 pub fn align(
     camera: &Camera,
@@ -453,30 +463,23 @@ pub fn align(
     grid: Option<&GridSearch>,
     admissible: &dyn Fn(&Isometry3<f64>) -> bool,
 ) -> Option<Alignment> {
-    align_all(
-        camera,
-        camera_side,
-        rendered_side,
-        samples,
-        start,
-        blurs_px,
-        grid,
-        admissible,
-    )
-    .into_iter()
-    .next()
+    let levels = levels(camera_side, rendered_side, samples, blurs_px);
+    climbs(camera, samples, &levels, start, grid, admissible)
+        .into_iter()
+        .next()
 }
 
-/// Every climb of [`align`], best score first (one without a `grid`); empty when the start
-/// has no score at any level.
-#[allow(clippy::too_many_arguments)]
-pub fn align_all(
+/// Every climb through `levels` from `start`, best score first; empty when the start has no
+/// score at any level (too few samples in view). Without a `grid`, the one climb from the
+/// start. With one, a grid of poses over its reach is scored first on the coarsest level
+/// ([`grid_starts`]), and the best few and the start each climb through the whole schedule,
+/// ranked by their score on the sharpest level (the coarse levels' wide basins also let wrong
+/// poses score well; the sharp level tells them apart best).
+pub fn climbs(
     camera: &Camera,
-    camera_side: &ImageF32,
-    rendered_side: &ImageF32,
     samples: &[Sample],
+    levels: &[Level],
     start: &Isometry3<f64>,
-    blurs_px: &[f32],
     grid: Option<&GridSearch>,
     admissible: &dyn Fn(&Isometry3<f64>) -> bool,
 ) -> Vec<Alignment> {
@@ -485,14 +488,6 @@ pub fn align_all(
         rotation_rad: 1.0 / f,
         translation_m: STEP_REFERENCE_DEPTH_M / f,
     };
-    let levels: Vec<Level> = blurs_px
-        .iter()
-        .map(|&blur| Level {
-            blur,
-            side: band_pass(camera_side, blur),
-            values: sample_values(&band_pass(rendered_side, blur), samples),
-        })
-        .collect();
     let Some(sharpest) = levels.last() else {
         return Vec::new();
     };
@@ -516,11 +511,10 @@ pub fn align_all(
         }
         _ => vec![Vector6::zeros()],
     };
-    let start_score =
-        score(camera, &sharpest.side, samples, &sharpest.values, start).map(|(s, _)| s);
+    let start_score = sharpest.score(camera, samples, start);
     let mut found: Vec<Alignment> = starts
         .into_iter()
-        .filter_map(|x0| climb(camera, samples, &levels, start, x0, &units, admissible))
+        .filter_map(|x0| climb(camera, samples, levels, start, x0, &units, admissible))
         .map(|(answer, best, in_view)| Alignment {
             camera_from_map: answer,
             score: best,

@@ -142,7 +142,12 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
             format!("{} must be in [0, 180) degrees", options.max_rotation_deg),
         );
     }
-    if let Solver::Align { blurs_px, .. } = &options.solver {
+    if let Solver::Align {
+        blurs_px,
+        grid_search,
+        grid_climbs,
+    } = &options.solver
+    {
         if blurs_px.is_empty()
             || !blurs_px
                 .iter()
@@ -155,14 +160,7 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
                 ),
             );
         }
-    }
-    if let Solver::Align {
-        grid_search: true,
-        grid_climbs,
-        ..
-    } = &options.solver
-    {
-        if !(1..=MAX_GRID_CLIMBS).contains(grid_climbs) {
+        if *grid_search && !(1..=MAX_GRID_CLIMBS).contains(grid_climbs) {
             return bad(
                 "align_grid_climbs",
                 format!("{grid_climbs} must be in [1, {MAX_GRID_CLIMBS}]"),

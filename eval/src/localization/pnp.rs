@@ -22,9 +22,7 @@ use commonrep_data::{project_scans, Camera, DepthRange, ImageF32, LidarScan, Poi
 use commonrep_data::{Projection, Sequence};
 
 use crate::evaluation::pairs::nearest_filled;
-use crate::localization::align::{
-    align_all, lift_samples, sharp_score, Alignment, GridSearch, PriorReach, Sample,
-};
+use crate::localization::align::{climbs, levels, lift_samples, Alignment, GridSearch, PriorReach};
 use crate::matching::{detect_with, match_features, Detector, DetectorSettings, Features};
 use crate::{EvalError, Result};
 use commonrep_train::data::network_depth;
@@ -873,13 +871,14 @@ fn rendered_side(
     })
 }
 
-/// One round of direct alignment from a pose: the samples lifted from the map rendered there
-/// (with the input's margin), the rendered side, and the alignments found, best first
-/// (several with a grid search: the climbs from the grid's best poses).
+/// One round of direct alignment from a pose: how many samples were lifted from the map
+/// rendered there (with the input's margin), the alignments found, best first (several with a
+/// grid search: the climbs from the grid's best poses), and the true pose's score on the same
+/// samples and sharpest level (a diagnostic).
 struct AlignRound {
-    samples: Vec<Sample>,
-    rendered: ImageF32,
+    samples: usize,
     alignments: Vec<Alignment>,
+    truth_score: Option<f64>,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -898,35 +897,27 @@ fn align_round(
     let rendered = rendered_side(input, method, &wide)?;
     let samples = lift_samples(&wide_camera, &wide, input.map, current);
     let admissible = |pose: &Isometry3<f64>| input.gate.is_none_or(|g| g.admits_pose(prior, pose));
-    let alignments = align_all(
-        input.camera,
-        side,
-        &rendered,
-        &samples,
-        current,
-        schedule,
-        grid,
-        &admissible,
-    );
+    let levels = levels(side, &rendered, &samples, schedule);
+    let alignments = climbs(input.camera, &samples, &levels, current, grid, &admissible);
+    let truth = &input.map.camera_from_map;
     Ok(AlignRound {
-        samples,
-        rendered,
+        samples: samples.len(),
         alignments,
+        truth_score: levels
+            .last()
+            .and_then(|l| l.score(input.camera, &samples, truth)),
     })
 }
 
 /// The estimate after one alignment `a` (or none) from `current`, recorded as an iteration;
 /// `localised` says whether any earlier iteration gave an estimate, and is updated.
-#[allow(clippy::too_many_arguments)]
 fn align_iteration(
     input: &LocalizeInput,
-    side: &ImageF32,
     prior: &Isometry3<f64>,
     round: &AlignRound,
     a: Option<&Alignment>,
     current: &mut Isometry3<f64>,
     localised: &mut bool,
-    sharpest_blur: f32,
 ) -> Iteration {
     let truth = &input.map.camera_from_map;
     let mut taken = false;
@@ -954,7 +945,7 @@ fn align_iteration(
         }
     };
     Iteration {
-        matches: round.samples.len(),
+        matches: round.samples,
         correspondences: a.map_or(0, |a| a.in_view),
         correct: 0,
         inliers: 0,
@@ -965,14 +956,7 @@ fn align_iteration(
         alignment_score: a.map(|a| AlignmentScores {
             start: a.start_score,
             answer: a.score,
-            truth: sharp_score(
-                input.camera,
-                side,
-                &round.rendered,
-                &round.samples,
-                sharpest_blur,
-                truth,
-            ),
+            truth: round.truth_score,
         }),
     }
 }
@@ -994,7 +978,6 @@ fn align_iterations(
     blurs_px: &[f32],
     grid: Option<GridSearch>,
 ) -> Result<Vec<Iteration>> {
-    let sharpest = blurs_px.last().copied().unwrap_or(0.0);
     let finer = &blurs_px[blurs_px.len() / 2..];
     let first = align_round(input, method, side, prior, prior, blurs_px, grid.as_ref())?;
     let hypotheses: Vec<Option<&Alignment>> = if first.alignments.is_empty() {
@@ -1008,26 +991,22 @@ fn align_iterations(
         let mut localised = false;
         let mut out = vec![align_iteration(
             input,
-            side,
             prior,
             &first,
             a,
             &mut current,
             &mut localised,
-            sharpest,
         )];
         for _ in 1..iterations {
             let round = align_round(input, method, side, prior, &current, finer, None)?;
             let a = round.alignments.first();
             out.push(align_iteration(
                 input,
-                side,
                 prior,
                 &round,
                 a,
                 &mut current,
                 &mut localised,
-                sharpest,
             ));
         }
         // The score of the final estimate on the last rendering: the answer's if it was
