@@ -463,6 +463,18 @@ fn a_training_local_map_holds_the_points_of_the_localisation_map() {
         e.contains(&seq.source.display().to_string()) && e.contains("no scan"),
         "{e}"
     );
+    // A neighbour without a pose is an error naming the source and the frame.
+    let mut no_pose = seq.clone();
+    no_pose.frames[2].world_from_camera = None;
+    let e = no_pose
+        .local_map_clouds(1, 1, false)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(&seq.source.display().to_string()) && e.contains("frame 2 has no pose"),
+        "{e}"
+    );
+    assert!(no_pose.local_map_clouds(1, 0, true).is_ok());
 }
 
 #[test]
