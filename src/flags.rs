@@ -421,6 +421,11 @@ pub struct LocalizeArgs {
     /// followed as hypotheses (besides the prior).
     #[arg(long, default_value_t = GRID_CLIMBS)]
     pub align_grid_climbs: usize,
+    /// Level each prior onto the map's ground plane before any method starts, with the
+    /// camera's height and tilt above the road measured on the run's training frames: height,
+    /// pitch and roll come from the map, and the search keeps heading and position.
+    #[arg(long)]
+    pub ground_prior: bool,
     #[arg(long, default_value = "flex")]
     pub backend: Backend,
     /// Report folder (must not exist, or be empty).
@@ -461,6 +466,7 @@ impl LocalizeArgs {
                     grid_climbs: self.align_grid_climbs,
                 },
             },
+            ground_prior: self.ground_prior,
         }
     }
 }

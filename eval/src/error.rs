@@ -81,6 +81,16 @@ pub enum EvalError {
         "a training source is tested on exactly the frames the run trained on; give no frame range"
     )]
     TrainingSourceRange,
+    /// The ground step found no ground plane in the training frames.
+    #[error(
+        "the ground prior needs the camera's mount on the road, and no ground plane was found in the {frames} frames tried of the run's {sources} training source(s)"
+    )]
+    NoGround {
+        /// Frames tried.
+        frames: usize,
+        /// Training sources.
+        sources: usize,
+    },
     /// Localisation in a data set without a LiDAR.
     #[error("{sequence}: the data set has no LiDAR")]
     NoLidar {

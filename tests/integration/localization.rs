@@ -2,7 +2,7 @@
 //! checks the lifting, the frames and the signs), iteration keeps a converged estimate, frames
 //! without matches are failures, and the command's report and bad input.
 
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 
 use commonrep_data::preprocess::{canny_edges, encode_depth, CannyParams, DepthEncoding};
 use commonrep_data::sampler::SplitMix64;
@@ -12,6 +12,9 @@ use commonrep_eval::localization::align::{
     align, band_pass, lift_samples, sample_values, score, PriorReach, DEFAULT_BLURS_PX, GRID_CLIMBS,
 };
 use commonrep_eval::localization::command::render_margin;
+use commonrep_eval::localization::ground::{
+    fit_ground, frame_planes, level, mount_from_planes, PRIOR_REGION,
+};
 use commonrep_eval::localization::pnp::{
     build_map, draw_perturbation, ground_truth_correspondences, lift, lift_densified,
     localize_frame, perturbed_prior, pose_error, render, solve_pnp, Correspondence, Failure,
@@ -217,6 +220,7 @@ fn input<'a>(
             rotation_deg: 10.0,
         },
         render_margin_px: 0,
+        levelled_prior: None,
     }
 }
 
@@ -646,6 +650,7 @@ fn frames_without_matches_are_failures_not_zero_error() {
         map_points: map.cloud.len(),
         map_scans: 1,
         map_agreement_m: None,
+        ground: None,
         results: vec![r],
     }];
     let s = summarise(&frames, 2);
@@ -850,4 +855,133 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
     assert_fails_with(&o, &["no checkpoint"]);
     assert!(!bad.exists());
     assert!(files_in(dir.path()).iter().all(|f| !f.contains("partial")));
+}
+
+/// Points on the plane through `origin` with unit `normal`, on a 0.1 m grid of `half` m around
+/// it, in the frame of `normal` and `origin`.
+fn plane_points(origin: Vector3<f64>, normal: Vector3<f64>, half: f64) -> Vec<Point3<f64>> {
+    let u = normal.cross(&Vector3::z()).normalize();
+    let v = normal.cross(&u);
+    let n = (half / 0.1) as i32;
+    let mut out = Vec::new();
+    for i in -n..=n {
+        for j in -n..=n {
+            out.push(Point3::from(
+                origin + u * (i as f64 * 0.1) + v * (j as f64 * 0.1),
+            ));
+        }
+    }
+    out
+}
+
+#[test]
+fn ground_fit_recovers_a_tilted_plane_among_walls_and_refuses_a_wall_alone() {
+    // The road 1.6 m below a point 9 m ahead of a camera (y down), tilted 3 degrees forward and 2 sideways, with a
+    // wall of as many points at the right and clutter above the road.
+    let normal = (UnitQuaternion::from_euler_angles(3f64.to_radians(), 0.0, 2f64.to_radians())
+        * Vector3::new(0.0, -1.0, 0.0))
+    .normalize();
+    let origin = Vector3::new(0.0, 0.0, 9.0) - normal * 1.6;
+    let road = plane_points(origin, normal, 5.0);
+    let wall = plane_points(Vector3::new(2.5, 1.0, 9.0), Vector3::x(), 3.0);
+    let mut rng = SplitMix64::new(3);
+    let clutter: Vec<Point3<f64>> = (0..2000)
+        .map(|_| {
+            Point3::new(
+                rng.uniform(-3.0, 3.0),
+                rng.uniform(-1.0, 1.2),
+                rng.uniform(4.0, 14.0),
+            )
+        })
+        .collect();
+    let all: Vec<Point3<f64>> = road.iter().chain(&wall).chain(&clutter).copied().collect();
+    let plane = fit_ground(all.iter().copied(), &PRIOR_REGION, &mut SplitMix64::new(1)).unwrap();
+    assert!(
+        plane.normal.angle(&Unit::new_normalize(normal)).to_degrees() < 0.01,
+        "{plane:?}"
+    );
+    // The camera's distance from the plane: 1.6 m below a point 9 m ahead, the plane tilted.
+    assert!((plane.height_m + normal.dot(&origin)).abs() < 1e-3, "{plane:?}");
+    assert!(plane.pitch_deg().abs() > 1.0 && plane.roll_deg().abs() > 1.0);
+    // A wall is never the ground, however many points it has.
+    let e = fit_ground(wall.iter().copied(), &PRIOR_REGION, &mut SplitMix64::new(1));
+    assert_eq!(e, None);
+}
+
+#[test]
+fn levelling_fixes_height_pitch_and_roll_from_the_map_and_keeps_heading_and_position() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, _, map) = scene(dir.path());
+    // The mount measured on the drive's own scans: the synthetic rig's camera sits 1.65 m
+    // above the flat ground (LiDAR 1.73 m, camera 8 cm below it).
+    let planes = frame_planes(&seq, &[0, 1, 2], &mut SplitMix64::new(0)).unwrap();
+    assert_eq!(planes.len(), 3);
+    let mount = mount_from_planes(&planes, 3).unwrap();
+    assert!((mount.plane.height_m - 1.65).abs() < 0.02, "{mount:?}");
+    // A prior 0.8 m too high, pitched 6, rolled -5 and turned 7 degrees, 1 m to the side.
+    let truth = map.camera_from_map;
+    let perturbation = Isometry3::from_parts(
+        Translation3::new(1.0, -0.8, 0.5),
+        UnitQuaternion::from_euler_angles(
+            6f64.to_radians(),
+            7f64.to_radians(),
+            -5f64.to_radians(),
+        ),
+    );
+    let prior = perturbed_prior(&truth, &perturbation);
+    let levelled = level(&prior, &map.cloud, &mount, &mut SplitMix64::new(0))
+        .unwrap()
+        .camera_from_map;
+    // The map frame is the frame's LiDAR, whose z is up on the synthetic rig.
+    let up = Vector3::z();
+    let tilt = |p: &Isometry3<f64>, q: &Isometry3<f64>| {
+        (p.rotation * up).angle(&(q.rotation * up)).to_degrees()
+    };
+    let centre = |p: &Isometry3<f64>| p.inverse().translation.vector;
+    let heading = |p: &Isometry3<f64>| {
+        let forward = p.inverse().rotation * Vector3::z();
+        forward.y.atan2(forward.x).to_degrees()
+    };
+    assert!(tilt(&prior, &truth) > 5.0);
+    assert!(tilt(&levelled, &truth) < 0.2, "{}", tilt(&levelled, &truth));
+    assert!((centre(&levelled).z - centre(&truth).z).abs() < 0.03);
+    assert!((centre(&prior).z - centre(&truth).z).abs() > 0.5);
+    let along = |p: &Isometry3<f64>| centre(p).xy();
+    assert!((along(&levelled) - along(&prior)).norm() < 0.3);
+    assert!((heading(&levelled) - heading(&prior)).abs() < 0.5);
+    assert!((heading(&levelled) - heading(&truth)).abs() > 5.0);
+}
+
+#[test]
+fn localize_with_the_ground_prior_measures_the_mount_and_levels_every_prior() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path(), "common_edges", 3);
+    let out = dir.path().join("ground");
+    let o = report_cli(
+        "localize",
+        &run,
+        &out,
+        &["--frames", "2", "--iterations", "1", "--ground-prior"],
+    );
+    assert_ok(&o);
+    let json: serde_json::Value = read_json(&out.join("report.json"));
+    assert_eq!(json["ground_prior"], true);
+    let height = json["ground_mount"]["height_m"].as_f64().unwrap();
+    assert!((height - 1.65).abs() < 0.03, "{json}");
+    assert_eq!(json["ground_levelled"]["frames"], 2);
+    let csv = std::fs::read_to_string(out.join("ground.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 3);
+    assert!(csv.lines().skip(1).all(|l| l.contains(",true,")), "{csv}");
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("Ground step"), "{md}");
+    // Without the flag there is neither the file nor a mount.
+    let plain = dir.path().join("plain");
+    assert_ok(&report_cli(
+        "localize",
+        &run,
+        &plain,
+        &["--frames", "1", "--iterations", "1"],
+    ));
+    assert!(!plain.join("ground.csv").exists());
+    assert_eq!(read_json(&plain.join("report.json"))["ground_mount"], serde_json::Value::Null);
 }

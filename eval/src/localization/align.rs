@@ -37,6 +37,11 @@ pub const MIN_SAMPLES: usize = 200;
 pub const GRID_ROTATIONS: usize = 5;
 /// The grid search's offsets per translation axis.
 pub const GRID_TRANSLATIONS: usize = 3;
+/// The levelled grid's offsets of the heading (rotation about the camera's y axis), when the
+/// ground step has fixed height, pitch and roll (`--ground-prior`).
+pub const LEVELLED_GRID_HEADINGS: usize = 9;
+/// The levelled grid's offsets per translation axis along the road (lateral and forward).
+pub const LEVELLED_GRID_TRANSLATIONS: usize = 5;
 /// The grid's best offsets that climb, by default (`--align-grid-climbs`).
 pub const GRID_CLIMBS: usize = 4;
 /// The band pass's local mean is blurred this many times the level's blur.
@@ -290,6 +295,22 @@ pub struct GridSearch {
     pub reach: PriorReach,
     /// How many of the grid's best poses climb (besides the start).
     pub climbs: usize,
+    /// The start was levelled onto the ground (`ground`): the grid spans only the heading and
+    /// the position along the road, more finely.
+    pub levelled: bool,
+}
+
+impl GridSearch {
+    /// Offsets per axis: rotations about the camera's x, y, z, then translations along them.
+    pub fn axis_counts(&self) -> [usize; 6] {
+        if self.levelled {
+            let (h, t) = (LEVELLED_GRID_HEADINGS, LEVELLED_GRID_TRANSLATIONS);
+            [1, h, 1, t, 1, t]
+        } else {
+            let (r, t) = (GRID_ROTATIONS, GRID_TRANSLATIONS);
+            [r, r, r, t, t, t]
+        }
+    }
 }
 
 /// `count` offsets spread evenly over `[-reach, reach]`; the single offset 0 for a count of 1.
@@ -314,33 +335,40 @@ fn thinned(samples: &[Sample], values: &[f64], step: u32) -> (Vec<Sample>, Vec<f
 }
 
 /// The offsets (search units) to climb from: the `climbs` best of a grid over the
-/// priors' reach ([`GRID_ROTATIONS`] per rotation axis, [`GRID_TRANSLATIONS`] per translation
-/// axis), best first, and the start itself (offset 0) if it is not among them. Offsets the
-/// `objective` gives no score are never chosen.
+/// priors' reach (`counts` offsets per axis, as [`GridSearch::axis_counts`]), best first, and
+/// the start itself (offset 0) if it is not among them. Offsets the `objective` gives no score
+/// are never chosen.
 fn grid_starts(
     objective: &mut dyn FnMut(&Vector6<f64>) -> f64,
     rotation_units: f64,
     translation_units: f64,
+    counts: [usize; 6],
     climbs: usize,
 ) -> Vec<Vector6<f64>> {
-    let rotations = grid_axis(GRID_ROTATIONS, rotation_units);
-    let translations = grid_axis(GRID_TRANSLATIONS, translation_units);
+    let axes: Vec<Vec<f64>> = counts
+        .iter()
+        .enumerate()
+        .map(|(i, &n)| {
+            let reach = match i {
+                0..=2 => rotation_units,
+                // The forward unit is FORWARD_UNIT_SCALE lateral ones: the same reach in metres.
+                5 => translation_units / FORWARD_UNIT_SCALE,
+                _ => translation_units,
+            };
+            grid_axis(n, reach)
+        })
+        .collect();
     let mut scored = Vec::new();
-    for &rx in &rotations {
-        for &ry in &rotations {
-            for &rz in &rotations {
-                for &tx in &translations {
-                    for &ty in &translations {
-                        for &tz in &translations {
-                            let x = Vector6::new(rx, ry, rz, tx, ty, tz);
-                            let value = objective(&x);
-                            if value > NO_SCORE {
-                                scored.push((value, x));
-                            }
-                        }
-                    }
-                }
-            }
+    let total: usize = axes.iter().map(Vec::len).product();
+    for mut k in 0..total {
+        let mut x = Vector6::zeros();
+        for (i, axis) in axes.iter().enumerate().rev() {
+            x[i] = axis[k % axis.len()];
+            k /= axis.len();
+        }
+        let value = objective(&x);
+        if value > NO_SCORE {
+            scored.push((value, x));
         }
     }
     scored.sort_by(|a, b| b.0.total_cmp(&a.0));
@@ -506,6 +534,7 @@ pub fn climbs(
                 },
                 grid.reach.rotation_deg.to_radians() / units.rotation_rad,
                 grid.reach.translation_m / units.translation_m,
+                grid.axis_counts(),
                 grid.climbs,
             )
         }

@@ -10,15 +10,16 @@ use commonrep_data::{Camera, DepthRange, FrameRange, ImageF32};
 use commonrep_train::config::DataSource;
 use commonrep_train::data::{network_camera, open_source, prepare};
 use commonrep_train::inference::Run;
-use commonrep_train::Backend;
+use commonrep_train::{Backend, TrainConfig};
 
 use crate::localization::align::PriorReach;
+use crate::localization::ground::{frame_planes, level, mount_from_planes, spread_frames, GroundMount};
 use crate::localization::pnp::{
-    build_map, draw_perturbation, localize_frame, perturbed_prior, Lifting, LocalizeInput, Method,
+    build_map, draw_perturbation, localize_frame, perturbed_prior, pose_error, Lifting, LocalizeInput, Method,
     PlausibilityGate, Solver, EMPTY_MAP_WHY,
 };
 use crate::localization::report::{
-    localisation_panel, summarise, write_report, FrameResult, ReportInputs, StageSummary,
+    localisation_panel, summarise, write_report, FrameResult, GroundStart, ReportInputs, StageSummary,
 };
 use crate::matching::{Detector, DetectorSettings};
 use crate::run_data::{test_data, TestSplit};
@@ -65,6 +66,9 @@ pub struct LocalizeOptions {
     pub lifting: Lifting,
     /// How each iteration turns the two sides into a pose.
     pub solver: Solver,
+    /// Level each prior onto the map's ground with the camera's mount measured on the run's
+    /// training frames, before any method starts ([`crate::localization::ground`]).
+    pub ground_prior: bool,
 }
 
 /// The largest camera-side blur of direct alignment, pixels (a wider one spreads a network-size
@@ -99,6 +103,7 @@ impl Default for LocalizeOptions {
             gate_min_inliers: DEFAULT_GATE_MIN_INLIERS,
             lifting: Lifting::Nearest,
             solver: Solver::Pnp,
+            ground_prior: false,
         }
     }
 }
@@ -202,6 +207,30 @@ pub fn render_margin(
     ((turn.clamp(0.0, largest) / step).ceil() * step) as u32
 }
 
+/// Seeds the ground fits' RANSAC apart from the priors' stream, so that the priors do not
+/// depend on whether the ground step runs.
+const GROUND_SEED: u64 = 0x6772_6f75_6e64;
+
+/// The camera's mount on the road, measured on the own scans of up to
+/// [`crate::localization::ground::MOUNT_FRAMES_PER_SOURCE`] frames of each of `config`'s
+/// training sources.
+pub fn measure_mount(config: &TrainConfig) -> Result<GroundMount> {
+    let mut rng = SplitMix64::new(GROUND_SEED);
+    let mut planes = Vec::new();
+    let mut tried = 0;
+    let splits = config.data.train_splits();
+    for split in &splits {
+        let seq = open_source(&split.source)?.split(split.frames)?;
+        let frames = spread_frames(seq.frames.len());
+        tried += frames.len();
+        planes.extend(frame_planes(&seq, &frames, &mut rng)?);
+    }
+    mount_from_planes(&planes, tried).ok_or(EvalError::NoGround {
+        frames: tried,
+        sources: splits.len(),
+    })
+}
+
 /// Localises the test frames of `run_dir` and writes the report into `out` (absent or empty).
 pub fn localize_run(
     run_dir: &Path,
@@ -250,6 +279,12 @@ pub fn localize_run(
         rotation_deg: options.max_rotation_deg,
     };
     let render_margin_px = render_margin(&options.solver, &camera, &reach, run.size_multiple());
+    let mount = if options.ground_prior {
+        Some(measure_mount(&run.config)?)
+    } else {
+        None
+    };
+    let mut ground_rng = SplitMix64::new(GROUND_SEED ^ options.seed);
     let mut rng = SplitMix64::new(options.seed);
     let mut frames = Vec::with_capacity(count);
     let mut figure_frame = None;
@@ -264,6 +299,10 @@ pub fn localize_run(
         let perturbation =
             draw_perturbation(&mut rng, options.max_translation, options.max_rotation_deg);
         let prior = perturbed_prior(&map.camera_from_map, &perturbation);
+        let levelled = mount
+            .as_ref()
+            .map(|m| level(&prior, &map.cloud, m, &mut ground_rng));
+        let levelled_prior = levelled.flatten().map(|l| l.camera_from_map);
         let cr_image = run.generate(&p.image, true)?;
         let input = LocalizeInput {
             camera: &camera,
@@ -282,6 +321,7 @@ pub fn localize_run(
             solver: options.solver.clone(),
             reach,
             render_margin_px,
+            levelled_prior,
         };
         let mut results = Vec::with_capacity(Method::ALL.len());
         for method in Method::ALL {
@@ -306,6 +346,14 @@ pub fn localize_run(
             map_points: map.cloud.len(),
             map_scans: map.scans,
             map_agreement_m: map.agreement_m,
+            ground: levelled.map(|l| GroundStart {
+                levelled: l.map(|l| {
+                    (
+                        pose_error(&map.camera_from_map, &l.camera_from_map),
+                        l.plane.inliers,
+                    )
+                }),
+            }),
             results,
         });
     }
@@ -320,6 +368,7 @@ pub fn localize_run(
             options,
             gate,
             render_margin_px,
+            mount: mount.as_ref(),
         },
         &frames,
         &summaries,

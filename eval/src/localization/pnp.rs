@@ -797,6 +797,9 @@ pub struct LocalizeInput<'a> {
     /// the points a rotated prior misses are still there to align (the depth generator must
     /// accept the wider size).
     pub render_margin_px: u32,
+    /// Where the search starts when not at the prior: the prior levelled onto the map's
+    /// ground ([`crate::localization::ground`]); the gate still measures from the prior.
+    pub levelled_prior: Option<Isometry3<f64>>,
 }
 
 /// How an iteration turns the camera side and the rendered side into a pose.
@@ -961,7 +964,8 @@ fn align_iteration(
     }
 }
 
-/// Direct alignment's iterations from `prior`. Each later iteration re-renders at the estimate
+/// Direct alignment's iterations from `start` (the prior, or the prior levelled onto the
+/// ground), within the gate's reach of `prior`. Each later iteration re-renders at the estimate
 /// and runs the finer half of the schedule (the coarse levels, whose blur biases the optimum,
 /// would only move a near answer away again). With the grid search, every climb of the first
 /// iteration is a hypothesis followed through the later iterations, and the one whose estimate
@@ -974,12 +978,13 @@ fn align_iterations(
     method: Method,
     side: &ImageF32,
     prior: &Isometry3<f64>,
+    start: &Isometry3<f64>,
     iterations: usize,
     blurs_px: &[f32],
     grid: Option<GridSearch>,
 ) -> Result<Vec<Iteration>> {
     let finer = &blurs_px[blurs_px.len() / 2..];
-    let first = align_round(input, method, side, prior, prior, blurs_px, grid.as_ref())?;
+    let first = align_round(input, method, side, prior, start, blurs_px, grid.as_ref())?;
     let hypotheses: Vec<Option<&Alignment>> = if first.alignments.is_empty() {
         vec![None]
     } else {
@@ -987,7 +992,7 @@ fn align_iterations(
     };
     let mut best: Option<(f64, Vec<Iteration>)> = None;
     for a in hypotheses {
-        let mut current = *prior;
+        let mut current = *start;
         let mut localised = false;
         let mut out = vec![align_iteration(
             input,
@@ -1026,7 +1031,7 @@ fn align_iterations(
 const NO_SCORE_RANK: f64 = -2.0;
 
 /// Localises one frame: `iterations` rounds of render, match, lift, PnP, each starting from the
-/// previous estimate.
+/// previous estimate (the first from the levelled prior when the input has one).
 pub fn localize_frame(
     input: &LocalizeInput,
     method: Method,
@@ -1034,6 +1039,7 @@ pub fn localize_frame(
     iterations: usize,
 ) -> Result<FrameLocalization> {
     let truth = &input.map.camera_from_map;
+    let start = input.levelled_prior.unwrap_or(*prior);
     let camera_side = match method {
         Method::Cr => Some(
             input
@@ -1070,16 +1076,18 @@ pub fn localize_frame(
                 method,
                 side,
                 prior,
+                &start,
                 iterations,
                 blurs_px,
                 grid_search.then_some(GridSearch {
                     reach: input.reach,
                     climbs: *grid_climbs,
+                    levelled: input.levelled_prior.is_some(),
                 }),
             )?,
         });
     }
-    let mut current = *prior;
+    let mut current = start;
     let mut localised = false;
     let mut evidence: Vec<Correspondence> = Vec::new();
     let mut out = Vec::with_capacity(iterations);

@@ -7,12 +7,13 @@ use std::path::Path;
 use image::{Rgb, RgbImage};
 use nalgebra::Isometry3;
 
-use commonrep_data::image_io::{overlay_depth, save_rgb, write_folder_atomic};
+use commonrep_data::image_io::{overlay_depth, save_rgb, write_atomic, write_folder_atomic};
 use commonrep_data::{DepthRange, FrameRange, ImageF32, Sequence};
 use commonrep_train::plot::{captioned_grid, charts_figure, Chart, Series};
 use commonrep_train::TrainConfig;
 
 use crate::localization::command::LocalizeOptions;
+use crate::localization::ground::{GroundMount, INLIER_M};
 use crate::localization::pnp::{
     pose_error, render, AlignmentScores, Failure, FrameLocalization, Iteration, Lifting, Method,
     PlausibilityGate, PnpFailure, PoseError, Solver, WITHIN_ROTATION_DEG, WITHIN_TRANSLATION_M,
@@ -64,8 +65,56 @@ pub struct FrameResult {
     pub map_scans: usize,
     /// Median distance from the neighbouring scans to the frame's own scan (map mode), m.
     pub map_agreement_m: Option<f64>,
+    /// The ground step (`None`: not run).
+    pub ground: Option<GroundStart>,
     /// One localisation per method, in [`Method::ALL`] order.
     pub results: Vec<FrameLocalization>,
+}
+
+/// The ground step of one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GroundStart {
+    /// The levelled prior's error against the truth and the ground points supporting its last
+    /// fit; `None` when no ground plane was found (every method starts from the prior).
+    pub levelled: Option<(PoseError, usize)>,
+}
+
+/// `ground.csv`: per frame, whether its prior was levelled, the levelled prior's error and the
+/// ground points of the last fit.
+pub fn ground_csv(frames: &[FrameResult]) -> String {
+    let mut s = String::from("frame,levelled,translation_error_m,rotation_error_deg,ground_inliers\n");
+    for f in frames {
+        match f.ground.and_then(|g| g.levelled) {
+            Some((e, inliers)) => {
+                let _ = writeln!(
+                    s,
+                    "{},true,{:.6},{:.6},{inliers}",
+                    f.frame, e.translation_m, e.rotation_deg
+                );
+            }
+            None => {
+                let _ = writeln!(s, "{},false,,,", f.frame);
+            }
+        }
+    }
+    s
+}
+
+/// The ground step over the frames: how many were levelled, the levelled priors' median
+/// errors (m, degrees) and their share within 0.5 m / 2 degrees of all frames.
+pub fn ground_summary(frames: &[FrameResult]) -> (usize, Option<f64>, Option<f64>, f64) {
+    let errors: Vec<PoseError> = frames
+        .iter()
+        .filter_map(|f| f.ground.and_then(|g| g.levelled))
+        .map(|(e, _)| e)
+        .collect();
+    let within = errors.iter().filter(|e| e.within()).count();
+    (
+        errors.len(),
+        median(errors.iter().map(|e| e.translation_m).collect()),
+        median(errors.iter().map(|e| e.rotation_deg).collect()),
+        within as f64 / frames.len().max(1) as f64,
+    )
 }
 
 impl StageSummary {
@@ -457,6 +506,8 @@ pub struct ReportInputs<'a> {
     pub gate: Option<PlausibilityGate>,
     /// How far beyond the view direct alignment rendered the map, pixels.
     pub render_margin_px: u32,
+    /// The camera's mount on the road, when the ground step ran.
+    pub mount: Option<&'a GroundMount>,
 }
 
 /// Writes the report folder `out` (whole or not at all) and returns its Markdown.
@@ -475,6 +526,7 @@ pub fn write_report(
         options,
         gate,
         render_margin_px,
+        mount,
     } = *inputs;
     let commit = commit();
     let table = markdown_table(summaries);
@@ -547,12 +599,24 @@ pub fn write_report(
                 crate::localization::align::BAND_PASS_RATIO,
                 crate::localization::align::MIN_SAMPLES,
                 if *grid_search {
+                    let grid = if mount.is_some() {
+                        format!(
+                            "{} headings and {} lateral by {} forward positions over the priors' reach around the levelled prior",
+                            crate::localization::align::LEVELLED_GRID_HEADINGS,
+                            crate::localization::align::LEVELLED_GRID_TRANSLATIONS,
+                            crate::localization::align::LEVELLED_GRID_TRANSLATIONS,
+                        )
+                    } else {
+                        format!(
+                            "{} rotations and {} translations per axis over the priors' reach",
+                            crate::localization::align::GRID_ROTATIONS,
+                            crate::localization::align::GRID_TRANSLATIONS,
+                        )
+                    };
                     format!(
-                        "the map is rendered {} px beyond each side of the view; the first iteration first scores a grid of {} rotations and {} translations per axis over the priors' reach \
-                         and climbs from its {} best poses and the prior; ",
+                        "the map is rendered {} px beyond each side of the view; the first iteration first scores a grid of {grid} \
+                         and climbs from its {} best poses and the start; ",
                         render_margin_px,
-                        crate::localization::align::GRID_ROTATIONS,
-                        crate::localization::align::GRID_TRANSLATIONS,
                         grid_climbs,
                     )
                 } else {
@@ -578,12 +642,33 @@ pub fn write_report(
             },
         ),
     };
+    let (levelled, levelled_t, levelled_r, levelled_within) = ground_summary(frames);
+    let ground_text = match mount {
+        None => String::new(),
+        Some(m) => format!(
+            "\n\nGround step (`--ground-prior`): the camera's mount on the road, measured on the own scans of {} of {} frames of the run's training sources (medians): \
+             {:.3} m above the ground plane, the plane leaning {:.2} deg towards the optical axis and {:.2} deg sideways. \
+             Before any method starts, each prior is levelled onto the map's ground plane fitted in front of it (RANSAC, points within {INLIER_M} m; a wide box, then one lane's width): \
+             rotated about a horizontal axis and moved along the normal until the plane sits as the mount says, so that height, pitch and roll come from the map and the search keeps \
+             the heading and the position along the road. {levelled} of {} frames were levelled (the rest start from the prior; `ground.csv`); \
+             the levelled priors' median error is {} m / {} deg, {:.0} % of the frames within 0.5 m and 2 deg. Every method starts from the same levelled prior; the gate measures from the prior.",
+            m.plane.inliers,
+            m.frames_tried,
+            m.plane.height_m,
+            m.plane.pitch_deg(),
+            m.plane.roll_deg(),
+            frames.len(),
+            opt(levelled_t, 3),
+            opt(levelled_r, 2),
+            100.0 * levelled_within,
+        ),
+    };
     let markdown = format!(
         "# commonrep localisation\n\n\
          {} on {} frames {test} of {}, backend {}. \
          Map: {map_text}, {mean_points:.0} points on average. \
          Priors: the true `camera_from_lidar` perturbed by a translation uniform in ±{} m and roll, pitch and yaw uniform in ±{} deg per axis (seed {}). \
-         {solver_text} {gate_text}\n\n{table}\n{sections}\
+         {solver_text} {gate_text}{ground_text}\n\n{table}\n{sections}\
          Translation error: distance between the estimated and the true camera centre; rotation error: angle of the rotation between them. \
          Medians and means are over the localised frames; a frame that has not been localised (too few matches lifted to map points, or no PnP pose) is counted as a failure, \
          and counts as outside the 0.5 m / 2 deg share. A later iteration that fails keeps the previous estimate. \
@@ -666,6 +751,30 @@ pub fn write_report(
                 },
             ),
             ("render_margin_px", render_margin_px.into()),
+            ("ground_prior", options.ground_prior.into()),
+            (
+                "ground_mount",
+                mount.map_or(serde_json::Value::Null, |m| {
+                    serde_json::json!({
+                        "height_m": m.plane.height_m,
+                        "pitch_deg": m.plane.pitch_deg(),
+                        "roll_deg": m.plane.roll_deg(),
+                        "frames": m.plane.inliers,
+                        "frames_tried": m.frames_tried,
+                    })
+                }),
+            ),
+            (
+                "ground_levelled",
+                mount.map_or(serde_json::Value::Null, |_| {
+                    serde_json::json!({
+                        "frames": levelled,
+                        "translation_median_m": levelled_t,
+                        "rotation_median_deg": levelled_r,
+                        "share_within": levelled_within,
+                    })
+                }),
+            ),
             ("map_points_mean", mean_points.into()),
             ("map_agreement_m_mean", mean_agreement.into()),
             ("within_translation_m", WITHIN_TRANSLATION_M.into()),
@@ -681,6 +790,9 @@ pub fn write_report(
     )?;
     write_folder_atomic(out, |tmp| -> Result<()> {
         crate::report::write_texts(tmp, &markdown, &json, "frames.csv", &frames_csv(frames))?;
+        if mount.is_some() {
+            write_atomic(&tmp.join("ground.csv"), ground_csv(frames).as_bytes())?;
+        }
         save_rgb(&tmp.join("errors.png"), &figure)?;
         if let Some(panel) = panel {
             save_rgb(&tmp.join("localisation_panel.png"), panel)?;
