@@ -421,11 +421,19 @@ pub struct LocalizeArgs {
     /// followed as hypotheses (besides the prior).
     #[arg(long, default_value_t = GRID_CLIMBS)]
     pub align_grid_climbs: usize,
+    /// Direct alignment's grid search: at most one climb per position of the grid (its best
+    /// rotation), so that the hypotheses start from different positions.
+    #[arg(long)]
+    pub align_grid_spread: bool,
     /// Level each prior onto the map's ground plane before any method starts, with the
     /// camera's height and tilt above the road measured on the run's training frames: height,
     /// pitch and roll come from the map, and the search keeps heading and position.
     #[arg(long)]
     pub ground_prior: bool,
+    /// Direct alignment from a levelled prior (`--ground-prior`): climb over the heading and
+    /// the position along the road only, keeping the ground's height, pitch and roll.
+    #[arg(long)]
+    pub align_hold_ground: bool,
     #[arg(long, default_value = "flex")]
     pub backend: Backend,
     /// Report folder (must not exist, or be empty).
@@ -464,6 +472,8 @@ impl LocalizeArgs {
                     blurs_px: self.align_blurs.clone(),
                     grid_search: self.align_grid_search,
                     grid_climbs: self.align_grid_climbs,
+                    grid_spread: self.align_grid_spread,
+                    hold_ground: self.align_hold_ground,
                 },
             },
             ground_prior: self.ground_prior,

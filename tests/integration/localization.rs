@@ -9,7 +9,8 @@ use commonrep_data::sampler::SplitMix64;
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{Camera, DepthRange, ImageF32, Sequence};
 use commonrep_eval::localization::align::{
-    align, band_pass, lift_samples, sample_values, score, PriorReach, DEFAULT_BLURS_PX, GRID_CLIMBS,
+    align, band_pass, grid_starts, lift_samples, sample_values, score, Freedom, PriorReach,
+    DEFAULT_BLURS_PX, GRID_CLIMBS,
 };
 use commonrep_eval::localization::command::render_margin;
 use commonrep_eval::localization::ground::{
@@ -282,6 +283,7 @@ fn direct_alignment_recovers_a_perturbation_and_keeps_the_truth() {
         &prior,
         &DEFAULT_BLURS_PX,
         None,
+        Freedom::Full,
         &anywhere,
     )
     .unwrap();
@@ -304,6 +306,7 @@ fn direct_alignment_recovers_a_perturbation_and_keeps_the_truth() {
         &truth,
         &DEFAULT_BLURS_PX,
         None,
+        Freedom::Full,
         &anywhere,
     )
     .unwrap();
@@ -320,10 +323,83 @@ fn direct_alignment_recovers_a_perturbation_and_keeps_the_truth() {
             &truth,
             &DEFAULT_BLURS_PX,
             None,
+            Freedom::Full,
             &anywhere
         ),
         None
     );
+}
+
+#[test]
+fn direct_alignment_on_the_ground_moves_only_heading_and_position_along_the_road() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, camera, map) = scene(dir.path());
+    let truth = map.camera_from_map;
+    let camera_side = depth_edge_view(&camera, &map, &truth);
+    // Off in what a levelled prior keeps: 0.3 m right, 0.4 m forward, 2 degrees of heading.
+    let off = Isometry3::from_parts(
+        Translation3::new(0.3, 0.0, 0.4),
+        UnitQuaternion::from_euler_angles(0.0, 2f64.to_radians(), 0.0),
+    );
+    let prior = perturbed_prior(&truth, &off);
+    let projection = render(&camera, &map, &prior, &range()).unwrap();
+    let rendered = depth_edge_view(&camera, &map, &prior);
+    let samples = lift_samples(&camera, &projection, &map, &prior);
+    let anywhere = |_: &Isometry3<f64>| true;
+    let a = align(
+        &camera,
+        &camera_side,
+        &rendered,
+        &samples,
+        &prior,
+        &DEFAULT_BLURS_PX,
+        None,
+        Freedom::OnGround,
+        &anywhere,
+    )
+    .unwrap();
+    let e = pose_error(&truth, &a.camera_from_map);
+    assert!(e.translation_m < 0.25 && e.rotation_deg < 0.75, "{e:?}");
+    // The move from the prior, in the prior camera's axes, has no height and turns about the
+    // camera's y axis alone: height, pitch and roll are the prior's.
+    let moved = a.camera_from_map * prior.inverse();
+    assert!(moved.translation.vector.y.abs() < 1e-9, "{moved:?}");
+    let axis = moved.rotation.scaled_axis();
+    assert!(axis.x.abs() < 1e-9 && axis.z.abs() < 1e-9, "{axis:?}");
+    assert!(axis.y.abs() > 0.5f64.to_radians(), "{axis:?}");
+}
+
+#[test]
+fn spread_grid_starts_take_one_rotation_per_position() {
+    // A score that rises towards one position and, less steeply, one heading: the best offsets
+    // are that position's headings, then its neighbours'.
+    let mut objective = |x: &nalgebra::Vector6<f64>| {
+        -((x[3] - 1.0).powi(2) + x[5].powi(2)) - 0.01 * (x[1] - 2.0).abs()
+    };
+    let counts = [1, 9, 1, 5, 1, 5];
+    let plain = grid_starts(&mut objective, 4.0, 2.0, counts, 4, false);
+    let position = |x: &nalgebra::Vector6<f64>| (x[3], x[4], x[5]);
+    // The four best share the position (1, 0, 0), then the start is added.
+    assert_eq!(plain.len(), 5);
+    assert!(
+        plain[..4].iter().all(|x| position(x) == (1.0, 0.0, 0.0)),
+        "{plain:?}"
+    );
+    let spread = grid_starts(&mut objective, 4.0, 2.0, counts, 4, true);
+    assert_eq!(spread.len(), 5);
+    for (i, a) in spread[..4].iter().enumerate() {
+        assert!(
+            spread[..4]
+                .iter()
+                .skip(i + 1)
+                .all(|b| position(a) != position(b)),
+            "{spread:?}"
+        );
+    }
+    // Best first: the peak's position with its best heading.
+    assert_eq!(position(&spread[0]), (1.0, 0.0, 0.0));
+    assert_eq!(spread[0][1], 2.0);
+    assert!(spread.contains(&nalgebra::Vector6::zeros()));
 }
 
 #[test]
@@ -339,6 +415,8 @@ fn direct_alignment_in_localize_frame_is_gated_and_iterates() {
         blurs_px: DEFAULT_BLURS_PX.to_vec(),
         grid_search: false,
         grid_climbs: 0,
+        grid_spread: false,
+        hold_ground: false,
     };
     // From 0.51 m and 3.6 degrees off, every iteration's estimate is within 0.25 m and 0.75
     // degrees, and the last within 0.1 m (measured: 0.20 m / 0.59 degrees after the first,
@@ -401,6 +479,8 @@ fn the_grid_search_reaches_a_prior_the_climb_alone_does_not() {
         blurs_px: DEFAULT_BLURS_PX.to_vec(),
         grid_search: true,
         grid_climbs: GRID_CLIMBS,
+        grid_spread: false,
+        hold_ground: false,
     };
     inp.render_margin_px = render_margin(&inp.solver, &camera, &reach, 16);
     // f tan(10 deg) of the 248x72 view, rounded up to a multiple of 8.
@@ -415,6 +495,8 @@ fn the_grid_search_reaches_a_prior_the_climb_alone_does_not() {
         blurs_px: DEFAULT_BLURS_PX.to_vec(),
         grid_search: false,
         grid_climbs: 0,
+        grid_spread: false,
+        hold_ground: false,
     };
     assert_eq!(render_margin(&climb_only, &camera, &reach, 16), 0);
     inp.solver = climb_only;
@@ -827,6 +909,14 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
             "--align-grid-climbs 0 must be in [1, 64]",
         ),
         (
+            vec!["--solver", "align", "--align-grid-spread"],
+            "--align-grid-spread spreads the grid search's climbs: it needs the grid search",
+        ),
+        (
+            vec!["--solver", "align", "--align-hold-ground"],
+            "--align-hold-ground holds a levelled prior's height, pitch and roll: it needs the ground step (--ground-prior)",
+        ),
+        (
             vec!["--solver", "align", "--align-blurs", "8,100"],
             "--align-blurs [8.0, 100.0] must be one or more blurs in [0, 32] pixels",
         ),
@@ -897,11 +987,18 @@ fn ground_fit_recovers_a_tilted_plane_among_walls_and_refuses_a_wall_alone() {
     let all: Vec<Point3<f64>> = road.iter().chain(&wall).chain(&clutter).copied().collect();
     let plane = fit_ground(all.iter().copied(), &PRIOR_REGION, &mut SplitMix64::new(1)).unwrap();
     assert!(
-        plane.normal.angle(&Unit::new_normalize(normal)).to_degrees() < 0.01,
+        plane
+            .normal
+            .angle(&Unit::new_normalize(normal))
+            .to_degrees()
+            < 0.01,
         "{plane:?}"
     );
     // The camera's distance from the plane: 1.6 m below a point 9 m ahead, the plane tilted.
-    assert!((plane.height_m + normal.dot(&origin)).abs() < 1e-3, "{plane:?}");
+    assert!(
+        (plane.height_m + normal.dot(&origin)).abs() < 1e-3,
+        "{plane:?}"
+    );
     assert!(plane.pitch_deg().abs() > 1.0 && plane.roll_deg().abs() > 1.0);
     // A wall is never the ground, however many points it has.
     let e = fit_ground(wall.iter().copied(), &PRIOR_REGION, &mut SplitMix64::new(1));
@@ -922,11 +1019,7 @@ fn levelling_fixes_height_pitch_and_roll_from_the_map_and_keeps_heading_and_posi
     let truth = map.camera_from_map;
     let perturbation = Isometry3::from_parts(
         Translation3::new(1.0, -0.8, 0.5),
-        UnitQuaternion::from_euler_angles(
-            6f64.to_radians(),
-            7f64.to_radians(),
-            -5f64.to_radians(),
-        ),
+        UnitQuaternion::from_euler_angles(6f64.to_radians(), 7f64.to_radians(), -5f64.to_radians()),
     );
     let prior = perturbed_prior(&truth, &perturbation);
     let levelled = level(&prior, &map.cloud, &mount, &mut SplitMix64::new(0))
@@ -974,6 +1067,30 @@ fn localize_with_the_ground_prior_measures_the_mount_and_levels_every_prior() {
     assert!(csv.lines().skip(1).all(|l| l.contains(",true,")), "{csv}");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("Ground step"), "{md}");
+    // Direct alignment holding the levelled ground says so in both reports.
+    let held = dir.path().join("held");
+    let o = report_cli(
+        "localize",
+        &run,
+        &held,
+        &[
+            "--frames",
+            "1",
+            "--iterations",
+            "1",
+            "--ground-prior",
+            "--solver",
+            "align",
+            "--align-hold-ground",
+        ],
+    );
+    assert_ok(&o);
+    assert_eq!(
+        read_json(&held.join("report.json"))["align_hold_ground"],
+        true
+    );
+    let md = std::fs::read_to_string(held.join("report.md")).unwrap();
+    assert!(md.contains("height, pitch and roll held"), "{md}");
     // Without the flag there is neither the file nor a mount.
     let plain = dir.path().join("plain");
     assert_ok(&report_cli(
@@ -983,5 +1100,8 @@ fn localize_with_the_ground_prior_measures_the_mount_and_levels_every_prior() {
         &["--frames", "1", "--iterations", "1"],
     ));
     assert!(!plain.join("ground.csv").exists());
-    assert_eq!(read_json(&plain.join("report.json"))["ground_mount"], serde_json::Value::Null);
+    assert_eq!(
+        read_json(&plain.join("report.json"))["ground_mount"],
+        serde_json::Value::Null
+    );
 }

@@ -211,17 +211,42 @@ struct Scaled {
 /// A score below every NCC, for a pose that has none (too few samples in view).
 const NO_SCORE: f64 = -2.0;
 
-/// Maximises `objective` from `x0` by BFGS on central-difference gradients (step `h`), with a
-/// backtracking line search; returns the best point and its value.
+/// Which of the six pose increments a climb searches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Freedom {
+    /// Rotations about the camera's three axes and translations along them.
+    Full,
+    /// The heading (rotation about the camera's y axis, down) and the position along the road
+    /// (translations along x and z): a start levelled onto the map's ground keeps its height,
+    /// pitch and roll, which the image would only trade for a better chance agreement.
+    OnGround,
+}
+
+impl Freedom {
+    /// The increments searched, in [`pose_at`]'s order.
+    fn axes(self) -> [bool; 6] {
+        match self {
+            Freedom::Full => [true; 6],
+            Freedom::OnGround => [false, true, false, true, false, true],
+        }
+    }
+}
+
+/// Maximises `objective` from `x0` over the increments `axes` admits by BFGS on
+/// central-difference gradients (step `h`), with a backtracking line search; returns the best
+/// point and its value. The other increments keep `x0`'s values: their gradient and inverse
+/// Hessian rows stay zero, which the BFGS update preserves.
 fn bfgs_ascent(
     objective: &mut dyn FnMut(&Vector6<f64>) -> f64,
     x0: Vector6<f64>,
     h: f64,
     first_step: f64,
+    axes: [bool; 6],
 ) -> (Vector6<f64>, f64) {
+    let mask = Matrix6::from_diagonal(&Vector6::from_fn(|i, _| f64::from(u8::from(axes[i]))));
     let gradient = |objective: &mut dyn FnMut(&Vector6<f64>) -> f64, x: &Vector6<f64>| {
         let mut g = Vector6::zeros();
-        for i in 0..6 {
+        for i in (0..6).filter(|&i| axes[i]) {
             let mut e = Vector6::zeros();
             e[i] = h;
             g[i] = (objective(&(x + e)) - objective(&(x - e))) / (2.0 * h);
@@ -231,7 +256,7 @@ fn bfgs_ascent(
     let mut x = x0;
     let mut fx = objective(&x);
     let mut g = gradient(objective, &x);
-    let fresh = |g: &Vector6<f64>| Matrix6::identity() * (first_step / g.norm().max(1e-12));
+    let fresh = |g: &Vector6<f64>| mask * (first_step / g.norm().max(1e-12));
     let mut inverse_hessian = fresh(&g);
     for _ in 0..BFGS_MAX_ITERATIONS {
         let mut p = inverse_hessian * g;
@@ -263,9 +288,10 @@ fn bfgs_ascent(
         if sy > 1e-12 {
             let rho = 1.0 / sy;
             let i = Matrix6::identity();
-            inverse_hessian =
-                (i - s * y.transpose() * rho) * inverse_hessian * (i - y * s.transpose() * rho)
-                    + s * s.transpose() * rho;
+            inverse_hessian = mask
+                * ((i - s * y.transpose() * rho) * inverse_hessian * (i - y * s.transpose() * rho)
+                    + s * s.transpose() * rho)
+                * mask;
         }
         let gain = f_new - fx;
         x = x_new;
@@ -298,6 +324,10 @@ pub struct GridSearch {
     /// The start was levelled onto the ground (`ground`): the grid spans only the heading and
     /// the position along the road, more finely.
     pub levelled: bool,
+    /// At most one climb per position of the grid (its best rotation): scored on the start's
+    /// rendering, a position's parallax is wrong, so climbs, each re-rendered later, should
+    /// start from different positions rather than from several headings at one.
+    pub spread: bool,
 }
 
 impl GridSearch {
@@ -336,14 +366,16 @@ fn thinned(samples: &[Sample], values: &[f64], step: u32) -> (Vec<Sample>, Vec<f
 
 /// The offsets (search units) to climb from: the `climbs` best of a grid over the
 /// priors' reach (`counts` offsets per axis, as [`GridSearch::axis_counts`]), best first, and
-/// the start itself (offset 0) if it is not among them. Offsets the `objective` gives no score
-/// are never chosen.
-fn grid_starts(
+/// the start itself (offset 0) if it is not among them; with `one_per_position`, at most one
+/// offset per translation of the grid ([`GridSearch::spread`]). Offsets the `objective` gives
+/// no score are never chosen.
+pub fn grid_starts(
     objective: &mut dyn FnMut(&Vector6<f64>) -> f64,
     rotation_units: f64,
     translation_units: f64,
     counts: [usize; 6],
     climbs: usize,
+    one_per_position: bool,
 ) -> Vec<Vector6<f64>> {
     let axes: Vec<Vec<f64>> = counts
         .iter()
@@ -372,7 +404,17 @@ fn grid_starts(
         }
     }
     scored.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let mut starts: Vec<Vector6<f64>> = scored.iter().take(climbs).map(|s| s.1).collect();
+    let mut starts: Vec<Vector6<f64>> = Vec::with_capacity(climbs + 1);
+    for (_, x) in &scored {
+        if starts.len() == climbs {
+            break;
+        }
+        let position = |v: &Vector6<f64>| (v[3], v[4], v[5]);
+        if one_per_position && starts.iter().any(|s| position(s) == position(x)) {
+            continue;
+        }
+        starts.push(*x);
+    }
     if !starts.contains(&Vector6::zeros()) {
         starts.push(Vector6::zeros());
     }
@@ -440,6 +482,7 @@ pub fn levels(
 /// Climbs from `start` moved by `first_offset` (search units) through every level, each
 /// level from the previous one's answer; `None` when no level scores its starting pose.
 /// Returns the answer, its score and samples in view on the last level climbed.
+#[allow(clippy::too_many_arguments)]
 fn climb(
     camera: &Camera,
     samples: &[Sample],
@@ -447,6 +490,7 @@ fn climb(
     start: &Isometry3<f64>,
     first_offset: Vector6<f64>,
     units: &Scaled,
+    freedom: Freedom,
     admissible: &dyn Fn(&Isometry3<f64>) -> bool,
 ) -> Option<(Isometry3<f64>, f64, usize)> {
     let mut current = pose_at(start, &first_offset, units);
@@ -469,6 +513,7 @@ fn climb(
             Vector6::zeros(),
             GRADIENT_STEP * width,
             FIRST_STEP * width,
+            freedom.axes(),
         );
         current = pose_at(&base, &x, units);
         let (best, in_view) = score(camera, &level.side, samples, &level.values, &current)?;
@@ -478,8 +523,8 @@ fn climb(
 }
 
 /// Aligns the samples (lifted from `rendered_side`) to the camera side from `start` through the
-/// blur schedule `blurs_px` (coarse to fine), searching only poses `admissible` admits: the
-/// best of [`climbs`] on the schedule's [`levels`].
+/// blur schedule `blurs_px` (coarse to fine), searching only the increments `freedom` admits
+/// and poses `admissible` admits: the best of [`climbs`] on the schedule's [`levels`].
 #[allow(clippy::too_many_arguments)]
 pub fn align(
     camera: &Camera,
@@ -489,26 +534,30 @@ pub fn align(
     start: &Isometry3<f64>,
     blurs_px: &[f32],
     grid: Option<&GridSearch>,
+    freedom: Freedom,
     admissible: &dyn Fn(&Isometry3<f64>) -> bool,
 ) -> Option<Alignment> {
     let levels = levels(camera_side, rendered_side, samples, blurs_px);
-    climbs(camera, samples, &levels, start, grid, admissible)
+    climbs(camera, samples, &levels, start, grid, freedom, admissible)
         .into_iter()
         .next()
 }
 
-/// Every climb through `levels` from `start`, best score first; empty when the start has no
+/// Every climb through `levels` from `start` over the increments `freedom` admits, best score
+/// first; empty when the start has no
 /// score at any level (too few samples in view). Without a `grid`, the one climb from the
 /// start. With one, a grid of poses over its reach is scored first on the coarsest level
 /// ([`grid_starts`]), and the best few and the start each climb through the whole schedule,
 /// ranked by their score on the sharpest level (the coarse levels' wide basins also let wrong
 /// poses score well; the sharp level tells them apart best).
+#[allow(clippy::too_many_arguments)]
 pub fn climbs(
     camera: &Camera,
     samples: &[Sample],
     levels: &[Level],
     start: &Isometry3<f64>,
     grid: Option<&GridSearch>,
+    freedom: Freedom,
     admissible: &dyn Fn(&Isometry3<f64>) -> bool,
 ) -> Vec<Alignment> {
     let f = camera.intrinsics().fx.max(f64::EPSILON);
@@ -536,6 +585,7 @@ pub fn climbs(
                 grid.reach.translation_m / units.translation_m,
                 grid.axis_counts(),
                 grid.climbs,
+                grid.spread,
             )
         }
         _ => vec![Vector6::zeros()],
@@ -543,7 +593,11 @@ pub fn climbs(
     let start_score = sharpest.score(camera, samples, start);
     let mut found: Vec<Alignment> = starts
         .into_iter()
-        .filter_map(|x0| climb(camera, samples, levels, start, x0, &units, admissible))
+        .filter_map(|x0| {
+            climb(
+                camera, samples, levels, start, x0, &units, freedom, admissible,
+            )
+        })
         .map(|(answer, best, in_view)| Alignment {
             camera_from_map: answer,
             score: best,

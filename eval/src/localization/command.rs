@@ -13,13 +13,16 @@ use commonrep_train::inference::Run;
 use commonrep_train::{Backend, TrainConfig};
 
 use crate::localization::align::PriorReach;
-use crate::localization::ground::{frame_planes, level, mount_from_planes, spread_frames, GroundMount};
+use crate::localization::ground::{
+    frame_planes, level, mount_from_planes, spread_frames, GroundMount,
+};
 use crate::localization::pnp::{
-    build_map, draw_perturbation, localize_frame, perturbed_prior, pose_error, Lifting, LocalizeInput, Method,
-    PlausibilityGate, Solver, EMPTY_MAP_WHY,
+    build_map, draw_perturbation, localize_frame, perturbed_prior, pose_error, Lifting,
+    LocalizeInput, Method, PlausibilityGate, Solver, EMPTY_MAP_WHY,
 };
 use crate::localization::report::{
-    localisation_panel, summarise, write_report, FrameResult, GroundStart, ReportInputs, StageSummary,
+    localisation_panel, summarise, write_report, FrameResult, GroundStart, ReportInputs,
+    StageSummary,
 };
 use crate::matching::{Detector, DetectorSettings};
 use crate::run_data::{test_data, TestSplit};
@@ -151,6 +154,8 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
         blurs_px,
         grid_search,
         grid_climbs,
+        grid_spread,
+        hold_ground,
     } = &options.solver
     {
         if blurs_px.is_empty()
@@ -169,6 +174,20 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
             return bad(
                 "align_grid_climbs",
                 format!("{grid_climbs} must be in [1, {MAX_GRID_CLIMBS}]"),
+            );
+        }
+        if *grid_spread && !*grid_search {
+            return bad(
+                "align_grid_spread",
+                "spreads the grid search's climbs: it needs the grid search".into(),
+            );
+        }
+        if *hold_ground && !options.ground_prior {
+            return bad(
+                "align_hold_ground",
+                "holds a levelled prior's height, pitch and roll: it needs the ground step \
+                 (--ground-prior) to level the prior first"
+                    .into(),
             );
         }
     }

@@ -226,9 +226,7 @@ pub fn level(
     let mut plane = None;
     for region in [&PRIOR_REGION, &LANE_REGION] {
         let seen = fit_ground(
-            map.points.iter().map(|p| {
-                current * point_xyz(p)
-            }),
+            map.points.iter().map(|p| current * point_xyz(p)),
             region,
             rng,
         )?;
@@ -252,9 +250,10 @@ pub fn frame_planes(
     for &j in frames {
         let clouds = seq.load_clouds(j)?;
         let points = clouds.iter().zip(&seq.lidars).flat_map(|(cloud, lidar)| {
-            cloud.points.iter().map(move |p| {
-                lidar.camera_from_lidar * point_xyz(p)
-            })
+            cloud
+                .points
+                .iter()
+                .map(move |p| lidar.camera_from_lidar * point_xyz(p))
         });
         if let Some(plane) = fit_ground(points, &LANE_REGION, rng) {
             planes.push(plane);

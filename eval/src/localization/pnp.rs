@@ -22,7 +22,9 @@ use commonrep_data::{project_scans, Camera, DepthRange, ImageF32, LidarScan, Poi
 use commonrep_data::{Projection, Sequence};
 
 use crate::evaluation::pairs::nearest_filled;
-use crate::localization::align::{climbs, levels, lift_samples, Alignment, GridSearch, PriorReach};
+use crate::localization::align::{
+    climbs, levels, lift_samples, Alignment, Freedom, GridSearch, PriorReach,
+};
 use crate::matching::{detect_with, match_features, Detector, DetectorSettings, Features};
 use crate::{EvalError, Result};
 use commonrep_train::data::network_depth;
@@ -818,6 +820,11 @@ pub enum Solver {
         grid_search: bool,
         /// How many of the grid's best poses climb and are followed as hypotheses.
         grid_climbs: usize,
+        /// At most one of the grid's climbs per position ([`GridSearch::spread`]).
+        grid_spread: bool,
+        /// From a prior levelled onto the ground ([`LocalizeInput::levelled_prior`]), climb
+        /// over the heading and the position along the road only ([`Freedom::OnGround`]).
+        hold_ground: bool,
     },
 }
 
@@ -893,6 +900,7 @@ fn align_round(
     current: &Isometry3<f64>,
     schedule: &[f32],
     grid: Option<&GridSearch>,
+    freedom: Freedom,
 ) -> Result<AlignRound> {
     let margin = input.render_margin_px;
     let wide_camera = input.camera.with_margin(margin, margin);
@@ -901,7 +909,15 @@ fn align_round(
     let samples = lift_samples(&wide_camera, &wide, input.map, current);
     let admissible = |pose: &Isometry3<f64>| input.gate.is_none_or(|g| g.admits_pose(prior, pose));
     let levels = levels(side, &rendered, &samples, schedule);
-    let alignments = climbs(input.camera, &samples, &levels, current, grid, &admissible);
+    let alignments = climbs(
+        input.camera,
+        &samples,
+        &levels,
+        current,
+        grid,
+        freedom,
+        &admissible,
+    );
     let truth = &input.map.camera_from_map;
     Ok(AlignRound {
         samples: samples.len(),
@@ -982,9 +998,19 @@ fn align_iterations(
     iterations: usize,
     blurs_px: &[f32],
     grid: Option<GridSearch>,
+    freedom: Freedom,
 ) -> Result<Vec<Iteration>> {
     let finer = &blurs_px[blurs_px.len() / 2..];
-    let first = align_round(input, method, side, prior, start, blurs_px, grid.as_ref())?;
+    let first = align_round(
+        input,
+        method,
+        side,
+        prior,
+        start,
+        blurs_px,
+        grid.as_ref(),
+        freedom,
+    )?;
     let hypotheses: Vec<Option<&Alignment>> = if first.alignments.is_empty() {
         vec![None]
     } else {
@@ -1003,7 +1029,7 @@ fn align_iterations(
             &mut localised,
         )];
         for _ in 1..iterations {
-            let round = align_round(input, method, side, prior, &current, finer, None)?;
+            let round = align_round(input, method, side, prior, &current, finer, None, freedom)?;
             let a = round.alignments.first();
             out.push(align_iteration(
                 input,
@@ -1064,10 +1090,17 @@ pub fn localize_frame(
             blurs_px,
             grid_search,
             grid_climbs,
+            grid_spread,
+            hold_ground,
         },
         Some(side),
     ) = (&input.solver, &camera_side)
     {
+        let freedom = if *hold_ground && input.levelled_prior.is_some() {
+            Freedom::OnGround
+        } else {
+            Freedom::Full
+        };
         return Ok(FrameLocalization {
             method,
             prior_error: pose_error(truth, prior),
@@ -1083,7 +1116,9 @@ pub fn localize_frame(
                     reach: input.reach,
                     climbs: *grid_climbs,
                     levelled: input.levelled_prior.is_some(),
+                    spread: *grid_spread,
                 }),
+                freedom,
             )?,
         });
     }

@@ -82,7 +82,8 @@ pub struct GroundStart {
 /// `ground.csv`: per frame, whether its prior was levelled, the levelled prior's error and the
 /// ground points of the last fit.
 pub fn ground_csv(frames: &[FrameResult]) -> String {
-    let mut s = String::from("frame,levelled,translation_error_m,rotation_error_deg,ground_inliers\n");
+    let mut s =
+        String::from("frame,levelled,translation_error_m,rotation_error_deg,ground_inliers\n");
     for f in frames {
         match f.ground.and_then(|g| g.levelled) {
             Some((e, inliers)) => {
@@ -587,12 +588,14 @@ pub fn write_report(
             blurs_px,
             grid_search,
             grid_climbs,
+            grid_spread,
+            hold_ground,
         } => (
             format!(
                 "Each iteration renders the map at the current estimate and aligns it directly, without keypoints: every {}nd rendered pixel in each direction with a measured map point within {} px \
                  is lifted to its map point (through the densified rendered depth); a pose's score is the zero-normalised cross-correlation (NCC) of the rendered side's values at those pixels \
                  with the camera side's at their projections (0 out of view), both sides band-passed (a Gaussian blur less one {} times as wide), with at least {} samples in view; \
-                 {}BFGS on central differences climbs it over the six pose increments through blurs of {} px (later iterations: the finer half); \
+                 {}BFGS on central differences climbs it over {} through blurs of {} px (later iterations: the finer half); \
                  an answer that scores less than its start is not taken; {} iterations.",
                 crate::localization::align::SAMPLE_STRIDE,
                 crate::localization::align::SUPPORT_RADIUS_PX,
@@ -615,12 +618,18 @@ pub fn write_report(
                     };
                     format!(
                         "the map is rendered {} px beyond each side of the view; the first iteration first scores a grid of {grid} \
-                         and climbs from its {} best poses and the start; ",
+                         and climbs from its {} best poses{} and the start; ",
                         render_margin_px,
                         grid_climbs,
+                        if *grid_spread { " (at most one per position)" } else { "" },
                     )
                 } else {
                     String::new()
+                },
+                if *hold_ground && mount.is_some() {
+                    "the heading and the position along the road (the levelled prior's height, pitch and roll held)"
+                } else {
+                    "the six pose increments"
                 },
                 blurs_px
                     .iter()
@@ -749,6 +758,29 @@ pub fn write_report(
                     } => grid_climbs.into(),
                     _ => serde_json::Value::Null,
                 },
+            ),
+            (
+                "align_grid_spread",
+                matches!(
+                    options.solver,
+                    Solver::Align {
+                        grid_search: true,
+                        grid_spread: true,
+                        ..
+                    }
+                )
+                .into(),
+            ),
+            (
+                "align_hold_ground",
+                matches!(
+                    options.solver,
+                    Solver::Align {
+                        hold_ground: true,
+                        ..
+                    }
+                )
+                .into(),
             ),
             ("render_margin_px", render_margin_px.into()),
             ("ground_prior", options.ground_prior.into()),
