@@ -425,6 +425,11 @@ pub struct LocalizeArgs {
     /// rotation), so that the hypotheses start from different positions.
     #[arg(long)]
     pub align_grid_spread: bool,
+    /// Direct alignment's grid search: score each position of the grid on the map rendered
+    /// there (right parallax; one rendering and network pass per position) and climb from the
+    /// best positions' own renderings.
+    #[arg(long)]
+    pub align_grid_render: bool,
     /// Level each prior onto the map's ground plane before any method starts, with the
     /// camera's height and tilt above the road measured on the run's training frames: height,
     /// pitch and roll come from the map, and the search keeps heading and position.
@@ -473,6 +478,7 @@ impl LocalizeArgs {
                     grid_search: self.align_grid_search,
                     grid_climbs: self.align_grid_climbs,
                     grid_spread: self.align_grid_spread,
+                    grid_render: self.align_grid_render,
                     hold_ground: self.align_hold_ground,
                 },
             },

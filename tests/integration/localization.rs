@@ -9,8 +9,8 @@ use commonrep_data::sampler::SplitMix64;
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{Camera, DepthRange, ImageF32, Sequence};
 use commonrep_eval::localization::align::{
-    align, band_pass, grid_starts, lift_samples, sample_values, score, Freedom, PriorReach,
-    DEFAULT_BLURS_PX, GRID_CLIMBS,
+    align, band_pass, grid_positions, grid_starts, lift_samples, sample_values, score, Freedom,
+    GridSearch, PriorReach, DEFAULT_BLURS_PX, GRID_CLIMBS,
 };
 use commonrep_eval::localization::command::render_margin;
 use commonrep_eval::localization::ground::{
@@ -416,6 +416,7 @@ fn direct_alignment_in_localize_frame_is_gated_and_iterates() {
         grid_search: false,
         grid_climbs: 0,
         grid_spread: false,
+        grid_render: false,
         hold_ground: false,
     };
     // From 0.51 m and 3.6 degrees off, every iteration's estimate is within 0.25 m and 0.75
@@ -480,6 +481,7 @@ fn the_grid_search_reaches_a_prior_the_climb_alone_does_not() {
         grid_search: true,
         grid_climbs: GRID_CLIMBS,
         grid_spread: false,
+        grid_render: false,
         hold_ground: false,
     };
     inp.render_margin_px = render_margin(&inp.solver, &camera, &reach, 16);
@@ -496,6 +498,7 @@ fn the_grid_search_reaches_a_prior_the_climb_alone_does_not() {
         grid_search: false,
         grid_climbs: 0,
         grid_spread: false,
+        grid_render: false,
         hold_ground: false,
     };
     assert_eq!(render_margin(&climb_only, &camera, &reach, 16), 0);
@@ -510,6 +513,54 @@ fn the_grid_search_reaches_a_prior_the_climb_alone_does_not() {
         "{e:?} from {prior_error:?}"
     );
     assert!(c.rotation_deg > 2.0, "{c:?}");
+}
+
+#[test]
+fn the_rendered_grid_search_scores_each_position_on_its_own_rendering_and_reaches_the_prior() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, camera, map) = scene(dir.path());
+    let truth = map.camera_from_map;
+    let camera_side = dense_depth_view(&camera, &map, &truth);
+    let prior = perturbed_prior(&truth, &large_perturbation());
+    let prior_error = pose_error(&truth, &prior);
+    let mut inp = input(&camera, &camera_side, &map, None, None);
+    inp.densify = true;
+    let reach = inp.reach;
+    // The grid's positions: 3 per axis over the priors' reach, the start's rotation kept.
+    let grid = GridSearch {
+        reach,
+        climbs: GRID_CLIMBS,
+        levelled: false,
+        spread: false,
+        rendered: true,
+    };
+    let positions = grid_positions(&camera, &grid, &prior);
+    assert_eq!(positions.len(), 27);
+    assert!(positions.contains(&prior));
+    for p in &positions {
+        let moved = p * prior.inverse();
+        assert!(moved.rotation.angle() < 1e-12, "{moved:?}");
+        let t = moved.translation.vector;
+        for axis in 0..3 {
+            let d = t[axis].abs();
+            assert!(d < 1e-9 || (d - reach.translation_m).abs() < 1e-9, "{t}");
+        }
+    }
+    inp.solver = Solver::Align {
+        blurs_px: DEFAULT_BLURS_PX.to_vec(),
+        grid_search: true,
+        grid_climbs: GRID_CLIMBS,
+        grid_spread: false,
+        grid_render: true,
+        hold_ground: false,
+    };
+    inp.render_margin_px = render_margin(&inp.solver, &camera, &reach, 16);
+    let searched = localize_frame(&inp, Method::EdgesVsDepthEdges, &prior, 3).unwrap();
+    let e = searched.error_after(3).unwrap();
+    assert!(
+        e.rotation_deg < 1.0 && e.translation_m < 0.5,
+        "{e:?} from {prior_error:?}"
+    );
 }
 
 #[test]
@@ -913,6 +964,10 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
             "--align-grid-spread spreads the grid search's climbs: it needs the grid search",
         ),
         (
+            vec!["--solver", "align", "--align-grid-render"],
+            "--align-grid-render scores the grid search's positions on their own renderings: it needs the grid search",
+        ),
+        (
             vec!["--solver", "align", "--align-hold-ground"],
             "--align-hold-ground holds a levelled prior's height, pitch and roll: it needs the ground step (--ground-prior)",
         ),
@@ -1067,7 +1122,8 @@ fn localize_with_the_ground_prior_measures_the_mount_and_levels_every_prior() {
     assert!(csv.lines().skip(1).all(|l| l.contains(",true,")), "{csv}");
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("Ground step"), "{md}");
-    // Direct alignment holding the levelled ground says so in both reports.
+    // Direct alignment holding the levelled ground, with the rendered grid, says so in both
+    // reports.
     let held = dir.path().join("held");
     let o = report_cli(
         "localize",
@@ -1082,15 +1138,20 @@ fn localize_with_the_ground_prior_measures_the_mount_and_levels_every_prior() {
             "--solver",
             "align",
             "--align-hold-ground",
+            "--align-grid-search",
+            "--align-grid-render",
         ],
     );
     assert_ok(&o);
-    assert_eq!(
-        read_json(&held.join("report.json"))["align_hold_ground"],
-        true
-    );
+    let json = read_json(&held.join("report.json"));
+    assert_eq!(json["align_hold_ground"], true);
+    assert_eq!(json["align_grid_render"], true);
     let md = std::fs::read_to_string(held.join("report.md")).unwrap();
     assert!(md.contains("height, pitch and roll held"), "{md}");
+    assert!(
+        md.contains("each position on the map rendered there"),
+        "{md}"
+    );
     // Without the flag there is neither the file nor a mount.
     let plain = dir.path().join("plain");
     assert_ok(&report_cli(

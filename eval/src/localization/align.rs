@@ -328,6 +328,10 @@ pub struct GridSearch {
     /// rendering, a position's parallax is wrong, so climbs, each re-rendered later, should
     /// start from different positions rather than from several headings at one.
     pub spread: bool,
+    /// Score each position of the grid on the map rendered there ([`grid_positions`],
+    /// [`best_rotation`]), so that its parallax is right, and climb from the best positions'
+    /// own renderings: one climb per position.
+    pub rendered: bool,
 }
 
 impl GridSearch {
@@ -543,6 +547,102 @@ pub fn align(
         .next()
 }
 
+/// The search's units for `camera` ([`Scaled`]).
+fn search_units(camera: &Camera) -> Scaled {
+    let f = camera.intrinsics().fx.max(f64::EPSILON);
+    Scaled {
+        rotation_rad: 1.0 / f,
+        translation_m: STEP_REFERENCE_DEPTH_M / f,
+    }
+}
+
+/// The grid search's objective: the score on the `coarse` level of `start` moved by an offset
+/// (search units), on the samples thinned to the level's blur; [`NO_SCORE`] for a pose that is
+/// not `admissible` or has no score.
+fn coarse_objective<'a>(
+    camera: &'a Camera,
+    samples: &[Sample],
+    coarse: &'a Level,
+    start: &'a Isometry3<f64>,
+    admissible: &'a dyn Fn(&Isometry3<f64>) -> bool,
+) -> impl FnMut(&Vector6<f64>) -> f64 + 'a {
+    let units = search_units(camera);
+    let step = SAMPLE_STRIDE * ((coarse.blur / 2.0).round() as u32 / SAMPLE_STRIDE).max(1);
+    let (few, few_values) = thinned(samples, &coarse.values, step);
+    move |x| {
+        let pose = pose_at(start, x, &units);
+        if !admissible(&pose) {
+            return NO_SCORE;
+        }
+        score(camera, &coarse.side, &few, &few_values, &pose).map_or(NO_SCORE, |(s, _)| s)
+    }
+}
+
+/// The grid's positions around `start` (its translations, without rotation), for a grid
+/// search that scores each position on the map rendered there ([`GridSearch::rendered`]).
+pub fn grid_positions(
+    camera: &Camera,
+    grid: &GridSearch,
+    start: &Isometry3<f64>,
+) -> Vec<Isometry3<f64>> {
+    let units = search_units(camera);
+    let mut counts = grid.axis_counts();
+    counts[..3].fill(1);
+    let reach = grid.reach.translation_m / units.translation_m;
+    let axes: Vec<Vec<f64>> = (3..6)
+        .map(|i| {
+            grid_axis(
+                counts[i],
+                if i == 5 {
+                    reach / FORWARD_UNIT_SCALE
+                } else {
+                    reach
+                },
+            )
+        })
+        .collect();
+    let mut out = Vec::new();
+    for &tx in &axes[0] {
+        for &ty in &axes[1] {
+            for &tz in &axes[2] {
+                out.push(pose_at(
+                    start,
+                    &Vector6::new(0.0, 0.0, 0.0, tx, ty, tz),
+                    &units,
+                ));
+            }
+        }
+    }
+    out
+}
+
+/// The best of the grid's rotations at `position` on the `coarse` level (samples lifted from
+/// the map rendered at `position`), with its score; `None` when none is admissible and scored.
+pub fn best_rotation(
+    camera: &Camera,
+    samples: &[Sample],
+    coarse: &Level,
+    position: &Isometry3<f64>,
+    grid: &GridSearch,
+    admissible: &dyn Fn(&Isometry3<f64>) -> bool,
+) -> Option<(Isometry3<f64>, f64)> {
+    let units = search_units(camera);
+    let mut counts = grid.axis_counts();
+    counts[3..].fill(1);
+    let mut objective = coarse_objective(camera, samples, coarse, position, admissible);
+    let best = *grid_starts(
+        &mut objective,
+        grid.reach.rotation_deg.to_radians() / units.rotation_rad,
+        0.0,
+        counts,
+        1,
+        false,
+    )
+    .first()?;
+    let value = objective(&best);
+    (value > NO_SCORE).then(|| (pose_at(position, &best, &units), value))
+}
+
 /// Every climb through `levels` from `start` over the increments `freedom` admits, best score
 /// first; empty when the start has no
 /// score at any level (too few samples in view). Without a `grid`, the one climb from the
@@ -560,27 +660,15 @@ pub fn climbs(
     freedom: Freedom,
     admissible: &dyn Fn(&Isometry3<f64>) -> bool,
 ) -> Vec<Alignment> {
-    let f = camera.intrinsics().fx.max(f64::EPSILON);
-    let units = Scaled {
-        rotation_rad: 1.0 / f,
-        translation_m: STEP_REFERENCE_DEPTH_M / f,
-    };
+    let units = search_units(camera);
     let Some(sharpest) = levels.last() else {
         return Vec::new();
     };
     let starts = match (grid, levels.first()) {
         (Some(grid), Some(coarse)) => {
-            let step = SAMPLE_STRIDE * ((coarse.blur / 2.0).round() as u32 / SAMPLE_STRIDE).max(1);
-            let (few, few_values) = thinned(samples, &coarse.values, step);
+            let mut objective = coarse_objective(camera, samples, coarse, start, admissible);
             grid_starts(
-                &mut |x| {
-                    let pose = pose_at(start, x, &units);
-                    if !admissible(&pose) {
-                        return NO_SCORE;
-                    }
-                    score(camera, &coarse.side, &few, &few_values, &pose)
-                        .map_or(NO_SCORE, |(s, _)| s)
-                },
+                &mut objective,
                 grid.reach.rotation_deg.to_radians() / units.rotation_rad,
                 grid.reach.translation_m / units.translation_m,
                 grid.axis_counts(),

@@ -155,6 +155,7 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
         grid_search,
         grid_climbs,
         grid_spread,
+        grid_render,
         hold_ground,
     } = &options.solver
     {
@@ -180,6 +181,12 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
             return bad(
                 "align_grid_spread",
                 "spreads the grid search's climbs: it needs the grid search".into(),
+            );
+        }
+        if *grid_render && !*grid_search {
+            return bad(
+                "align_grid_render",
+                "scores the grid search's positions on their own renderings: it needs the grid search".into(),
             );
         }
         if *hold_ground && !options.ground_prior {

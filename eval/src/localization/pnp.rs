@@ -23,7 +23,8 @@ use commonrep_data::{Projection, Sequence};
 
 use crate::evaluation::pairs::nearest_filled;
 use crate::localization::align::{
-    climbs, levels, lift_samples, Alignment, Freedom, GridSearch, PriorReach,
+    best_rotation, climbs, grid_positions, levels, lift_samples, Alignment, Freedom, GridSearch,
+    PriorReach,
 };
 use crate::matching::{detect_with, match_features, Detector, DetectorSettings, Features};
 use crate::{EvalError, Result};
@@ -822,6 +823,8 @@ pub enum Solver {
         grid_climbs: usize,
         /// At most one of the grid's climbs per position ([`GridSearch::spread`]).
         grid_spread: bool,
+        /// Score the grid's positions on the map rendered at each ([`GridSearch::rendered`]).
+        grid_render: bool,
         /// From a prior levelled onto the ground ([`LocalizeInput::levelled_prior`]), climb
         /// over the heading and the position along the road only ([`Freedom::OnGround`]).
         hold_ground: bool,
@@ -1001,29 +1004,47 @@ fn align_iterations(
     freedom: Freedom,
 ) -> Result<Vec<Iteration>> {
     let finer = &blurs_px[blurs_px.len() / 2..];
-    let first = align_round(
-        input,
-        method,
-        side,
-        prior,
-        start,
-        blurs_px,
-        grid.as_ref(),
-        freedom,
-    )?;
-    let hypotheses: Vec<Option<&Alignment>> = if first.alignments.is_empty() {
-        vec![None]
-    } else {
-        first.alignments.iter().map(Some).collect()
+    // Each first round with the pose it started from: one from the start (its climbs the
+    // hypotheses), or with a rendered grid one from each of the grid's best poses and the start.
+    let firsts: Vec<(Isometry3<f64>, AlignRound)> = match grid {
+        Some(g) if g.rendered => {
+            let mut firsts = Vec::new();
+            for from in rendered_grid_starts(input, method, side, prior, start, &g, blurs_px)? {
+                let round =
+                    align_round(input, method, side, prior, &from, blurs_px, None, freedom)?;
+                firsts.push((from, round));
+            }
+            firsts
+        }
+        _ => vec![(
+            *start,
+            align_round(
+                input,
+                method,
+                side,
+                prior,
+                start,
+                blurs_px,
+                grid.as_ref(),
+                freedom,
+            )?,
+        )],
     };
+    let mut hypotheses: Vec<(&Isometry3<f64>, &AlignRound, Option<&Alignment>)> = Vec::new();
+    for (from, round) in &firsts {
+        if round.alignments.is_empty() {
+            hypotheses.push((from, round, None));
+        }
+        hypotheses.extend(round.alignments.iter().map(|a| (from, round, Some(a))));
+    }
     let mut best: Option<(f64, Vec<Iteration>)> = None;
-    for a in hypotheses {
-        let mut current = *start;
+    for (from, first, a) in hypotheses {
+        let mut current = *from;
         let mut localised = false;
         let mut out = vec![align_iteration(
             input,
             prior,
-            &first,
+            first,
             a,
             &mut current,
             &mut localised,
@@ -1051,6 +1072,51 @@ fn align_iterations(
         }
     }
     Ok(best.map(|(_, out)| out).unwrap_or_default())
+}
+
+/// The rendered grid search's starts ([`GridSearch::rendered`]): each grid position around
+/// `start` is rendered, its rotations scored on the coarsest blur of `blurs_px` against the
+/// samples lifted there, and the `grid.climbs` best positions' best poses are returned, best
+/// first, then `start` itself. Poses beyond the gate around `prior` are never chosen.
+#[allow(clippy::too_many_arguments)]
+fn rendered_grid_starts(
+    input: &LocalizeInput,
+    method: Method,
+    side: &ImageF32,
+    prior: &Isometry3<f64>,
+    start: &Isometry3<f64>,
+    grid: &GridSearch,
+    blurs_px: &[f32],
+) -> Result<Vec<Isometry3<f64>>> {
+    let margin = input.render_margin_px;
+    let wide_camera = input.camera.with_margin(margin, margin);
+    let admissible = |pose: &Isometry3<f64>| input.gate.is_none_or(|g| g.admits_pose(prior, pose));
+    let mut scored = Vec::new();
+    for position in grid_positions(input.camera, grid, start) {
+        let wide = render(&wide_camera, input.map, &position, &input.range)?;
+        let rendered = rendered_side(input, method, &wide)?;
+        let samples = lift_samples(&wide_camera, &wide, input.map, &position);
+        let coarse = levels(
+            side,
+            &rendered,
+            &samples,
+            &blurs_px[..blurs_px.len().min(1)],
+        );
+        if let Some(found) = coarse
+            .first()
+            .and_then(|c| best_rotation(input.camera, &samples, c, &position, grid, &admissible))
+        {
+            scored.push(found);
+        }
+    }
+    scored.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let mut starts: Vec<Isometry3<f64>> = scored
+        .into_iter()
+        .take(grid.climbs)
+        .map(|(pose, _)| pose)
+        .collect();
+    starts.push(*start);
+    Ok(starts)
 }
 
 /// Ranks a hypothesis without any score below every NCC.
@@ -1091,6 +1157,7 @@ pub fn localize_frame(
             grid_search,
             grid_climbs,
             grid_spread,
+            grid_render,
             hold_ground,
         },
         Some(side),
@@ -1117,6 +1184,7 @@ pub fn localize_frame(
                     climbs: *grid_climbs,
                     levelled: input.levelled_prior.is_some(),
                     spread: *grid_spread,
+                    rendered: *grid_render,
                 }),
                 freedom,
             )?,

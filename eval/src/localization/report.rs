@@ -589,6 +589,7 @@ pub fn write_report(
             grid_search,
             grid_climbs,
             grid_spread,
+            grid_render,
             hold_ground,
         } => (
             format!(
@@ -616,13 +617,22 @@ pub fn write_report(
                             crate::localization::align::GRID_TRANSLATIONS,
                         )
                     };
-                    format!(
-                        "the map is rendered {} px beyond each side of the view; the first iteration first scores a grid of {grid} \
-                         and climbs from its {} best poses{} and the start; ",
-                        render_margin_px,
-                        grid_climbs,
-                        if *grid_spread { " (at most one per position)" } else { "" },
-                    )
+                    if *grid_render {
+                        format!(
+                            "the map is rendered {} px beyond each side of the view; the first iteration first scores a grid of {grid}, \
+                             each position on the map rendered there (its rotations on the coarsest blur), and climbs from the {} best positions' best poses \
+                             and from the start, each on its own rendering; ",
+                            render_margin_px, grid_climbs,
+                        )
+                    } else {
+                        format!(
+                            "the map is rendered {} px beyond each side of the view; the first iteration first scores a grid of {grid} \
+                             and climbs from its {} best poses{} and the start; ",
+                            render_margin_px,
+                            grid_climbs,
+                            if *grid_spread { " (at most one per position)" } else { "" },
+                        )
+                    }
                 } else {
                     String::new()
                 },
@@ -766,6 +776,18 @@ pub fn write_report(
                     Solver::Align {
                         grid_search: true,
                         grid_spread: true,
+                        ..
+                    }
+                )
+                .into(),
+            ),
+            (
+                "align_grid_render",
+                matches!(
+                    options.solver,
+                    Solver::Align {
+                        grid_search: true,
+                        grid_render: true,
                         ..
                     }
                 )
