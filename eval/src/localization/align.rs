@@ -368,6 +368,24 @@ fn thinned(samples: &[Sample], values: &[f64], step: u32) -> (Vec<Sample>, Vec<f
         .unzip()
 }
 
+/// The grid's offsets (search units) per axis, in [`pose_at`]'s order: `counts` offsets over
+/// the rotation reach for the rotations, over the translation reach for the translations.
+fn grid_axes(counts: [usize; 6], rotation_units: f64, translation_units: f64) -> Vec<Vec<f64>> {
+    counts
+        .iter()
+        .enumerate()
+        .map(|(i, &n)| {
+            let reach = match i {
+                0..=2 => rotation_units,
+                // The forward unit is FORWARD_UNIT_SCALE lateral ones: the same reach in metres.
+                5 => translation_units / FORWARD_UNIT_SCALE,
+                _ => translation_units,
+            };
+            grid_axis(n, reach)
+        })
+        .collect()
+}
+
 /// The offsets (search units) to climb from: the `climbs` best of a grid over the
 /// priors' reach (`counts` offsets per axis, as [`GridSearch::axis_counts`]), best first, and
 /// the start itself (offset 0) if it is not among them; with `one_per_position`, at most one
@@ -381,19 +399,7 @@ pub fn grid_starts(
     climbs: usize,
     one_per_position: bool,
 ) -> Vec<Vector6<f64>> {
-    let axes: Vec<Vec<f64>> = counts
-        .iter()
-        .enumerate()
-        .map(|(i, &n)| {
-            let reach = match i {
-                0..=2 => rotation_units,
-                // The forward unit is FORWARD_UNIT_SCALE lateral ones: the same reach in metres.
-                5 => translation_units / FORWARD_UNIT_SCALE,
-                _ => translation_units,
-            };
-            grid_axis(n, reach)
-        })
-        .collect();
+    let axes = grid_axes(counts, rotation_units, translation_units);
     let mut scored = Vec::new();
     let total: usize = axes.iter().map(Vec::len).product();
     for mut k in 0..total {
@@ -455,6 +461,21 @@ pub struct Level {
 }
 
 impl Level {
+    /// The level of `blur` from the camera side already band-passed at that blur (it does not
+    /// depend on where the map is rendered) and the rendered side, sampled at `samples`.
+    pub fn new(
+        blur: f32,
+        camera_band: ImageF32,
+        rendered_side: &ImageF32,
+        samples: &[Sample],
+    ) -> Self {
+        Level {
+            blur,
+            side: camera_band,
+            values: sample_values(&band_pass(rendered_side, blur), samples),
+        }
+    }
+
     /// The score of `camera_from_map` on this level.
     pub fn score(
         &self,
@@ -475,11 +496,7 @@ pub fn levels(
 ) -> Vec<Level> {
     blurs_px
         .iter()
-        .map(|&blur| Level {
-            blur,
-            side: band_pass(camera_side, blur),
-            values: sample_values(&band_pass(rendered_side, blur), samples),
-        })
+        .map(|&blur| Level::new(blur, band_pass(camera_side, blur), rendered_side, samples))
         .collect()
 }
 
@@ -588,23 +605,11 @@ pub fn grid_positions(
     let units = search_units(camera);
     let mut counts = grid.axis_counts();
     counts[..3].fill(1);
-    let reach = grid.reach.translation_m / units.translation_m;
-    let axes: Vec<Vec<f64>> = (3..6)
-        .map(|i| {
-            grid_axis(
-                counts[i],
-                if i == 5 {
-                    reach / FORWARD_UNIT_SCALE
-                } else {
-                    reach
-                },
-            )
-        })
-        .collect();
+    let axes = grid_axes(counts, 0.0, grid.reach.translation_m / units.translation_m);
     let mut out = Vec::new();
-    for &tx in &axes[0] {
-        for &ty in &axes[1] {
-            for &tz in &axes[2] {
+    for &tx in &axes[3] {
+        for &ty in &axes[4] {
+            for &tz in &axes[5] {
                 out.push(pose_at(
                     start,
                     &Vector6::new(0.0, 0.0, 0.0, tx, ty, tz),

@@ -23,8 +23,8 @@ use commonrep_data::{Projection, Sequence};
 
 use crate::evaluation::pairs::nearest_filled;
 use crate::localization::align::{
-    best_rotation, climbs, grid_positions, levels, lift_samples, Alignment, Freedom, GridSearch,
-    PriorReach,
+    band_pass, best_rotation, climbs, grid_positions, levels, lift_samples, Alignment, Freedom,
+    GridSearch, Level, PriorReach, Sample,
 };
 use crate::matching::{detect_with, match_features, Detector, DetectorSettings, Features};
 use crate::{EvalError, Result};
@@ -894,6 +894,28 @@ struct AlignRound {
     truth_score: Option<f64>,
 }
 
+/// The map rendered at `pose` with the input's margin: the method's rendered side and the
+/// samples lifted from it.
+fn rendered_samples(
+    input: &LocalizeInput,
+    method: Method,
+    pose: &Isometry3<f64>,
+) -> Result<(ImageF32, Vec<Sample>)> {
+    let margin = input.render_margin_px;
+    let wide_camera = input.camera.with_margin(margin, margin);
+    let wide = render(&wide_camera, input.map, pose, &input.range)?;
+    let rendered = rendered_side(input, method, &wide)?;
+    Ok((rendered, lift_samples(&wide_camera, &wide, input.map, pose)))
+}
+
+/// The poses the search may visit: those the gate (if any) admits around `prior`.
+fn admissible_from<'a>(
+    input: &'a LocalizeInput,
+    prior: &'a Isometry3<f64>,
+) -> impl Fn(&Isometry3<f64>) -> bool + 'a {
+    move |pose| input.gate.is_none_or(|g| g.admits_pose(prior, pose))
+}
+
 #[allow(clippy::too_many_arguments)]
 fn align_round(
     input: &LocalizeInput,
@@ -905,12 +927,8 @@ fn align_round(
     grid: Option<&GridSearch>,
     freedom: Freedom,
 ) -> Result<AlignRound> {
-    let margin = input.render_margin_px;
-    let wide_camera = input.camera.with_margin(margin, margin);
-    let wide = render(&wide_camera, input.map, current, &input.range)?;
-    let rendered = rendered_side(input, method, &wide)?;
-    let samples = lift_samples(&wide_camera, &wide, input.map, current);
-    let admissible = |pose: &Isometry3<f64>| input.gate.is_none_or(|g| g.admits_pose(prior, pose));
+    let (rendered, samples) = rendered_samples(input, method, current)?;
+    let admissible = admissible_from(input, prior);
     let levels = levels(side, &rendered, &samples, schedule);
     let alignments = climbs(
         input.camera,
@@ -1088,25 +1106,24 @@ fn rendered_grid_starts(
     grid: &GridSearch,
     blurs_px: &[f32],
 ) -> Result<Vec<Isometry3<f64>>> {
-    let margin = input.render_margin_px;
-    let wide_camera = input.camera.with_margin(margin, margin);
-    let admissible = |pose: &Isometry3<f64>| input.gate.is_none_or(|g| g.admits_pose(prior, pose));
+    let admissible = admissible_from(input, prior);
     let mut scored = Vec::new();
-    for position in grid_positions(input.camera, grid, start) {
-        let wide = render(&wide_camera, input.map, &position, &input.range)?;
-        let rendered = rendered_side(input, method, &wide)?;
-        let samples = lift_samples(&wide_camera, &wide, input.map, &position);
-        let coarse = levels(
-            side,
-            &rendered,
-            &samples,
-            &blurs_px[..blurs_px.len().min(1)],
-        );
-        if let Some(found) = coarse
-            .first()
-            .and_then(|c| best_rotation(input.camera, &samples, c, &position, grid, &admissible))
-        {
-            scored.push(found);
+    if let Some(&blur) = blurs_px.first() {
+        // The camera side's band-pass is the same at every position: computed once.
+        let camera_band = band_pass(side, blur);
+        for position in grid_positions(input.camera, grid, start) {
+            let (rendered, samples) = rendered_samples(input, method, &position)?;
+            let coarse = Level::new(blur, camera_band.clone(), &rendered, &samples);
+            if let Some(found) = best_rotation(
+                input.camera,
+                &samples,
+                &coarse,
+                &position,
+                grid,
+                &admissible,
+            ) {
+                scored.push(found);
+            }
         }
     }
     scored.sort_by(|a, b| b.1.total_cmp(&a.1));

@@ -617,22 +617,20 @@ pub fn write_report(
                             crate::localization::align::GRID_TRANSLATIONS,
                         )
                     };
-                    if *grid_render {
+                    let climbs = if *grid_render {
                         format!(
-                            "the map is rendered {} px beyond each side of the view; the first iteration first scores a grid of {grid}, \
-                             each position on the map rendered there (its rotations on the coarsest blur), and climbs from the {} best positions' best poses \
-                             and from the start, each on its own rendering; ",
-                            render_margin_px, grid_climbs,
+                            ", each position on the map rendered there (its rotations on the coarsest blur), and climbs from the {grid_climbs} best positions' best poses \
+                             and from the start, each on its own rendering"
                         )
                     } else {
                         format!(
-                            "the map is rendered {} px beyond each side of the view; the first iteration first scores a grid of {grid} \
-                             and climbs from its {} best poses{} and the start; ",
-                            render_margin_px,
-                            grid_climbs,
+                            " and climbs from its {grid_climbs} best poses{} and the start",
                             if *grid_spread { " (at most one per position)" } else { "" },
                         )
-                    }
+                    };
+                    format!(
+                        "the map is rendered {render_margin_px} px beyond each side of the view; the first iteration first scores a grid of {grid}{climbs}; "
+                    )
                 } else {
                     String::new()
                 },
