@@ -14,8 +14,8 @@ use commonrep_data::{DataError, FrameRange};
 use commonrep_eval::evaluation::command::{EvalOptions, PairLimit};
 use commonrep_eval::localization::align::{DEFAULT_BLURS_PX, GRID_CLIMBS};
 use commonrep_eval::localization::command::{
-    LocalizeOptions, DEFAULT_GATE_FACTOR, DEFAULT_GATE_MIN_INLIERS, DEFAULT_MAX_ROTATION_DEG,
-    DEFAULT_MAX_TRANSLATION_M,
+    default_jobs, LocalizeOptions, DEFAULT_GATE_FACTOR, DEFAULT_GATE_MIN_INLIERS,
+    DEFAULT_MAX_ROTATION_DEG, DEFAULT_MAX_TRANSLATION_M,
 };
 use commonrep_eval::localization::pnp::{Lifting, Solver};
 use commonrep_eval::matching::{
@@ -439,6 +439,10 @@ pub struct LocalizeArgs {
     /// the position along the road only, keeping the ground's height, pitch and roll.
     #[arg(long)]
     pub align_hold_ground: bool,
+    /// Frames localised side by side, one per thread, each with its own copy of the network
+    /// (default: one per core; the results are the same for any number).
+    #[arg(long)]
+    pub jobs: Option<usize>,
     #[arg(long, default_value = "flex")]
     pub backend: Backend,
     /// Report folder (must not exist, or be empty).
@@ -483,6 +487,7 @@ impl LocalizeArgs {
                 },
             },
             ground_prior: self.ground_prior,
+            jobs: self.jobs.unwrap_or_else(default_jobs),
         }
     }
 }

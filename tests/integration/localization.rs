@@ -945,6 +945,7 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
         (vec!["--frames", "0"], "--frames must be at least 1"),
         (vec!["--max-rotation", "200"], "[0, 180)"),
         (vec!["--detector", "surf"], "orb or sift"),
+        (vec!["--jobs", "0"], "--jobs 0 must be in [1, 64]"),
         (
             vec!["--map-without-own-scan"],
             "--map-without-own-scan leaves an empty map: it needs a map radius of at least 1",
@@ -1109,9 +1110,41 @@ fn localize_with_the_ground_prior_measures_the_mount_and_levels_every_prior() {
         "localize",
         &run,
         &out,
-        &["--frames", "2", "--iterations", "1", "--ground-prior"],
+        &[
+            "--frames",
+            "2",
+            "--iterations",
+            "1",
+            "--ground-prior",
+            "--jobs",
+            "2",
+        ],
     );
     assert_ok(&o);
+    // One worker gives the same priors, levelled priors and results as two side by side.
+    let alone = dir.path().join("alone");
+    assert_ok(&report_cli(
+        "localize",
+        &run,
+        &alone,
+        &[
+            "--frames",
+            "2",
+            "--iterations",
+            "1",
+            "--ground-prior",
+            "--jobs",
+            "1",
+        ],
+    ));
+    for f in ["frames.csv", "ground.csv", "report.json", "report.md"] {
+        let side_by_side = std::fs::read_to_string(out.join(f)).unwrap();
+        assert_eq!(
+            side_by_side,
+            std::fs::read_to_string(alone.join(f)).unwrap(),
+            "{f}"
+        );
+    }
     let json: serde_json::Value = read_json(&out.join("report.json"));
     assert_eq!(json["ground_prior"], true);
     let height = json["ground_mount"]["height_m"].as_f64().unwrap();

@@ -3,21 +3,28 @@
 //! (Markdown, JSON, per-frame CSV, figures) that appears whole or not at all.
 
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Mutex};
+use std::thread;
+
+use image::RgbImage;
+use nalgebra::Isometry3;
 
 use commonrep_data::image_io::check_new_folder;
+use commonrep_data::preprocess::{CannyParams, DepthEncoding};
 use commonrep_data::sampler::SplitMix64;
-use commonrep_data::{Camera, DepthRange, FrameRange, ImageF32};
+use commonrep_data::{Camera, DepthRange, FrameRange, ImageF32, Sequence};
 use commonrep_train::config::DataSource;
-use commonrep_train::data::{network_camera, open_source, prepare};
+use commonrep_train::data::{network_camera, open_source, prepare, PreparedFrame};
 use commonrep_train::inference::Run;
 use commonrep_train::{Backend, TrainConfig};
 
 use crate::localization::align::PriorReach;
 use crate::localization::ground::{
-    frame_planes, level, mount_from_planes, spread_frames, GroundMount,
+    frame_planes, level, mount_from_planes, spread_frames, GroundMount, Levelled,
 };
 use crate::localization::pnp::{
-    build_map, draw_perturbation, localize_frame, perturbed_prior, pose_error, Lifting,
+    build_map, draw_perturbation, localize_frame, perturbed_prior, pose_error, Lifting, LocalMap,
     LocalizeInput, Method, PlausibilityGate, Solver, EMPTY_MAP_WHY,
 };
 use crate::localization::report::{
@@ -72,7 +79,18 @@ pub struct LocalizeOptions {
     /// Level each prior onto the map's ground with the camera's mount measured on the run's
     /// training frames, before any method starts ([`crate::localization::ground`]).
     pub ground_prior: bool,
+    /// Frames localised side by side, each on a worker thread with its own copy of the run
+    /// (at least 1; the results do not depend on it).
+    pub jobs: usize,
 }
+
+/// The default of [`LocalizeOptions::jobs`]: one per core this process may use.
+pub fn default_jobs() -> usize {
+    thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// The most frames localised side by side: each holds a copy of the run and its frame's map.
+pub const MAX_JOBS: usize = 64;
 
 /// The largest camera-side blur of direct alignment, pixels (a wider one spreads a network-size
 /// image into a constant).
@@ -107,6 +125,7 @@ impl Default for LocalizeOptions {
             lifting: Lifting::Nearest,
             solver: Solver::Pnp,
             ground_prior: false,
+            jobs: default_jobs(),
         }
     }
 }
@@ -201,6 +220,12 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
     if options.map_without_own_scan && options.map_radius == 0 {
         return bad("map_without_own_scan", EMPTY_MAP_WHY.into());
     }
+    if !(1..=MAX_JOBS).contains(&options.jobs) {
+        return bad(
+            "jobs",
+            format!("{} must be in [1, {MAX_JOBS}]", options.jobs),
+        );
+    }
     if options.frames == Some(0) {
         return bad("frames", "must be at least 1".into());
     }
@@ -291,7 +316,6 @@ pub fn localize_run(
     let depth_range = DepthRange::new(data.min_depth, data.max_depth)?;
     let encoding = data.depth_encoding;
     let canny = data.canny.params();
-    let generate_depth = |d: &ImageF32| -> Result<ImageF32> { Ok(run.generate(d, false)?) };
     let gate = (options.gate_factor > 0.0).then(|| {
         PlausibilityGate::for_priors(
             options.max_translation,
@@ -310,79 +334,20 @@ pub fn localize_run(
     } else {
         None
     };
-    let mut ground_rng = SplitMix64::new(GROUND_SEED ^ options.seed);
-    let mut rng = SplitMix64::new(options.seed);
-    let mut frames = Vec::with_capacity(count);
-    let mut figure_frame = None;
-    for (i, p) in prepared.iter().enumerate() {
-        let index = test.start + i;
-        let map = build_map(
-            &seq,
-            index,
-            options.map_radius,
-            !options.map_without_own_scan,
-        )?;
-        let perturbation =
-            draw_perturbation(&mut rng, options.max_translation, options.max_rotation_deg);
-        let prior = perturbed_prior(&map.camera_from_map, &perturbation);
-        let levelled = mount
-            .as_ref()
-            .map(|m| level(&prior, &map.cloud, m, &mut ground_rng));
-        let levelled_prior = levelled.flatten().map(|l| l.camera_from_map);
-        let cr_image = run.generate(&p.image, true)?;
-        let input = LocalizeInput {
-            camera: &camera,
-            grey: &p.image,
-            map: &map,
-            range: depth_range,
-            encoding,
-            densify: data.densify,
-            gate,
-            lifting: options.lifting,
-            canny,
-            detector: options.detector,
-            detector_settings: options.detector_settings,
-            cr_image: Some(&cr_image),
-            depth_cr: Some(&generate_depth),
-            solver: options.solver.clone(),
-            reach,
-            render_margin_px,
-            levelled_prior,
-        };
-        let mut results = Vec::with_capacity(Method::ALL.len());
-        for method in Method::ALL {
-            results.push(localize_frame(&input, method, &prior, options.iterations)?);
-        }
-        if i == 0 {
-            figure_frame = Some(localisation_panel(
-                &camera,
-                &map,
-                &p.image,
-                &prior,
-                results
-                    .iter()
-                    .find(|r| r.method == Method::Cr)
-                    .and_then(|r| r.iterations.last())
-                    .and_then(|it| it.estimate),
-                &depth_range,
-            )?);
-        }
-        frames.push(FrameResult {
-            frame: index,
-            map_points: map.cloud.len(),
-            map_scans: map.scans,
-            map_agreement_m: map.agreement_m,
-            ground: levelled.map(|l| GroundStart {
-                levelled: l.map(|l| {
-                    (
-                        pose_error(&map.camera_from_map, &l.camera_from_map),
-                        l.plane.inliers,
-                    )
-                }),
-            }),
-            results,
-        });
-    }
+    let shared = FrameShared {
+        run_dir,
+        options,
+        camera: &camera,
+        prepared: &prepared,
+        range: depth_range,
+        encoding,
+        densify: data.densify,
+        canny,
+        gate,
+        reach,
+        render_margin_px,
+    };
+    let (frames, figure_frame) = localize_frames(&seq, test.start, mount.as_ref(), &shared)?;
     let summaries = summarise(&frames, options.iterations);
     let markdown = write_report(
         out,
@@ -398,11 +363,245 @@ pub fn localize_run(
         },
         &frames,
         &summaries,
-        figure_frame.as_ref(),
+        Some(&figure_frame),
     )?;
     Ok(LocalizeReport {
         frames,
         summaries,
         markdown,
     })
+}
+
+/// What every frame's localisation shares: the run, the options and the test frames.
+struct FrameShared<'a> {
+    run_dir: &'a Path,
+    options: &'a LocalizeOptions,
+    camera: &'a Camera,
+    prepared: &'a [PreparedFrame],
+    range: DepthRange,
+    encoding: DepthEncoding,
+    densify: bool,
+    canny: CannyParams,
+    gate: Option<PlausibilityGate>,
+    reach: PriorReach,
+    render_margin_px: u32,
+}
+
+/// One frame, ready to localise: its map and its prior, drawn in frame order.
+struct FrameJob {
+    /// Position among the test frames.
+    position: usize,
+    /// Frame index in the sequence.
+    index: usize,
+    map: LocalMap,
+    prior: Isometry3<f64>,
+    /// The ground step's outcome (`None`: no ground step; `Some(None)`: no plane found).
+    levelled: Option<Option<Levelled>>,
+}
+
+/// The worker threads of [`localize_frames`]: the options' jobs, at most one per frame.
+fn worker_count(options: &LocalizeOptions, frames: usize) -> usize {
+    options.jobs.min(frames).max(1)
+}
+
+/// Localises every test frame, [`LocalizeOptions::jobs`] at a time, and returns their
+/// results in frame order with the figure of the first frame.
+///
+/// Maps, priors and levelled priors are made on this thread in frame order (the priors and the
+/// ground fits draw from one stream each, so a frame's prior never depends on the number of
+/// workers); each worker opens its own copy of the run, so results are the same for every
+/// number of jobs. At most `jobs` frames wait for a worker, which bounds the maps in memory.
+fn localize_frames(
+    seq: &Sequence,
+    first: usize,
+    mount: Option<&GroundMount>,
+    shared: &FrameShared<'_>,
+) -> Result<(Vec<FrameResult>, RgbImage)> {
+    let options = shared.options;
+    let count = shared.prepared.len();
+    let workers = worker_count(options, count);
+    let (sender, receiver) = mpsc::sync_channel::<FrameJob>(workers);
+    let receiver = Mutex::new(receiver);
+    let results: Mutex<Vec<Option<FrameResult>>> = Mutex::new(vec![None; count]);
+    let figure: Mutex<Option<RgbImage>> = Mutex::new(None);
+    let failed = AtomicBool::new(false);
+    let (produced, worked) = thread::scope(|scope| {
+        let handles: Vec<_> = (0..workers)
+            .map(|_| {
+                scope.spawn(|| -> Result<()> {
+                    let outcome = frame_worker(shared, &receiver, &results, &figure);
+                    if outcome.is_err() {
+                        failed.store(true, Ordering::Relaxed);
+                    }
+                    outcome
+                })
+            })
+            .collect();
+        let produced = produce_jobs(seq, first, count, mount, options, &sender, &failed);
+        // Workers leave once the queue is empty and closed.
+        drop(sender);
+        let worked: Vec<Result<()>> = handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+            })
+            .collect();
+        (produced, worked)
+    });
+    // A worker's error is the first cause; the producer only stops because of it.
+    for outcome in worked {
+        outcome?;
+    }
+    produced?;
+    // Every worker and the producer finished without error: every frame was queued and
+    // localised, the first included.
+    let frames = results
+        .into_inner()
+        .unwrap_or_else(|e| e.into_inner())
+        .into_iter()
+        .collect::<Option<Vec<_>>>()
+        .expect("every queued frame has its result");
+    let figure = figure
+        .into_inner()
+        .unwrap_or_else(|e| e.into_inner())
+        .expect("the first frame has its figure");
+    Ok((frames, figure))
+}
+
+/// Makes each frame's map and prior in frame order and queues it, until every frame is queued,
+/// a worker failed, or the workers are gone.
+fn produce_jobs(
+    seq: &Sequence,
+    first: usize,
+    count: usize,
+    mount: Option<&GroundMount>,
+    options: &LocalizeOptions,
+    sender: &mpsc::SyncSender<FrameJob>,
+    failed: &AtomicBool,
+) -> Result<()> {
+    let mut ground_rng = SplitMix64::new(GROUND_SEED ^ options.seed);
+    let mut rng = SplitMix64::new(options.seed);
+    for position in 0..count {
+        if failed.load(Ordering::Relaxed) {
+            return Ok(());
+        }
+        let index = first + position;
+        let map = build_map(
+            seq,
+            index,
+            options.map_radius,
+            !options.map_without_own_scan,
+        )?;
+        let perturbation =
+            draw_perturbation(&mut rng, options.max_translation, options.max_rotation_deg);
+        let prior = perturbed_prior(&map.camera_from_map, &perturbation);
+        let levelled = mount.map(|m| level(&prior, &map.cloud, m, &mut ground_rng));
+        let job = FrameJob {
+            position,
+            index,
+            map,
+            prior,
+            levelled,
+        };
+        if sender.send(job).is_err() {
+            return Ok(());
+        }
+    }
+    Ok(())
+}
+
+/// One worker: its own copy of the run, then frames from the queue until it is closed.
+fn frame_worker(
+    shared: &FrameShared<'_>,
+    receiver: &Mutex<mpsc::Receiver<FrameJob>>,
+    results: &Mutex<Vec<Option<FrameResult>>>,
+    figure: &Mutex<Option<RgbImage>>,
+) -> Result<()> {
+    let run = Run::open(shared.run_dir, shared.options.backend)?;
+    loop {
+        // The lock is held only while taking a job, so that the workers localise side by side.
+        let next = receiver.lock().unwrap_or_else(|e| e.into_inner()).recv();
+        let Ok(job) = next else {
+            return Ok(());
+        };
+        let (result, panel) = localize_job(&run, shared, &job)?;
+        if let Some(panel) = panel {
+            *figure.lock().unwrap_or_else(|e| e.into_inner()) = Some(panel);
+        }
+        results.lock().unwrap_or_else(|e| e.into_inner())[job.position] = Some(result);
+    }
+}
+
+/// Every method on one frame, and the figure when it is the first.
+fn localize_job(
+    run: &Run,
+    shared: &FrameShared<'_>,
+    job: &FrameJob,
+) -> Result<(FrameResult, Option<RgbImage>)> {
+    let options = shared.options;
+    let grey = &shared.prepared[job.position].image;
+    let map = &job.map;
+    let generate_depth = |d: &ImageF32| -> Result<ImageF32> { Ok(run.generate(d, false)?) };
+    let cr_image = run.generate(grey, true)?;
+    let input = LocalizeInput {
+        camera: shared.camera,
+        grey,
+        map,
+        range: shared.range,
+        encoding: shared.encoding,
+        densify: shared.densify,
+        gate: shared.gate,
+        lifting: options.lifting,
+        canny: shared.canny,
+        detector: options.detector,
+        detector_settings: options.detector_settings,
+        cr_image: Some(&cr_image),
+        depth_cr: Some(&generate_depth),
+        solver: options.solver.clone(),
+        reach: shared.reach,
+        render_margin_px: shared.render_margin_px,
+        levelled_prior: job.levelled.flatten().map(|l| l.camera_from_map),
+    };
+    let mut results = Vec::with_capacity(Method::ALL.len());
+    for method in Method::ALL {
+        results.push(localize_frame(
+            &input,
+            method,
+            &job.prior,
+            options.iterations,
+        )?);
+    }
+    let panel = if job.position == 0 {
+        Some(localisation_panel(
+            shared.camera,
+            map,
+            grey,
+            &job.prior,
+            results
+                .iter()
+                .find(|r| r.method == Method::Cr)
+                .and_then(|r| r.iterations.last())
+                .and_then(|it| it.estimate),
+            &shared.range,
+        )?)
+    } else {
+        None
+    };
+    let result = FrameResult {
+        frame: job.index,
+        map_points: map.cloud.len(),
+        map_scans: map.scans,
+        map_agreement_m: map.agreement_m,
+        ground: job.levelled.map(|l| GroundStart {
+            levelled: l.map(|l| {
+                (
+                    pose_error(&map.camera_from_map, &l.camera_from_map),
+                    l.plane.inliers,
+                )
+            }),
+        }),
+        results,
+    };
+    Ok((result, panel))
 }
