@@ -439,6 +439,10 @@ pub struct LocalizeArgs {
     /// the position along the road only, keeping the ground's height, pitch and roll.
     #[arg(long)]
     pub align_hold_ground: bool,
+    /// Direct alignment holding the ground (`--align-hold-ground`): climb over the roll as
+    /// well, keeping only the levelled height and pitch.
+    #[arg(long)]
+    pub align_free_roll: bool,
     /// Frames localised side by side, one per thread, each with its own copy of the network
     /// (default: one per core; the results are the same for any number).
     #[arg(long)]
@@ -484,6 +488,7 @@ impl LocalizeArgs {
                     grid_spread: self.align_grid_spread,
                     grid_render: self.align_grid_render,
                     hold_ground: self.align_hold_ground,
+                    free_roll: self.align_free_roll,
                 },
             },
             ground_prior: self.ground_prior,

@@ -75,6 +75,19 @@ fn ground_truth_correspondences_recover_a_known_perturbation() {
     let t: f64 = Vector3::new(0.6f64, 0.2, 1.1).norm();
     assert!((e.translation_m - t).abs() < 1e-9, "{e:?}");
     assert!((e.rotation_deg - perturbation.rotation.angle().to_degrees()).abs() < 1e-9);
+    // Per camera axis: the translation as drawn, and a heading-only turn about the down axis
+    // shows as a heading error alone.
+    assert!((e.translation_camera_m - Vector3::new(0.6, 0.2, 1.1)).norm() < 1e-9);
+    let turned = Isometry3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 3f64.to_radians()),
+    );
+    let heading = pose_error(
+        &map.camera_from_map,
+        &perturbed_prior(&map.camera_from_map, &turned),
+    );
+    assert!((heading.rotation_camera_deg - Vector3::new(0.0, 3.0, 0.0)).norm() < 1e-9);
+    assert!(heading.translation_camera_m.norm() < 1e-9);
 
     // Lifting: a filled pixel's map point projects back onto that pixel under the render pose,
     // an empty pixel takes a neighbour within 2 px, and a pixel with none that near has none.
@@ -367,6 +380,45 @@ fn direct_alignment_on_the_ground_moves_only_heading_and_position_along_the_road
     let axis = moved.rotation.scaled_axis();
     assert!(axis.x.abs() < 1e-9 && axis.z.abs() < 1e-9, "{axis:?}");
     assert!(axis.y.abs() > 0.5f64.to_radians(), "{axis:?}");
+
+    // Freeing the roll: a prior also rolled 1.5 degrees is corrected about the optical axis
+    // too, still at the prior's height and pitch.
+    let rolled = Isometry3::from_parts(
+        Translation3::new(0.3, 0.0, 0.4),
+        UnitQuaternion::from_euler_angles(0.0, 2f64.to_radians(), 1.5f64.to_radians()),
+    );
+    let prior = perturbed_prior(&truth, &rolled);
+    let projection = render(&camera, &map, &prior, &range()).unwrap();
+    let rendered = depth_edge_view(&camera, &map, &prior);
+    let samples = lift_samples(&camera, &projection, &map, &prior);
+    let solve = |freedom| {
+        align(
+            &camera,
+            &camera_side,
+            &rendered,
+            &samples,
+            &prior,
+            &DEFAULT_BLURS_PX,
+            None,
+            freedom,
+            &anywhere,
+        )
+        .unwrap()
+    };
+    let with_roll = solve(Freedom::OnGroundWithRoll);
+    let held = solve(Freedom::OnGround);
+    let e_roll = pose_error(&truth, &with_roll.camera_from_map);
+    let e_held = pose_error(&truth, &held.camera_from_map);
+    assert!(e_roll.rotation_camera_deg.z.abs() < 0.5, "{e_roll:?}");
+    assert!(e_held.rotation_camera_deg.z.abs() > 1.0, "{e_held:?}");
+    // Each level climbs in the axes of the camera it starts from, so a roll of the first
+    // level tilts the next level's moves by as much: height and pitch change by no more.
+    let moved = with_roll.camera_from_map * prior.inverse();
+    assert!(moved.translation.vector.y.abs() < 0.01, "{moved:?}");
+    assert!(
+        moved.rotation.scaled_axis().x.abs() < 0.1f64.to_radians(),
+        "{moved:?}"
+    );
 }
 
 #[test]
@@ -418,6 +470,7 @@ fn direct_alignment_in_localize_frame_is_gated_and_iterates() {
         grid_spread: false,
         grid_render: false,
         hold_ground: false,
+        free_roll: false,
     };
     // From 0.51 m and 3.6 degrees off, every iteration's estimate is within 0.25 m and 0.75
     // degrees, and the last within 0.1 m (measured: 0.20 m / 0.59 degrees after the first,
@@ -483,6 +536,7 @@ fn the_grid_search_reaches_a_prior_the_climb_alone_does_not() {
         grid_spread: false,
         grid_render: false,
         hold_ground: false,
+        free_roll: false,
     };
     inp.render_margin_px = render_margin(&inp.solver, &camera, &reach, 16);
     // f tan(10 deg) of the 248x72 view, rounded up to a multiple of 8.
@@ -500,6 +554,7 @@ fn the_grid_search_reaches_a_prior_the_climb_alone_does_not() {
         grid_spread: false,
         grid_render: false,
         hold_ground: false,
+        free_roll: false,
     };
     assert_eq!(render_margin(&climb_only, &camera, &reach, 16), 0);
     inp.solver = climb_only;
@@ -553,6 +608,7 @@ fn the_rendered_grid_search_scores_each_position_on_its_own_rendering_and_reache
         grid_spread: false,
         grid_render: true,
         hold_ground: false,
+        free_roll: false,
     };
     inp.render_margin_px = render_margin(&inp.solver, &camera, &reach, 16);
     let searched = localize_frame(&inp, Method::EdgesVsDepthEdges, &prior, 3).unwrap();
@@ -796,7 +852,7 @@ fn frames_without_matches_are_failures_not_zero_error() {
     let csv = frames_csv(&frames);
     assert!(
         csv.lines()
-            .any(|l| l.ends_with(",too_few_matches,,,,") && l.contains(",cr,2,,,")),
+            .any(|l| l.ends_with(",too_few_matches,,,,,,,,,,") && l.contains(",cr,2,,,")),
         "{csv}"
     );
 }
@@ -902,11 +958,24 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
     let csv = std::fs::read_to_string(aligned.join("frames.csv")).unwrap();
     // The grey-vs-depth baseline's first iteration has an NCC at its answer, in [-1, 1] (the
     // three-step run's CR may be too flat to score).
+    let column = |name: &str| {
+        csv.lines()
+            .next()
+            .unwrap()
+            .split(',')
+            .position(|c| c == name)
+            .unwrap()
+    };
     let first = csv
         .lines()
         .find(|l| l.contains(",grey_vs_depth,1,"))
         .unwrap();
-    let ncc: f64 = first.rsplit(',').nth(1).unwrap().parse().unwrap();
+    let ncc: f64 = first
+        .split(',')
+        .nth(column("ncc_answer"))
+        .unwrap()
+        .parse()
+        .unwrap();
     assert!((-1.0..=1.0).contains(&ncc), "{first}");
     assert_eq!(json["align_grid_search"], false);
     assert_eq!(json["render_margin_px"], 0);
@@ -971,6 +1040,10 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
         (
             vec!["--solver", "align", "--align-hold-ground"],
             "--align-hold-ground holds a levelled prior's height, pitch and roll: it needs the ground step (--ground-prior)",
+        ),
+        (
+            vec!["--solver", "align", "--align-free-roll"],
+            "--align-free-roll frees the roll of a held ground: it needs --align-hold-ground",
         ),
         (
             vec!["--solver", "align", "--align-blurs", "8,100"],
@@ -1178,6 +1251,7 @@ fn localize_with_the_ground_prior_measures_the_mount_and_levels_every_prior() {
     assert_ok(&o);
     let json = read_json(&held.join("report.json"));
     assert_eq!(json["align_hold_ground"], true);
+    assert_eq!(json["align_free_roll"], false);
     assert_eq!(json["align_grid_render"], true);
     let md = std::fs::read_to_string(held.join("report.md")).unwrap();
     assert!(md.contains("height, pitch and roll held"), "{md}");

@@ -220,6 +220,10 @@ pub enum Freedom {
     /// (translations along x and z): a start levelled onto the map's ground keeps its height,
     /// pitch and roll, which the image would only trade for a better chance agreement.
     OnGround,
+    /// [`Freedom::OnGround`] and the roll (rotation about the optical axis): the levelled
+    /// prior keeps its height and pitch, and the image corrects the roll, which the ground
+    /// fit sets less well (a road's camber tilts the patch it fits).
+    OnGroundWithRoll,
 }
 
 impl Freedom {
@@ -228,6 +232,7 @@ impl Freedom {
         match self {
             Freedom::Full => [true; 6],
             Freedom::OnGround => [false, true, false, true, false, true],
+            Freedom::OnGroundWithRoll => [false, true, true, true, false, true],
         }
     }
 }

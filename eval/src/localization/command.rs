@@ -176,6 +176,7 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
         grid_spread,
         grid_render,
         hold_ground,
+        free_roll,
     } = &options.solver
     {
         if blurs_px.is_empty()
@@ -206,6 +207,12 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
             return bad(
                 "align_grid_render",
                 "scores the grid search's positions on their own renderings: it needs the grid search".into(),
+            );
+        }
+        if *free_roll && !*hold_ground {
+            return bad(
+                "align_free_roll",
+                "frees the roll of a held ground: it needs --align-hold-ground".into(),
             );
         }
         if *hold_ground && !options.ground_prior {

@@ -107,6 +107,12 @@ pub struct PoseError {
     pub translation_m: f64,
     /// Angle of the rotation between the estimated and the true camera, degrees.
     pub rotation_deg: f64,
+    /// The estimated camera centre in the true camera's axes (right, down, forward), metres:
+    /// which way a translation error points.
+    pub translation_camera_m: Vector3<f64>,
+    /// The rotation from the true to the estimated camera as a rotation vector in the true
+    /// camera's axes, degrees: about right (pitch), down (heading) and forward (roll).
+    pub rotation_camera_deg: Vector3<f64>,
 }
 
 impl PoseError {
@@ -127,6 +133,8 @@ pub fn pose_error(
     PoseError {
         translation_m: e.translation.vector.norm(),
         rotation_deg: e.rotation.angle().to_degrees(),
+        translation_camera_m: e.translation.vector,
+        rotation_camera_deg: e.rotation.scaled_axis().map(f64::to_degrees),
     }
 }
 
@@ -828,6 +836,8 @@ pub enum Solver {
         /// From a prior levelled onto the ground ([`LocalizeInput::levelled_prior`]), climb
         /// over the heading and the position along the road only ([`Freedom::OnGround`]).
         hold_ground: bool,
+        /// With `hold_ground`, climb over the roll as well ([`Freedom::OnGroundWithRoll`]).
+        free_roll: bool,
     },
 }
 
@@ -1176,14 +1186,15 @@ pub fn localize_frame(
             grid_spread,
             grid_render,
             hold_ground,
+            free_roll,
         },
         Some(side),
     ) = (&input.solver, &camera_side)
     {
-        let freedom = if *hold_ground && input.levelled_prior.is_some() {
-            Freedom::OnGround
-        } else {
-            Freedom::Full
+        let freedom = match (*hold_ground && input.levelled_prior.is_some(), *free_roll) {
+            (true, false) => Freedom::OnGround,
+            (true, true) => Freedom::OnGroundWithRoll,
+            (false, _) => Freedom::Full,
         };
         return Ok(FrameLocalization {
             method,

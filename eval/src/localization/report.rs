@@ -79,22 +79,46 @@ pub struct GroundStart {
     pub levelled: Option<(PoseError, usize)>,
 }
 
-/// `ground.csv`: per frame, whether its prior was levelled, the levelled prior's error and the
-/// ground points of the last fit.
+/// The header of [`axis_columns`]: an error along and about the true camera's axes.
+const AXIS_HEADER: &str =
+    "error_right_m,error_down_m,error_forward_m,error_pitch_deg,error_heading_deg,error_roll_deg";
+
+/// An error's components along and about the true camera's axes ([`PoseError`]), or empty
+/// columns without an error.
+fn axis_columns(e: Option<&PoseError>) -> String {
+    match e {
+        Some(e) => {
+            let t = e.translation_camera_m;
+            let r = e.rotation_camera_deg;
+            format!(
+                "{:.6},{:.6},{:.6},{:.6},{:.6},{:.6}",
+                t.x, t.y, t.z, r.x, r.y, r.z
+            )
+        }
+        None => ",,,,,".into(),
+    }
+}
+
+/// `ground.csv`: per frame, whether its prior was levelled, the levelled prior's error (also
+/// per camera axis) and the ground points of the last fit.
 pub fn ground_csv(frames: &[FrameResult]) -> String {
-    let mut s =
-        String::from("frame,levelled,translation_error_m,rotation_error_deg,ground_inliers\n");
+    let mut s = format!(
+        "frame,levelled,translation_error_m,rotation_error_deg,ground_inliers,{AXIS_HEADER}\n"
+    );
     for f in frames {
         match f.ground.and_then(|g| g.levelled) {
             Some((e, inliers)) => {
                 let _ = writeln!(
                     s,
-                    "{},true,{:.6},{:.6},{inliers}",
-                    f.frame, e.translation_m, e.rotation_deg
+                    "{},true,{:.6},{:.6},{inliers},{}",
+                    f.frame,
+                    e.translation_m,
+                    e.rotation_deg,
+                    axis_columns(Some(&e))
                 );
             }
             None => {
-                let _ = writeln!(s, "{},false,,,", f.frame);
+                let _ = writeln!(s, "{},false,,,,{}", f.frame, axis_columns(None));
             }
         }
     }
@@ -323,17 +347,20 @@ pub fn markdown_table(summaries: &[StageSummary]) -> String {
 /// `frames.csv`: per frame and method, a line for the prior and one per iteration.
 pub fn frames_csv(frames: &[FrameResult]) -> String {
     let mut s = String::from(
-        "frame,method,after_iteration,translation_error_m,rotation_error_deg,matches,correspondences,correct_correspondences,pnp_inliers,pose_taken,failure,pnp_cause,ncc_start,ncc_answer,ncc_truth\n",
+        "frame,method,after_iteration,translation_error_m,rotation_error_deg,matches,correspondences,correct_correspondences,pnp_inliers,pose_taken,failure,pnp_cause,ncc_start,ncc_answer,ncc_truth,",
     );
+    s.push_str(AXIS_HEADER);
+    s.push('\n');
     for f in frames {
         for r in &f.results {
             let _ = writeln!(
                 s,
-                "{},{},0,{:.6},{:.6},,,,,,,,,,",
+                "{},{},0,{:.6},{:.6},,,,,,,,,,,{}",
                 f.frame,
                 r.method.key(),
                 r.prior_error.translation_m,
-                r.prior_error.rotation_deg
+                r.prior_error.rotation_deg,
+                axis_columns(Some(&r.prior_error))
             );
             for (k, it) in r.iterations.iter().enumerate() {
                 let (t, rot) = it.error.map_or((String::new(), String::new()), |e| {
@@ -350,7 +377,7 @@ pub fn frames_csv(frames: &[FrameResult]) -> String {
                     });
                 let _ = writeln!(
                     s,
-                    "{},{},{},{t},{rot},{},{},{},{},{},{},{},{ncc_start},{ncc_answer},{ncc_truth}",
+                    "{},{},{},{t},{rot},{},{},{},{},{},{},{},{ncc_start},{ncc_answer},{ncc_truth},{}",
                     f.frame,
                     r.method.key(),
                     k + 1,
@@ -362,7 +389,8 @@ pub fn frames_csv(frames: &[FrameResult]) -> String {
                     it.failure.map_or("", |f| f.key()),
                     it.failure
                         .and_then(|f| f.pnp_cause())
-                        .map_or("", |c| c.key())
+                        .map_or("", |c| c.key()),
+                    axis_columns(it.error.as_ref())
                 );
             }
         }
@@ -591,6 +619,7 @@ pub fn write_report(
             grid_spread,
             grid_render,
             hold_ground,
+            free_roll,
         } => (
             format!(
                 "Each iteration renders the map at the current estimate and aligns it directly, without keypoints: every {}nd rendered pixel in each direction with a measured map point within {} px \
@@ -634,7 +663,9 @@ pub fn write_report(
                 } else {
                     String::new()
                 },
-                if *hold_ground && mount.is_some() {
+                if *hold_ground && mount.is_some() && *free_roll {
+                    "the heading, the roll and the position along the road (the levelled prior's height and pitch held)"
+                } else if *hold_ground && mount.is_some() {
                     "the heading and the position along the road (the levelled prior's height, pitch and roll held)"
                 } else {
                     "the six pose increments"
@@ -797,6 +828,18 @@ pub fn write_report(
                     options.solver,
                     Solver::Align {
                         hold_ground: true,
+                        ..
+                    }
+                )
+                .into(),
+            ),
+            (
+                "align_free_roll",
+                matches!(
+                    options.solver,
+                    Solver::Align {
+                        hold_ground: true,
+                        free_roll: true,
                         ..
                     }
                 )
