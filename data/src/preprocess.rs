@@ -185,46 +185,64 @@ pub fn canny_u8(image: &GrayImage, low: f32, high: f32) -> GrayImage {
     GrayImage::from_raw(w as u32, h as u32, raw).expect("size matches by construction")
 }
 
-/// Separable Gaussian blur, reflected border (`dcb|abcd|cba`), kernel radius `ceil(3 sigma)`.
-pub fn gaussian_blur(image: &ImageF32, sigma: f32) -> ImageF32 {
-    if sigma <= 0.0 {
-        return image.clone();
+/// The index a reflected border (`dcb|abcd|cba`) reads for position `i` of a line of `n`.
+fn reflect(i: isize, n: isize) -> usize {
+    if n == 1 {
+        return 0;
     }
+    let period = 2 * (n - 1);
+    let m = i.rem_euclid(period);
+    (if m < n { m } else { period - m }) as usize
+}
+
+/// The normalised Gaussian kernel of `sigma`, radius `ceil(3 sigma)`.
+fn gaussian_kernel(sigma: f32) -> Vec<f32> {
     let r = (3.0 * sigma).ceil() as isize;
     let kernel: Vec<f32> = (-r..=r)
         .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())
         .collect();
     let sum: f32 = kernel.iter().sum();
-    let kernel: Vec<f32> = kernel.iter().map(|k| k / sum).collect();
-    let (w, h) = (image.width as isize, image.height as isize);
-    let reflect = |i: isize, n: isize| -> usize {
-        if n == 1 {
-            return 0;
+    kernel.iter().map(|k| k / sum).collect()
+}
+
+/// Separable Gaussian blur, reflected border (`dcb|abcd|cba`), kernel radius `ceil(3 sigma)`.
+///
+/// Each output pixel sums its taps in kernel order, as the direct convolution does, so the
+/// result is the same to the bit; the taps are applied a whole row at a time (kernel outer,
+/// pixels inner) so that the inner loop runs over contiguous memory and vectorises, which is
+/// what keeps the wide blurs of direct alignment's band-pass (sigma 32: 193 taps) affordable.
+pub fn gaussian_blur(image: &ImageF32, sigma: f32) -> ImageF32 {
+    if sigma <= 0.0 || image.data.is_empty() {
+        return image.clone();
+    }
+    let kernel = gaussian_kernel(sigma);
+    let r = (kernel.len() / 2) as isize;
+    let (w, h) = (image.width as usize, image.height as usize);
+    let mut horizontal = vec![0f32; w * h];
+    let mut padded = vec![0f32; w + 2 * r as usize];
+    for (src, out) in image
+        .data
+        .chunks_exact(w)
+        .zip(horizontal.chunks_exact_mut(w))
+    {
+        for (j, p) in padded.iter_mut().enumerate() {
+            *p = src[reflect(j as isize - r, w as isize)];
         }
-        let period = 2 * (n - 1);
-        let m = i.rem_euclid(period);
-        (if m < n { m } else { period - m }) as usize
-    };
-    let pass = |src: &[f32], horizontal: bool| -> Vec<f32> {
-        let mut out = vec![0f32; src.len()];
-        for y in 0..h {
-            for x in 0..w {
-                let mut acc = 0f32;
-                for (k, wgt) in kernel.iter().enumerate() {
-                    let o = k as isize - r;
-                    let (sx, sy) = if horizontal {
-                        (reflect(x + o, w), y as usize)
-                    } else {
-                        (x as usize, reflect(y + o, h))
-                    };
-                    acc += wgt * src[sy * w as usize + sx];
-                }
-                out[(y * w + x) as usize] = acc;
+        for (k, &wgt) in kernel.iter().enumerate() {
+            for (o, &v) in out.iter_mut().zip(&padded[k..k + w]) {
+                *o += wgt * v;
             }
         }
-        out
-    };
-    let data = pass(&pass(&image.data, true), false);
+    }
+    let mut data = vec![0f32; w * h];
+    for (y, out) in data.chunks_exact_mut(w).enumerate() {
+        for (k, &wgt) in kernel.iter().enumerate() {
+            let sy = reflect(y as isize + k as isize - r, h as isize);
+            for (o, &v) in out.iter_mut().zip(&horizontal[sy * w..(sy + 1) * w]) {
+                *o += wgt * v;
+            }
+        }
+    }
     ImageF32 {
         width: image.width,
         height: image.height,
@@ -364,6 +382,58 @@ mod tests {
             .as_raw()
             .iter()
             .all(|&v| v == 0));
+    }
+
+    /// The direct convolution, tap by tap per pixel: what [`gaussian_blur`] must equal.
+    fn direct_blur(image: &ImageF32, sigma: f32) -> Vec<f32> {
+        let kernel = gaussian_kernel(sigma);
+        let r = (kernel.len() / 2) as isize;
+        let (w, h) = (image.width as isize, image.height as isize);
+        let pass = |src: &[f32], horizontal: bool| -> Vec<f32> {
+            let mut out = vec![0f32; src.len()];
+            for y in 0..h {
+                for x in 0..w {
+                    let mut acc = 0f32;
+                    for (k, wgt) in kernel.iter().enumerate() {
+                        let o = k as isize - r;
+                        let (sx, sy) = if horizontal {
+                            (reflect(x + o, w), y as usize)
+                        } else {
+                            (x as usize, reflect(y + o, h))
+                        };
+                        acc += wgt * src[sy * w as usize + sx];
+                    }
+                    out[(y * w + x) as usize] = acc;
+                }
+            }
+            out
+        };
+        pass(&pass(&image.data, true), false)
+    }
+
+    #[test]
+    fn blur_equals_the_direct_convolution_to_the_bit() {
+        let mut state = 7u32;
+        for (w, h, sigma) in [
+            (17, 9, 1.5),
+            (40, 12, 8.0),
+            (5, 3, 32.0),
+            (1, 6, 2.0),
+            (6, 1, 0.7),
+        ] {
+            let data = (0..w * h)
+                .map(|_| {
+                    state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    (state >> 8) as f32 / (1u32 << 24) as f32
+                })
+                .collect();
+            let img = ImageF32::from_vec(w, h, data).unwrap();
+            assert_eq!(
+                gaussian_blur(&img, sigma).data,
+                direct_blur(&img, sigma),
+                "{w}x{h}, sigma {sigma}"
+            );
+        }
     }
 
     #[test]
