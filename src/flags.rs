@@ -443,6 +443,10 @@ pub struct LocalizeArgs {
     /// well, keeping only the levelled height and pitch.
     #[arg(long)]
     pub align_free_roll: bool,
+    /// Direct alignment holding the ground: level each later iteration's start onto the map's
+    /// ground where it stands (the first fit was made under the prior).
+    #[arg(long)]
+    pub align_relevel: bool,
     /// Frames localised side by side, one per thread, each with its own copy of the network
     /// (default: one per core; the results are the same for any number).
     #[arg(long)]
@@ -489,6 +493,7 @@ impl LocalizeArgs {
                     grid_render: self.align_grid_render,
                     hold_ground: self.align_hold_ground,
                     free_roll: self.align_free_roll,
+                    relevel: self.align_relevel,
                 },
             },
             ground_prior: self.ground_prior,

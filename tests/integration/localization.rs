@@ -19,7 +19,7 @@ use commonrep_eval::localization::ground::{
 use commonrep_eval::localization::pnp::{
     build_map, draw_perturbation, ground_truth_correspondences, lift, lift_densified,
     localize_frame, perturbed_prior, pose_error, render, solve_pnp, Correspondence, Failure,
-    Lifting, LocalMap, LocalizeInput, Method, PlausibilityGate, PnpFailure, Solver,
+    GroundRefit, Lifting, LocalMap, LocalizeInput, Method, PlausibilityGate, PnpFailure, Solver,
 };
 use commonrep_eval::localization::report::{frames_csv, summarise, FrameResult};
 use commonrep_eval::matching::Detector;
@@ -235,6 +235,7 @@ fn input<'a>(
         },
         render_margin_px: 0,
         levelled_prior: None,
+        ground_refit: None,
     }
 }
 
@@ -422,6 +423,60 @@ fn direct_alignment_on_the_ground_moves_only_heading_and_position_along_the_road
 }
 
 #[test]
+fn re_levelling_a_held_estimate_corrects_the_roll_the_first_fit_left() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, camera, map) = scene(dir.path());
+    let planes = frame_planes(&seq, &[0, 1, 2], &mut SplitMix64::new(0)).unwrap();
+    let mount = mount_from_planes(&planes, 3).unwrap();
+    let truth = map.camera_from_map;
+    let camera_side = depth_edge_view(&camera, &map, &truth);
+    // A levelled start whose ground fit left 3 degrees of roll and 4 cm of height, which
+    // holding the ground alone keeps.
+    let start = perturbed_prior(
+        &truth,
+        &Isometry3::from_parts(
+            Translation3::new(0.2, 0.04, 0.3),
+            UnitQuaternion::from_euler_angles(0.0, 1f64.to_radians(), 3f64.to_radians()),
+        ),
+    );
+    let mut inp = input(&camera, &camera_side, &map, None, None);
+    inp.levelled_prior = Some(start);
+    // As `localize` always has: without a gate, a climb that cannot fix the roll wanders.
+    inp.gate = Some(PlausibilityGate {
+        max_translation_m: 2.0,
+        max_rotation_deg: 10.0,
+        min_inliers: 6,
+    });
+    inp.ground_refit = Some(GroundRefit {
+        mount: &mount,
+        seed: 5,
+    });
+    let solver = |relevel| Solver::Align {
+        blurs_px: DEFAULT_BLURS_PX.to_vec(),
+        grid_search: false,
+        grid_climbs: 0,
+        grid_spread: false,
+        grid_render: false,
+        hold_ground: true,
+        free_roll: false,
+        relevel,
+    };
+    inp.solver = solver(false);
+    let held = localize_frame(&inp, Method::EdgesVsDepthEdges, &start, 2).unwrap();
+    let held = held.error_after(2).unwrap();
+    assert!(held.rotation_camera_deg.z.abs() > 2.5, "{held:?}");
+    inp.solver = solver(true);
+    let refit = localize_frame(&inp, Method::EdgesVsDepthEdges, &start, 2).unwrap();
+    // The first iteration holds the start's roll; the second starts from the ground under
+    // the estimate, where the mount puts the camera level and at its height.
+    let first = refit.error_after(1).unwrap();
+    assert!(first.rotation_camera_deg.z.abs() > 2.5, "{first:?}");
+    let second = refit.error_after(2).unwrap();
+    assert!(second.rotation_camera_deg.z.abs() < 0.5, "{second:?}");
+    assert!(second.translation_camera_m.y.abs() < 0.02, "{second:?}");
+}
+
+#[test]
 fn spread_grid_starts_take_one_rotation_per_position() {
     // A score that rises towards one position and, less steeply, one heading: the best offsets
     // are that position's headings, then its neighbours'.
@@ -471,6 +526,7 @@ fn direct_alignment_in_localize_frame_is_gated_and_iterates() {
         grid_render: false,
         hold_ground: false,
         free_roll: false,
+        relevel: false,
     };
     // From 0.51 m and 3.6 degrees off, every iteration's estimate is within 0.25 m and 0.75
     // degrees, and the last within 0.1 m (measured: 0.20 m / 0.59 degrees after the first,
@@ -537,6 +593,7 @@ fn the_grid_search_reaches_a_prior_the_climb_alone_does_not() {
         grid_render: false,
         hold_ground: false,
         free_roll: false,
+        relevel: false,
     };
     inp.render_margin_px = render_margin(&inp.solver, &camera, &reach, 16);
     // f tan(10 deg) of the 248x72 view, rounded up to a multiple of 8.
@@ -555,6 +612,7 @@ fn the_grid_search_reaches_a_prior_the_climb_alone_does_not() {
         grid_render: false,
         hold_ground: false,
         free_roll: false,
+        relevel: false,
     };
     assert_eq!(render_margin(&climb_only, &camera, &reach, 16), 0);
     inp.solver = climb_only;
@@ -609,6 +667,7 @@ fn the_rendered_grid_search_scores_each_position_on_its_own_rendering_and_reache
         grid_render: true,
         hold_ground: false,
         free_roll: false,
+        relevel: false,
     };
     inp.render_margin_px = render_margin(&inp.solver, &camera, &reach, 16);
     let searched = localize_frame(&inp, Method::EdgesVsDepthEdges, &prior, 3).unwrap();
@@ -1042,6 +1101,10 @@ fn localize_command_writes_a_report_and_rejects_bad_input() {
             "--align-hold-ground holds a levelled prior's height, pitch and roll: it needs the ground step (--ground-prior)",
         ),
         (
+            vec!["--solver", "align", "--align-relevel"],
+            "--align-relevel re-levels the estimates of a held ground: it needs --align-hold-ground",
+        ),
+        (
             vec!["--solver", "align", "--align-free-roll"],
             "--align-free-roll frees the roll of a held ground: it needs --align-hold-ground",
         ),
@@ -1244,6 +1307,7 @@ fn localize_with_the_ground_prior_measures_the_mount_and_levels_every_prior() {
             "--solver",
             "align",
             "--align-hold-ground",
+            "--align-relevel",
             "--align-grid-search",
             "--align-grid-render",
         ],
@@ -1251,10 +1315,14 @@ fn localize_with_the_ground_prior_measures_the_mount_and_levels_every_prior() {
     assert_ok(&o);
     let json = read_json(&held.join("report.json"));
     assert_eq!(json["align_hold_ground"], true);
+    assert_eq!(json["align_relevel"], true);
     assert_eq!(json["align_free_roll"], false);
     assert_eq!(json["align_grid_render"], true);
     let md = std::fs::read_to_string(held.join("report.md")).unwrap();
-    assert!(md.contains("height, pitch and roll held"), "{md}");
+    assert!(
+        md.contains("height, pitch and roll held from the prior levelled onto the ground, and each later iteration's start levelled again"),
+        "{md}"
+    );
     assert!(
         md.contains("each position on the map rendered there"),
         "{md}"

@@ -24,8 +24,8 @@ use crate::localization::ground::{
     frame_planes, level, mount_from_planes, spread_frames, GroundMount, Levelled,
 };
 use crate::localization::pnp::{
-    build_map, draw_perturbation, localize_frame, perturbed_prior, pose_error, Lifting, LocalMap,
-    LocalizeInput, Method, PlausibilityGate, Solver, EMPTY_MAP_WHY,
+    build_map, draw_perturbation, localize_frame, perturbed_prior, pose_error, GroundRefit,
+    Lifting, LocalMap, LocalizeInput, Method, PlausibilityGate, Solver, EMPTY_MAP_WHY,
 };
 use crate::localization::report::{
     localisation_panel, summarise, write_report, FrameResult, GroundStart, ReportInputs,
@@ -177,6 +177,7 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
         grid_render,
         hold_ground,
         free_roll,
+        relevel,
     } = &options.solver
     {
         if blurs_px.is_empty()
@@ -213,6 +214,12 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
             return bad(
                 "align_free_roll",
                 "frees the roll of a held ground: it needs --align-hold-ground".into(),
+            );
+        }
+        if *relevel && !*hold_ground {
+            return bad(
+                "align_relevel",
+                "re-levels the estimates of a held ground: it needs --align-hold-ground".into(),
             );
         }
         if *hold_ground && !options.ground_prior {
@@ -268,6 +275,8 @@ pub fn render_margin(
 /// Seeds the ground fits' RANSAC apart from the priors' stream, so that the priors do not
 /// depend on whether the ground step runs.
 const GROUND_SEED: u64 = 0x6772_6f75_6e64;
+/// Spreads the frames' re-levelling seeds apart (the golden-ratio increment of SplitMix64).
+const REFIT_SEED_STRIDE: u64 = 0x9E37_79B9_7F4A_7C15;
 
 /// The camera's mount on the road, measured on the own scans of up to
 /// [`crate::localization::ground::MOUNT_FRAMES_PER_SOURCE`] frames of each of `config`'s
@@ -353,6 +362,8 @@ pub fn localize_run(
         gate,
         reach,
         render_margin_px,
+        mount: mount.as_ref(),
+        seed: options.seed,
     };
     let (frames, figure_frame) = localize_frames(&seq, test.start, mount.as_ref(), &shared)?;
     let summaries = summarise(&frames, options.iterations);
@@ -392,6 +403,8 @@ struct FrameShared<'a> {
     gate: Option<PlausibilityGate>,
     reach: PriorReach,
     render_margin_px: u32,
+    mount: Option<&'a GroundMount>,
+    seed: u64,
 }
 
 /// One frame, ready to localise: its map and its prior, drawn in frame order.
@@ -569,6 +582,10 @@ fn localize_job(
         reach: shared.reach,
         render_margin_px: shared.render_margin_px,
         levelled_prior: job.levelled.flatten().map(|l| l.camera_from_map),
+        ground_refit: shared.mount.map(|mount| GroundRefit {
+            mount,
+            seed: GROUND_SEED ^ shared.seed ^ (job.index as u64).wrapping_mul(REFIT_SEED_STRIDE),
+        }),
     };
     let mut results = Vec::with_capacity(Method::ALL.len());
     for method in Method::ALL {

@@ -26,6 +26,7 @@ use crate::localization::align::{
     band_pass, best_rotation, climbs, grid_positions, levels, lift_samples, Alignment, Freedom,
     GridSearch, Level, PriorReach, Sample,
 };
+use crate::localization::ground::{level, GroundMount};
 use crate::matching::{detect_with, match_features, Detector, DetectorSettings, Features};
 use crate::{EvalError, Result};
 use commonrep_train::data::network_depth;
@@ -811,6 +812,19 @@ pub struct LocalizeInput<'a> {
     /// Where the search starts when not at the prior: the prior levelled onto the map's
     /// ground ([`crate::localization::ground`]); the gate still measures from the prior.
     pub levelled_prior: Option<Isometry3<f64>>,
+    /// What re-levelling an estimate onto the ground needs (with the ground step; used by
+    /// direct alignment's `relevel`).
+    pub ground_refit: Option<GroundRefit<'a>>,
+}
+
+/// The camera's mount and a seed for the ground fits of one frame: enough to level any pose of
+/// the frame onto its map's ground ([`level`]).
+#[derive(Debug, Clone, Copy)]
+pub struct GroundRefit<'a> {
+    /// The camera's mount on the road, measured on the run's training frames.
+    pub mount: &'a GroundMount,
+    /// Seeds the RANSAC of each re-levelling (with the iteration mixed in).
+    pub seed: u64,
 }
 
 /// How an iteration turns the camera side and the rendered side into a pose.
@@ -838,6 +852,10 @@ pub enum Solver {
         hold_ground: bool,
         /// With `hold_ground`, climb over the roll as well ([`Freedom::OnGroundWithRoll`]).
         free_roll: bool,
+        /// With `hold_ground`, level each later iteration's start onto the map's ground under
+        /// it again ([`LocalizeInput::ground_refit`]): the first fit was made under the prior,
+        /// off to the side by up to the priors' reach.
+        relevel: bool,
     },
 }
 
@@ -1030,6 +1048,7 @@ fn align_iterations(
     blurs_px: &[f32],
     grid: Option<GridSearch>,
     freedom: Freedom,
+    refit: Option<GroundRefit>,
 ) -> Result<Vec<Iteration>> {
     let finer = &blurs_px[blurs_px.len() / 2..];
     // Each first round with the pose it started from: one from the start (its climbs the
@@ -1077,7 +1096,17 @@ fn align_iterations(
             &mut current,
             &mut localised,
         )];
-        for _ in 1..iterations {
+        for k in 1..iterations {
+            if let Some(refit) = refit {
+                // Levelled where the estimate now stands, the ground fit sees the lane under
+                // the camera; a pose the gate would refuse is not started from.
+                let mut rng = SplitMix64::new(refit.seed ^ k as u64);
+                if let Some(l) = level(&current, &input.map.cloud, refit.mount, &mut rng) {
+                    if admissible_from(input, prior)(&l.camera_from_map) {
+                        current = l.camera_from_map;
+                    }
+                }
+            }
             let round = align_round(input, method, side, prior, &current, finer, None, freedom)?;
             let a = round.alignments.first();
             out.push(align_iteration(
@@ -1187,6 +1216,7 @@ pub fn localize_frame(
             grid_render,
             hold_ground,
             free_roll,
+            relevel,
         },
         Some(side),
     ) = (&input.solver, &camera_side)
@@ -1215,6 +1245,7 @@ pub fn localize_frame(
                     rendered: *grid_render,
                 }),
                 freedom,
+                input.ground_refit.filter(|_| *relevel && *hold_ground),
             )?,
         });
     }

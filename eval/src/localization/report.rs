@@ -620,6 +620,7 @@ pub fn write_report(
             grid_render,
             hold_ground,
             free_roll,
+            relevel,
         } => (
             format!(
                 "Each iteration renders the map at the current estimate and aligns it directly, without keypoints: every {}nd rendered pixel in each direction with a measured map point within {} px \
@@ -663,7 +664,13 @@ pub fn write_report(
                 } else {
                     String::new()
                 },
-                if *hold_ground && mount.is_some() && *free_roll {
+                if *hold_ground && mount.is_some() && *relevel {
+                    if *free_roll {
+                        "the heading, the roll and the position along the road (the height and pitch held from the prior levelled onto the ground, and each later iteration's start levelled again where it stands)"
+                    } else {
+                        "the heading and the position along the road (the height, pitch and roll held from the prior levelled onto the ground, and each later iteration's start levelled again where it stands)"
+                    }
+                } else if *hold_ground && mount.is_some() && *free_roll {
                     "the heading, the roll and the position along the road (the levelled prior's height and pitch held)"
                 } else if *hold_ground && mount.is_some() {
                     "the heading and the position along the road (the levelled prior's height, pitch and roll held)"
@@ -840,6 +847,18 @@ pub fn write_report(
                     Solver::Align {
                         hold_ground: true,
                         free_roll: true,
+                        ..
+                    }
+                )
+                .into(),
+            ),
+            (
+                "align_relevel",
+                matches!(
+                    options.solver,
+                    Solver::Align {
+                        hold_ground: true,
+                        relevel: true,
                         ..
                     }
                 )
