@@ -9,8 +9,8 @@ use commonrep_data::sampler::SplitMix64;
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{Camera, DepthRange, ImageF32, Sequence};
 use commonrep_eval::localization::align::{
-    align, band_pass, grid_positions, grid_starts, lift_samples, sample_values, score, Freedom,
-    GridSearch, PriorReach, DEFAULT_BLURS_PX, GRID_CLIMBS,
+    align, band_pass, grid_positions, grid_starts, lift_samples, sample_values, score, Alignment,
+    Freedom, GridSearch, PriorReach, DEFAULT_BLURS_PX, GRID_CLIMBS,
 };
 use commonrep_eval::localization::command::render_margin;
 use commonrep_eval::localization::ground::{
@@ -344,6 +344,32 @@ fn direct_alignment_recovers_a_perturbation_and_keeps_the_truth() {
     );
 }
 
+/// Direct alignment of the depth-edge view rendered at `prior` to `camera_side`, unbounded.
+fn aligned_from_rendering(
+    camera: &Camera,
+    camera_side: &ImageF32,
+    map: &LocalMap,
+    prior: &Isometry3<f64>,
+    freedom: Freedom,
+) -> Alignment {
+    let projection = render(camera, map, prior, &range()).unwrap();
+    let rendered = depth_edge_view(camera, map, prior);
+    let samples = lift_samples(camera, &projection, map, prior);
+    let anywhere = |_: &Isometry3<f64>| true;
+    align(
+        camera,
+        camera_side,
+        &rendered,
+        &samples,
+        prior,
+        &DEFAULT_BLURS_PX,
+        None,
+        freedom,
+        &anywhere,
+    )
+    .unwrap()
+}
+
 #[test]
 fn direct_alignment_on_the_ground_moves_only_heading_and_position_along_the_road() {
     let dir = tempfile::tempdir().unwrap();
@@ -356,22 +382,7 @@ fn direct_alignment_on_the_ground_moves_only_heading_and_position_along_the_road
         UnitQuaternion::from_euler_angles(0.0, 2f64.to_radians(), 0.0),
     );
     let prior = perturbed_prior(&truth, &off);
-    let projection = render(&camera, &map, &prior, &range()).unwrap();
-    let rendered = depth_edge_view(&camera, &map, &prior);
-    let samples = lift_samples(&camera, &projection, &map, &prior);
-    let anywhere = |_: &Isometry3<f64>| true;
-    let a = align(
-        &camera,
-        &camera_side,
-        &rendered,
-        &samples,
-        &prior,
-        &DEFAULT_BLURS_PX,
-        None,
-        Freedom::OnGround,
-        &anywhere,
-    )
-    .unwrap();
+    let a = aligned_from_rendering(&camera, &camera_side, &map, &prior, Freedom::OnGround);
     let e = pose_error(&truth, &a.camera_from_map);
     assert!(e.translation_m < 0.25 && e.rotation_deg < 0.75, "{e:?}");
     // The move from the prior, in the prior camera's axes, has no height and turns about the
@@ -389,23 +400,7 @@ fn direct_alignment_on_the_ground_moves_only_heading_and_position_along_the_road
         UnitQuaternion::from_euler_angles(0.0, 2f64.to_radians(), 1.5f64.to_radians()),
     );
     let prior = perturbed_prior(&truth, &rolled);
-    let projection = render(&camera, &map, &prior, &range()).unwrap();
-    let rendered = depth_edge_view(&camera, &map, &prior);
-    let samples = lift_samples(&camera, &projection, &map, &prior);
-    let solve = |freedom| {
-        align(
-            &camera,
-            &camera_side,
-            &rendered,
-            &samples,
-            &prior,
-            &DEFAULT_BLURS_PX,
-            None,
-            freedom,
-            &anywhere,
-        )
-        .unwrap()
-    };
+    let solve = |freedom| aligned_from_rendering(&camera, &camera_side, &map, &prior, freedom);
     let with_roll = solve(Freedom::OnGroundWithRoll);
     let held = solve(Freedom::OnGround);
     let e_roll = pose_error(&truth, &with_roll.camera_from_map);
