@@ -1236,38 +1236,27 @@ fn levelling_fixes_height_pitch_and_roll_from_the_map_and_keeps_heading_and_posi
 fn localize_with_the_ground_prior_measures_the_mount_and_levels_every_prior() {
     let dir = tempfile::tempdir().unwrap();
     let run = tiny_run(dir.path(), "common_edges", 3);
+    let levelled_with = |out: &std::path::Path, jobs: &str| {
+        report_cli(
+            "localize",
+            &run,
+            out,
+            &[
+                "--frames",
+                "2",
+                "--iterations",
+                "1",
+                "--ground-prior",
+                "--jobs",
+                jobs,
+            ],
+        )
+    };
     let out = dir.path().join("ground");
-    let o = report_cli(
-        "localize",
-        &run,
-        &out,
-        &[
-            "--frames",
-            "2",
-            "--iterations",
-            "1",
-            "--ground-prior",
-            "--jobs",
-            "2",
-        ],
-    );
-    assert_ok(&o);
+    assert_ok(&levelled_with(&out, "2"));
     // One worker gives the same priors, levelled priors and results as two side by side.
     let alone = dir.path().join("alone");
-    assert_ok(&report_cli(
-        "localize",
-        &run,
-        &alone,
-        &[
-            "--frames",
-            "2",
-            "--iterations",
-            "1",
-            "--ground-prior",
-            "--jobs",
-            "1",
-        ],
-    ));
+    assert_ok(&levelled_with(&alone, "1"));
     for f in ["frames.csv", "ground.csv", "report.json", "report.md"] {
         let side_by_side = std::fs::read_to_string(out.join(f)).unwrap();
         assert_eq!(

@@ -227,6 +227,16 @@ pub enum Freedom {
 }
 
 impl Freedom {
+    /// What a climb searches: on the ground when the start was levelled and the ground is to
+    /// be held, with the roll when it is freed; else everything.
+    pub fn of(held_ground: bool, free_roll: bool) -> Freedom {
+        match (held_ground, free_roll) {
+            (true, false) => Freedom::OnGround,
+            (true, true) => Freedom::OnGroundWithRoll,
+            (false, _) => Freedom::Full,
+        }
+    }
+
     /// The increments searched, in [`pose_at`]'s order.
     fn axes(self) -> [bool; 6] {
         match self {

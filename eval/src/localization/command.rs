@@ -198,37 +198,43 @@ fn check_options(options: &LocalizeOptions) -> Result<()> {
                 format!("{grid_climbs} must be in [1, {MAX_GRID_CLIMBS}]"),
             );
         }
-        if *grid_spread && !*grid_search {
-            return bad(
+        // Each option that refines another one, with the one it needs, in the order checked.
+        for (on, needed, option, why) in [
+            (
+                *grid_spread,
+                *grid_search,
                 "align_grid_spread",
-                "spreads the grid search's climbs: it needs the grid search".into(),
-            );
-        }
-        if *grid_render && !*grid_search {
-            return bad(
+                "spreads the grid search's climbs: it needs the grid search",
+            ),
+            (
+                *grid_render,
+                *grid_search,
                 "align_grid_render",
-                "scores the grid search's positions on their own renderings: it needs the grid search".into(),
-            );
-        }
-        if *free_roll && !*hold_ground {
-            return bad(
+                "scores the grid search's positions on their own renderings: it needs the grid search",
+            ),
+            (
+                *free_roll,
+                *hold_ground,
                 "align_free_roll",
-                "frees the roll of a held ground: it needs --align-hold-ground".into(),
-            );
-        }
-        if *relevel && !*hold_ground {
-            return bad(
+                "frees the roll of a held ground: it needs --align-hold-ground",
+            ),
+            (
+                *relevel,
+                *hold_ground,
                 "align_relevel",
-                "re-levels the estimates of a held ground: it needs --align-hold-ground".into(),
-            );
-        }
-        if *hold_ground && !options.ground_prior {
-            return bad(
+                "re-levels the estimates of a held ground: it needs --align-hold-ground",
+            ),
+            (
+                *hold_ground,
+                options.ground_prior,
                 "align_hold_ground",
                 "holds a levelled prior's height, pitch and roll: it needs the ground step \
-                 (--ground-prior) to level the prior first"
-                    .into(),
-            );
+                 (--ground-prior) to level the prior first",
+            ),
+        ] {
+            if on && !needed {
+                return bad(option, why.into());
+            }
         }
     }
     if options.map_without_own_scan && options.map_radius == 0 {
@@ -363,9 +369,8 @@ pub fn localize_run(
         reach,
         render_margin_px,
         mount: mount.as_ref(),
-        seed: options.seed,
     };
-    let (frames, figure_frame) = localize_frames(&seq, test.start, mount.as_ref(), &shared)?;
+    let (frames, figure_frame) = localize_frames(&seq, test.start, &shared)?;
     let summaries = summarise(&frames, options.iterations);
     let markdown = write_report(
         out,
@@ -404,7 +409,6 @@ struct FrameShared<'a> {
     reach: PriorReach,
     render_margin_px: u32,
     mount: Option<&'a GroundMount>,
-    seed: u64,
 }
 
 /// One frame, ready to localise: its map and its prior, drawn in frame order.
@@ -434,7 +438,6 @@ fn worker_count(options: &LocalizeOptions, frames: usize) -> usize {
 fn localize_frames(
     seq: &Sequence,
     first: usize,
-    mount: Option<&GroundMount>,
     shared: &FrameShared<'_>,
 ) -> Result<(Vec<FrameResult>, RgbImage)> {
     let options = shared.options;
@@ -457,7 +460,7 @@ fn localize_frames(
                 })
             })
             .collect();
-        let produced = produce_jobs(seq, first, count, mount, options, &sender, &failed);
+        let produced = produce_jobs(seq, first, count, shared, &sender, &failed);
         // Workers leave once the queue is empty and closed.
         drop(sender);
         let worked: Vec<Result<()>> = handles
@@ -495,11 +498,11 @@ fn produce_jobs(
     seq: &Sequence,
     first: usize,
     count: usize,
-    mount: Option<&GroundMount>,
-    options: &LocalizeOptions,
+    shared: &FrameShared<'_>,
     sender: &mpsc::SyncSender<FrameJob>,
     failed: &AtomicBool,
 ) -> Result<()> {
+    let options = shared.options;
     let mut ground_rng = SplitMix64::new(GROUND_SEED ^ options.seed);
     let mut rng = SplitMix64::new(options.seed);
     for position in 0..count {
@@ -516,7 +519,9 @@ fn produce_jobs(
         let perturbation =
             draw_perturbation(&mut rng, options.max_translation, options.max_rotation_deg);
         let prior = perturbed_prior(&map.camera_from_map, &perturbation);
-        let levelled = mount.map(|m| level(&prior, &map.cloud, m, &mut ground_rng));
+        let levelled = shared
+            .mount
+            .map(|m| level(&prior, &map.cloud, m, &mut ground_rng));
         let job = FrameJob {
             position,
             index,
@@ -584,7 +589,7 @@ fn localize_job(
         levelled_prior: job.levelled.flatten().map(|l| l.camera_from_map),
         ground_refit: shared.mount.map(|mount| GroundRefit {
             mount,
-            seed: GROUND_SEED ^ shared.seed ^ (job.index as u64).wrapping_mul(REFIT_SEED_STRIDE),
+            seed: GROUND_SEED ^ options.seed ^ (job.index as u64).wrapping_mul(REFIT_SEED_STRIDE),
         }),
     };
     let mut results = Vec::with_capacity(Method::ALL.len());

@@ -1221,11 +1221,7 @@ pub fn localize_frame(
         Some(side),
     ) = (&input.solver, &camera_side)
     {
-        let freedom = match (*hold_ground && input.levelled_prior.is_some(), *free_roll) {
-            (true, false) => Freedom::OnGround,
-            (true, true) => Freedom::OnGroundWithRoll,
-            (false, _) => Freedom::Full,
-        };
+        let freedom = Freedom::of(*hold_ground && input.levelled_prior.is_some(), *free_roll);
         return Ok(FrameLocalization {
             method,
             prior_error: pose_error(truth, prior),

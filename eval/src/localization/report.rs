@@ -12,6 +12,7 @@ use commonrep_data::{DepthRange, FrameRange, ImageF32, Sequence};
 use commonrep_train::plot::{captioned_grid, charts_figure, Chart, Series};
 use commonrep_train::TrainConfig;
 
+use crate::localization::align::Freedom;
 use crate::localization::command::LocalizeOptions;
 use crate::localization::ground::{GroundMount, INLIER_M};
 use crate::localization::pnp::{
@@ -96,6 +97,29 @@ fn axis_columns(e: Option<&PoseError>) -> String {
             )
         }
         None => ",,,,,".into(),
+    }
+}
+
+/// The report's words for what direct alignment climbs over with `freedom`, and whether a
+/// held ground is levelled again at each later iteration's start.
+fn climbed_increments(freedom: Freedom, relevel: bool) -> String {
+    let (moved, held) = match freedom {
+        Freedom::Full => return "the six pose increments".into(),
+        Freedom::OnGround => (
+            "the heading and the position along the road",
+            "height, pitch and roll",
+        ),
+        Freedom::OnGroundWithRoll => (
+            "the heading, the roll and the position along the road",
+            "height and pitch",
+        ),
+    };
+    if relevel {
+        format!(
+            "{moved} (the {held} held from the prior levelled onto the ground, and each later iteration's start levelled again where it stands)"
+        )
+    } else {
+        format!("{moved} (the levelled prior's {held} held)")
     }
 }
 
@@ -664,19 +688,10 @@ pub fn write_report(
                 } else {
                     String::new()
                 },
-                if *hold_ground && mount.is_some() && *relevel {
-                    if *free_roll {
-                        "the heading, the roll and the position along the road (the height and pitch held from the prior levelled onto the ground, and each later iteration's start levelled again where it stands)"
-                    } else {
-                        "the heading and the position along the road (the height, pitch and roll held from the prior levelled onto the ground, and each later iteration's start levelled again where it stands)"
-                    }
-                } else if *hold_ground && mount.is_some() && *free_roll {
-                    "the heading, the roll and the position along the road (the levelled prior's height and pitch held)"
-                } else if *hold_ground && mount.is_some() {
-                    "the heading and the position along the road (the levelled prior's height, pitch and roll held)"
-                } else {
-                    "the six pose increments"
-                },
+                climbed_increments(
+                    Freedom::of(*hold_ground && mount.is_some(), *free_roll),
+                    *relevel
+                ),
                 blurs_px
                     .iter()
                     .map(|b| b.to_string())
