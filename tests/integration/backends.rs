@@ -72,15 +72,18 @@ fn flex_ndarray_and_wgpu_agree_on_the_same_weights() {
     }
 }
 
-/// The gradient of a convolution's input on `backend`: `sum(conv2d(x, w) * r)` for fixed `x`,
-/// `w` and `r`, differentiated by Burn's autodiff.
-fn conv_input_gradient(
-    backend: Backend,
-    kernel: usize,
+/// A convolution's output and its gradients on `backend`: `conv2d(x, w, b)`, and the gradients
+/// of `sum(conv2d(x, w, b) * r)` for fixed `x`, `w`, `b` and `r` with respect to `x` and `w`,
+/// differentiated by Burn's autodiff.
+struct ConvCase {
+    channels: [usize; 2],
+    kernel: [usize; 2],
     options: burn::tensor::ops::ConvOptions<2>,
-) -> Vec<f32> {
+}
+
+fn conv_output_and_gradients(backend: Backend, case: &ConvCase) -> [Vec<f32>; 3] {
     let device = backend.device().autodiff();
-    let (c_in, c_out, h, w) = (3, 5, 9, 11);
+    let ([c_in, c_out], [kh, kw], (h, w)) = (case.channels, case.kernel, (9, 11));
     let values = |n: usize, k: usize| -> Vec<f32> {
         (0..n)
             .map(|i| (((i * k) % 97) as f32 / 48.0) - 1.0)
@@ -91,41 +94,81 @@ fn conv_input_gradient(
         &device,
     )
     .require_grad();
+    let groups = case.options.groups;
     let weight = Tensor::<4>::from_data(
         TensorData::new(
-            values(c_out * c_in * kernel * kernel, 17),
-            [c_out, c_in, kernel, kernel],
+            values(c_out * c_in / groups * kh * kw, 17),
+            [c_out, c_in / groups, kh, kw],
         ),
         &device,
-    );
-    let y = burn::tensor::module::conv2d(x.clone(), weight, None, options);
+    )
+    .require_grad();
+    let bias = Tensor::<1>::from_data(TensorData::new(values(c_out, 7), [c_out]), &device);
+    let y =
+        burn::tensor::module::conv2d(x.clone(), weight.clone(), Some(bias), case.options.clone());
     let r = Tensor::<4>::from_data(
         TensorData::new(values(y.shape().num_elements(), 13), y.shape()),
         &device,
     );
+    let output = y.clone().try_into_vec_as::<f32>().unwrap();
     let grads = (y * r).sum().backward();
-    x.grad(&grads).unwrap().try_into_vec_as::<f32>().unwrap()
+    let gradient = |t: &Tensor<4>| t.grad(&grads).unwrap().try_into_vec_as::<f32>().unwrap();
+    [output, gradient(&x), gradient(&weight)]
 }
 
 #[test]
-fn flex_convolution_input_gradients_match_ndarray() {
+fn flex_convolutions_and_their_gradients_match_ndarray() {
     use burn::tensor::ops::ConvOptions;
-    // The gradients that training takes through every convolution, on both CPU backends'
-    // own convolution kernels (flex: direct transposed-convolution loops; ndarray: its own),
-    // for the padding, dilation and stride cases a network can configure.
-    for (kernel, options) in [
-        (3, ConvOptions::new([1, 1], [1, 1], [1, 1], 1)),
-        (3, ConvOptions::new([1, 1], [0, 0], [1, 1], 1)),
-        (3, ConvOptions::new([1, 1], [2, 2], [2, 2], 1)),
-        (1, ConvOptions::new([1, 1], [0, 0], [1, 1], 1)),
-        (3, ConvOptions::new([2, 2], [1, 1], [1, 1], 1)),
-        (3, ConvOptions::new([1, 1], [3, 3], [1, 1], 1)),
-    ] {
-        let flex = conv_input_gradient(Backend::Flex, kernel, options.clone());
-        let ndarray = conv_input_gradient(Backend::Ndarray, kernel, options.clone());
-        assert_eq!(flex.len(), ndarray.len());
-        assert!(flex.iter().any(|v| v.abs() > 1e-3), "{options:?}");
-        let d = max_difference(&flex, &ndarray);
-        assert!(d < 1e-4, "{kernel}x{kernel} {options:?}: {d}");
+    // Every path of the patched flex convolutions (vendor/burn-flex/PATCH.md): the direct
+    // multiply-adds of few input channels, the stacked panel of up to 32 channels, one product
+    // per tap beyond, asymmetric and even-kernel padding, and the cases left to burn-flex and
+    // Burn's defaults (stride, dilation, groups, padding of a kernel's size or more).
+    let same = ConvOptions::new([1, 1], [1, 1], [1, 1], 1);
+    let cases = [
+        ([3, 5], [3, 3], same.clone()),
+        ([40, 6], [3, 3], same.clone()),
+        ([6, 40], [3, 3], same.clone()),
+        (
+            [12, 12],
+            [3, 3],
+            ConvOptions::new([1, 1], [0, 0], [1, 1], 1),
+        ),
+        ([3, 5], [1, 1], ConvOptions::new([1, 1], [0, 0], [1, 1], 1)),
+        (
+            [5, 4],
+            [2, 3],
+            ConvOptions::new_with_padding([1, 1], [(0, 1), (1, 1)], [1, 1], 1),
+        ),
+        ([3, 5], [3, 3], ConvOptions::new([1, 1], [2, 2], [2, 2], 1)),
+        ([3, 5], [3, 3], ConvOptions::new([2, 2], [1, 1], [1, 1], 1)),
+        ([3, 5], [3, 3], ConvOptions::new([1, 1], [3, 3], [1, 1], 1)),
+        ([4, 6], [3, 3], ConvOptions::new([1, 1], [1, 1], [1, 1], 2)),
+    ];
+    for (channels, kernel, options) in cases {
+        let case = ConvCase {
+            channels,
+            kernel,
+            options,
+        };
+        let flex = conv_output_and_gradients(Backend::Flex, &case);
+        let ndarray = conv_output_and_gradients(Backend::Ndarray, &case);
+        for (what, (f, n)) in ["output", "input gradient", "weight gradient"]
+            .iter()
+            .zip(flex.iter().zip(&ndarray))
+        {
+            assert_eq!(f.len(), n.len(), "{what}");
+            assert!(
+                f.iter().any(|v| v.abs() > 1e-3),
+                "{what} {:?}",
+                case.options
+            );
+            let d = max_difference(f, n);
+            let scale = n.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+            assert!(
+                d <= 1e-5 * scale,
+                "{what}, {channels:?} channels, {kernel:?} kernel, {:?}: {d}",
+                case.options
+            );
+        }
     }
 }
