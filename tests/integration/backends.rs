@@ -72,16 +72,17 @@ fn flex_ndarray_and_wgpu_agree_on_the_same_weights() {
     }
 }
 
-/// A convolution's output and its gradients on `backend`: `conv2d(x, w, b)`, and the gradients
-/// of `sum(conv2d(x, w, b) * r)` for fixed `x`, `w`, `b` and `r` with respect to `x` and `w`,
-/// differentiated by Burn's autodiff.
+/// One convolution of the parity test: channels in and out, kernel size, options.
 struct ConvCase {
     channels: [usize; 2],
     kernel: [usize; 2],
     options: burn::tensor::ops::ConvOptions<2>,
 }
 
-fn conv_output_and_gradients(backend: Backend, case: &ConvCase) -> [Vec<f32>; 3] {
+/// A convolution's output and its gradients on `backend`: `conv2d(x, w, b)`, and the gradients
+/// of `sum(conv2d(x, w, b) * r)` for fixed `x`, `w`, `b` and `r` with respect to `x`, `w` and
+/// `b`, differentiated by Burn's autodiff.
+fn conv_output_and_gradients(backend: Backend, case: &ConvCase) -> [Vec<f32>; 4] {
     let device = backend.device().autodiff();
     let ([c_in, c_out], [kh, kw], (h, w)) = (case.channels, case.kernel, (9, 11));
     let values = |n: usize, k: usize| -> Vec<f32> {
@@ -103,9 +104,14 @@ fn conv_output_and_gradients(backend: Backend, case: &ConvCase) -> [Vec<f32>; 3]
         &device,
     )
     .require_grad();
-    let bias = Tensor::<1>::from_data(TensorData::new(values(c_out, 7), [c_out]), &device);
-    let y =
-        burn::tensor::module::conv2d(x.clone(), weight.clone(), Some(bias), case.options.clone());
+    let bias =
+        Tensor::<1>::from_data(TensorData::new(values(c_out, 7), [c_out]), &device).require_grad();
+    let y = burn::tensor::module::conv2d(
+        x.clone(),
+        weight.clone(),
+        Some(bias.clone()),
+        case.options.clone(),
+    );
     let r = Tensor::<4>::from_data(
         TensorData::new(values(y.shape().num_elements(), 13), y.shape()),
         &device,
@@ -113,7 +119,8 @@ fn conv_output_and_gradients(backend: Backend, case: &ConvCase) -> [Vec<f32>; 3]
     let output = y.clone().try_into_vec_as::<f32>().unwrap();
     let grads = (y * r).sum().backward();
     let gradient = |t: &Tensor<4>| t.grad(&grads).unwrap().try_into_vec_as::<f32>().unwrap();
-    [output, gradient(&x), gradient(&weight)]
+    let bias_gradient = bias.grad(&grads).unwrap().try_into_vec_as::<f32>().unwrap();
+    [output, gradient(&x), gradient(&weight), bias_gradient]
 }
 
 #[test]
@@ -152,9 +159,14 @@ fn flex_convolutions_and_their_gradients_match_ndarray() {
         };
         let flex = conv_output_and_gradients(Backend::Flex, &case);
         let ndarray = conv_output_and_gradients(Backend::Ndarray, &case);
-        for (what, (f, n)) in ["output", "input gradient", "weight gradient"]
-            .iter()
-            .zip(flex.iter().zip(&ndarray))
+        for (what, (f, n)) in [
+            "output",
+            "input gradient",
+            "weight gradient",
+            "bias gradient",
+        ]
+        .iter()
+        .zip(flex.iter().zip(&ndarray))
         {
             assert_eq!(f.len(), n.len(), "{what}");
             assert!(
@@ -169,6 +181,73 @@ fn flex_convolutions_and_their_gradients_match_ndarray() {
                 "{what}, {channels:?} channels, {kernel:?} kernel, {:?}: {d}",
                 case.options
             );
+        }
+    }
+}
+
+/// Batch normalisation in training mode on `backend`: the output, the batch's mean and
+/// variance, and the gradients of `sum(batch_norm_train(x) * r)` with respect to `x`, `gamma`
+/// and `beta`.
+fn batch_norm_train_and_gradients(backend: Backend, shape: [usize; 4]) -> Vec<Vec<f32>> {
+    let device = backend.device().autodiff();
+    let channels = shape[1];
+    let values = |n: usize, k: usize, offset: f32| -> Vec<f32> {
+        (0..n)
+            .map(|i| (((i * k) % 89) as f32 / 30.0) - 1.0 + offset)
+            .collect()
+    };
+    let n = shape.iter().product();
+    let x =
+        Tensor::<4>::from_data(TensorData::new(values(n, 37, 0.5), shape), &device).require_grad();
+    let gamma = Tensor::<1>::from_data(
+        TensorData::new(values(channels, 11, 1.5), [channels]),
+        &device,
+    )
+    .require_grad();
+    let beta = Tensor::<1>::from_data(
+        TensorData::new(values(channels, 5, 0.0), [channels]),
+        &device,
+    )
+    .require_grad();
+    let result =
+        burn::tensor::module::batch_norm_train(x.clone(), gamma.clone(), beta.clone(), 1e-5);
+    let r = Tensor::<4>::from_data(TensorData::new(values(n, 13, 0.0), shape), &device);
+    let output = result.output.clone().try_into_vec_as::<f32>().unwrap();
+    let mean = result.mean.try_into_vec_as::<f32>().unwrap();
+    let variance = result.variance.try_into_vec_as::<f32>().unwrap();
+    let grads = (result.output * r).sum().backward();
+    let x_grad = x.grad(&grads).unwrap().try_into_vec_as::<f32>().unwrap();
+    let gamma_grad = gamma
+        .grad(&grads)
+        .unwrap()
+        .try_into_vec_as::<f32>()
+        .unwrap();
+    let beta_grad = beta.grad(&grads).unwrap().try_into_vec_as::<f32>().unwrap();
+    vec![output, mean, variance, x_grad, gamma_grad, beta_grad]
+}
+
+#[test]
+fn flex_batch_norm_training_matches_ndarray() {
+    // Training-mode batch normalisation and its gradients, which both CPU backends take from
+    // Burn's default composition today; a backend kernel for it (vendor/burn-flex/PATCH.md lists
+    // one that was measured and not kept) must keep this.
+    for shape in [[2, 3, 4, 5], [3, 4, 8, 8], [1, 2, 1, 33]] {
+        let flex = batch_norm_train_and_gradients(Backend::Flex, shape);
+        let ndarray = batch_norm_train_and_gradients(Backend::Ndarray, shape);
+        let names = [
+            "output",
+            "mean",
+            "variance",
+            "input gradient",
+            "gamma gradient",
+            "beta gradient",
+        ];
+        for (what, (f, n)) in names.iter().zip(flex.iter().zip(&ndarray)) {
+            assert_eq!(f.len(), n.len(), "{what}");
+            assert!(f.iter().any(|v| v.abs() > 1e-3), "{what} {shape:?}");
+            let d = max_difference(f, n);
+            let scale = n.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+            assert!(d <= 1e-5 * scale, "{what}, {shape:?}: {d}");
         }
     }
 }
