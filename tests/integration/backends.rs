@@ -72,11 +72,13 @@ fn flex_ndarray_and_wgpu_agree_on_the_same_weights() {
     }
 }
 
-/// One convolution of the parity test: channels in and out, kernel size, options.
+/// One convolution of the parity test: channels in and out, kernel size, options, input size
+/// (height, width).
 struct ConvCase {
     channels: [usize; 2],
     kernel: [usize; 2],
     options: burn::tensor::ops::ConvOptions<2>,
+    size: [usize; 2],
 }
 
 /// A convolution's output and its gradients on `backend`: `conv2d(x, w, b)`, and the gradients
@@ -84,7 +86,7 @@ struct ConvCase {
 /// `b`, differentiated by Burn's autodiff.
 fn conv_output_and_gradients(backend: Backend, case: &ConvCase) -> [Vec<f32>; 4] {
     let device = backend.device().autodiff();
-    let ([c_in, c_out], [kh, kw], (h, w)) = (case.channels, case.kernel, (9, 11));
+    let ([c_in, c_out], [kh, kw], [h, w]) = (case.channels, case.kernel, case.size);
     let values = |n: usize, k: usize| -> Vec<f32> {
         (0..n)
             .map(|i| (((i * k) % 97) as f32 / 48.0) - 1.0)
@@ -156,6 +158,7 @@ fn flex_convolutions_and_their_gradients_match_ndarray() {
             channels,
             kernel,
             options,
+            size: [9, 11],
         };
         let flex = conv_output_and_gradients(Backend::Flex, &case);
         let ndarray = conv_output_and_gradients(Backend::Ndarray, &case);
@@ -249,5 +252,29 @@ fn flex_batch_norm_training_matches_ndarray() {
             let scale = n.iter().fold(1.0f32, |m, v| m.max(v.abs()));
             assert!(d <= 1e-5 * scale, "{what}, {shape:?}: {d}");
         }
+    }
+}
+
+#[test]
+fn flex_convolutions_do_not_depend_on_the_thread_count() {
+    use burn::tensor::ops::ConvOptions;
+    // Grids large enough for several blocks of the patched kernels, whose partial weight
+    // gradients are summed: the same bits on one thread and on three, so that a run resumes
+    // exactly on a machine with another core count.
+    for channels in [[24, 40], [40, 24]] {
+        let case = ConvCase {
+            channels,
+            kernel: [3, 3],
+            options: ConvOptions::new([1, 1], [1, 1], [1, 1], 1),
+            size: [40, 48],
+        };
+        let on = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("a thread pool")
+                .install(|| conv_output_and_gradients(Backend::Flex, &case))
+        };
+        assert_eq!(on(1), on(3), "{channels:?}");
     }
 }
