@@ -160,31 +160,33 @@ fn flex_convolutions_and_their_gradients_match_ndarray() {
             options,
             size: [9, 11],
         };
-        let flex = conv_output_and_gradients(Backend::Flex, &case);
-        let ndarray = conv_output_and_gradients(Backend::Ndarray, &case);
-        for (what, (f, n)) in [
-            "output",
-            "input gradient",
-            "weight gradient",
-            "bias gradient",
-        ]
-        .iter()
-        .zip(flex.iter().zip(&ndarray))
-        {
-            assert_eq!(f.len(), n.len(), "{what}");
-            assert!(
-                f.iter().any(|v| v.abs() > 1e-3),
-                "{what} {:?}",
+        assert_close_to_ndarray(
+            &[
+                "output",
+                "input gradient",
+                "weight gradient",
+                "bias gradient",
+            ],
+            &conv_output_and_gradients(Backend::Flex, &case),
+            &conv_output_and_gradients(Backend::Ndarray, &case),
+            &format!(
+                "{channels:?} channels, {kernel:?} kernel, {:?}",
                 case.options
-            );
-            let d = max_difference(f, n);
-            let scale = n.iter().fold(1.0f32, |m, v| m.max(v.abs()));
-            assert!(
-                d <= 1e-5 * scale,
-                "{what}, {channels:?} channels, {kernel:?} kernel, {:?}: {d}",
-                case.options
-            );
-        }
+            ),
+        );
+    }
+}
+
+/// Each of `flex`'s results (named by `names`) has `ndarray`'s length, is not all near zero, and
+/// lies within 1e-5 of the largest magnitude of `ndarray`'s (at least 1).
+fn assert_close_to_ndarray(names: &[&str], flex: &[Vec<f32>], ndarray: &[Vec<f32>], context: &str) {
+    assert_eq!(flex.len(), names.len());
+    for (what, (f, n)) in names.iter().zip(flex.iter().zip(ndarray)) {
+        assert_eq!(f.len(), n.len(), "{what}, {context}");
+        assert!(f.iter().any(|v| v.abs() > 1e-3), "{what}, {context}");
+        let d = max_difference(f, n);
+        let scale = n.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+        assert!(d <= 1e-5 * scale, "{what}, {context}: {d}");
     }
 }
 
@@ -235,23 +237,19 @@ fn flex_batch_norm_training_matches_ndarray() {
     // Burn's default composition today; a backend kernel for it (vendor/burn-flex/PATCH.md lists
     // one that was measured and not kept) must keep this.
     for shape in [[2, 3, 4, 5], [3, 4, 8, 8], [1, 2, 1, 33]] {
-        let flex = batch_norm_train_and_gradients(Backend::Flex, shape);
-        let ndarray = batch_norm_train_and_gradients(Backend::Ndarray, shape);
-        let names = [
-            "output",
-            "mean",
-            "variance",
-            "input gradient",
-            "gamma gradient",
-            "beta gradient",
-        ];
-        for (what, (f, n)) in names.iter().zip(flex.iter().zip(&ndarray)) {
-            assert_eq!(f.len(), n.len(), "{what}");
-            assert!(f.iter().any(|v| v.abs() > 1e-3), "{what} {shape:?}");
-            let d = max_difference(f, n);
-            let scale = n.iter().fold(1.0f32, |m, v| m.max(v.abs()));
-            assert!(d <= 1e-5 * scale, "{what}, {shape:?}: {d}");
-        }
+        assert_close_to_ndarray(
+            &[
+                "output",
+                "mean",
+                "variance",
+                "input gradient",
+                "gamma gradient",
+                "beta gradient",
+            ],
+            &batch_norm_train_and_gradients(Backend::Flex, shape),
+            &batch_norm_train_and_gradients(Backend::Ndarray, shape),
+            &format!("{shape:?}"),
+        );
     }
 }
 
