@@ -82,6 +82,149 @@ pub fn uniform_frame(rng: &mut SplitMix64, lengths: &[usize]) -> FrameId {
     }
 }
 
+/// How frames are drawn over sequences: uniformly over all frames, or with groups of sequences
+/// (the splits of a config) given their own share of the draws, so that 112 real frames can
+/// take half of every batch beside 10000 synthetic ones (config `share` of `[[data.train]]`).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FrameDraw {
+    lengths: Vec<usize>,
+    /// Per sequence, the probability of drawing from it or from one before it; `None`: every
+    /// frame equally likely (the draw of `uniform_frame`, so configs without shares keep their
+    /// random streams).
+    cumulative: Option<Vec<f64>>,
+}
+
+/// One group of sequences of a `FrameDraw`: its share of the draws (`None`: a part of what the
+/// shared groups leave, by frames) and the lengths of its sequences, in order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DrawGroup {
+    /// The group's share of the draws, in (0, 1].
+    pub share: Option<f64>,
+    /// Frames per sequence of the group.
+    pub lengths: Vec<usize>,
+}
+
+/// Below this, a share sum counts as 1 (shares are written as decimals in TOML).
+const SHARE_TOLERANCE: f64 = 1e-6;
+
+impl FrameDraw {
+    /// Every frame of every sequence equally likely.
+    pub fn uniform(lengths: &[usize]) -> Self {
+        FrameDraw {
+            lengths: lengths.to_vec(),
+            cumulative: None,
+        }
+    }
+
+    /// The groups' sequences in order, each group drawn with its share (spread over its frames)
+    /// and the groups without one sharing the rest by frames; uniform when no group has a
+    /// share. An error names the problem when a share is not in (0, 1], a shared group has no
+    /// frames, the shares sum past 1, or they leave nothing (or more than nothing, with every
+    /// group shared) for the rest.
+    pub fn shared(groups: &[DrawGroup]) -> Result<Self> {
+        let lengths: Vec<usize> = groups.iter().flat_map(|g| g.lengths.clone()).collect();
+        if groups.iter().all(|g| g.share.is_none()) {
+            return Ok(Self::uniform(&lengths));
+        }
+        let bad = |why: String| Err(DataError::Sampler(why));
+        let frames = |g: &DrawGroup| g.lengths.iter().sum::<usize>();
+        let mut given = 0.0;
+        for (k, g) in groups.iter().enumerate() {
+            if let Some(share) = g.share {
+                if !(share > 0.0 && share <= 1.0) {
+                    return bad(format!("split {k}: share {share} is not in (0, 1]"));
+                }
+                if frames(g) == 0 {
+                    return bad(format!("split {k} has a share of the draws but no frames"));
+                }
+                given += share;
+            }
+        }
+        if given > 1.0 + SHARE_TOLERANCE {
+            return bad(format!("the splits' shares sum to {given:.3}, more than 1"));
+        }
+        let rest_frames: usize = groups
+            .iter()
+            .filter(|g| g.share.is_none())
+            .map(frames)
+            .sum();
+        let rest = 1.0 - given;
+        if rest_frames > 0 && rest <= SHARE_TOLERANCE {
+            return bad(format!(
+                "the splits' shares sum to {given:.3}, which leaves nothing for the splits without one"
+            ));
+        }
+        if rest_frames == 0 && rest.abs() > SHARE_TOLERANCE {
+            return bad(format!(
+                "the splits' shares sum to {given:.3}; with no other frames to draw they must sum to 1"
+            ));
+        }
+        let mut cumulative = Vec::with_capacity(lengths.len());
+        let mut total = 0.0;
+        for g in groups {
+            let (mass, of) = match g.share {
+                Some(share) => (share, frames(g)),
+                None => (rest, rest_frames),
+            };
+            for &len in &g.lengths {
+                total += mass * len as f64 / of.max(1) as f64;
+                cumulative.push(total);
+            }
+        }
+        Ok(FrameDraw {
+            lengths,
+            cumulative: Some(cumulative),
+        })
+    }
+
+    /// Frames per sequence, in order.
+    pub fn lengths(&self) -> &[usize] {
+        &self.lengths
+    }
+
+    /// The probability of drawing a frame of each sequence.
+    pub fn sequence_probabilities(&self) -> Vec<f64> {
+        let total: usize = self.lengths.iter().sum();
+        match &self.cumulative {
+            None => self
+                .lengths
+                .iter()
+                .map(|&len| len as f64 / total.max(1) as f64)
+                .collect(),
+            Some(c) => {
+                let end = c.last().copied().unwrap_or(1.0);
+                let mut before = 0.0;
+                c.iter()
+                    .map(|&v| {
+                        let p = (v - before) / end;
+                        before = v;
+                        p
+                    })
+                    .collect()
+            }
+        }
+    }
+
+    /// One frame (the set must hold at least one).
+    pub fn draw(&self, rng: &mut SplitMix64) -> FrameId {
+        let Some(cumulative) = &self.cumulative else {
+            return uniform_frame(rng, &self.lengths);
+        };
+        // Scaled by the sum, so that rounding in the cumulative sums cannot leave a gap at 1.
+        let u = rng.next_f64() * cumulative.last().copied().unwrap_or(1.0);
+        let sequence = cumulative
+            .iter()
+            .zip(&self.lengths)
+            .position(|(&c, &len)| u < c && len > 0)
+            .or_else(|| self.lengths.iter().rposition(|&len| len > 0))
+            .unwrap_or(0);
+        FrameId {
+            sequence,
+            frame: rng.below(self.lengths[sequence].max(1)),
+        }
+    }
+}
+
 /// Settings of the Double Siamese pair sampler.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PairSamplerConfig {
@@ -122,6 +265,7 @@ pub struct FramePair {
 pub struct PairSampler {
     config: PairSamplerConfig,
     lengths: Vec<usize>,
+    draw: FrameDraw,
     rng: SplitMix64,
 }
 
@@ -129,6 +273,12 @@ impl PairSampler {
     /// A sampler over sequences of `lengths` frames, seeded; an error when the settings are out
     /// of range or no sequence is long enough for the pairs they ask for.
     pub fn new(config: PairSamplerConfig, lengths: &[usize], seed: u64) -> Result<Self> {
+        Self::with_draw(config, FrameDraw::uniform(lengths), seed)
+    }
+
+    /// As `new`, the first member of each pair drawn by `draw`.
+    pub fn with_draw(config: PairSamplerConfig, draw: FrameDraw, seed: u64) -> Result<Self> {
+        let lengths = draw.lengths().to_vec();
         let (lo, hi) = config.similar_window;
         if !(0.0..=1.0).contains(&config.p_similar) {
             return Err(DataError::Sampler(format!(
@@ -160,13 +310,14 @@ impl PairSampler {
         }
         Ok(PairSampler {
             config,
-            lengths: lengths.to_vec(),
+            lengths,
+            draw,
             rng: SplitMix64::new(seed),
         })
     }
 
     fn any_frame(&mut self) -> FrameId {
-        uniform_frame(&mut self.rng, &self.lengths)
+        self.draw.draw(&mut self.rng)
     }
 
     /// Draws the next pair: similar with probability `p_similar`.
@@ -298,6 +449,106 @@ pub fn shuffled_frames(lengths: &[usize], seed: u64) -> Vec<FrameId> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn group(share: Option<f64>, lengths: &[usize]) -> DrawGroup {
+        DrawGroup {
+            share,
+            lengths: lengths.to_vec(),
+        }
+    }
+
+    #[test]
+    fn shared_draws_follow_the_shares_and_leave_unshared_configs_alone() {
+        // Without shares the draw is `uniform_frame`'s, bit for bit.
+        let plain = FrameDraw::shared(&[group(None, &[40, 72]), group(None, &[5])]).unwrap();
+        let (mut a, mut b) = (SplitMix64::new(3), SplitMix64::new(3));
+        for _ in 0..100 {
+            assert_eq!(plain.draw(&mut a), uniform_frame(&mut b, &[40, 72, 5]));
+        }
+        // Real frames (2 sequences, 112 frames) take half beside 10000 synthetic ones in 4
+        // sequences; by hand: 0.5 * 40/112, 0.5 * 72/112, 0.5 / 4 each.
+        let mixed = FrameDraw::shared(&[
+            group(Some(0.5), &[40, 72]),
+            group(None, &[2500, 2500, 2500, 2500]),
+        ])
+        .unwrap();
+        let expected = [
+            0.5 * 40.0 / 112.0,
+            0.5 * 72.0 / 112.0,
+            0.125,
+            0.125,
+            0.125,
+            0.125,
+        ];
+        for (p, e) in mixed.sequence_probabilities().iter().zip(expected) {
+            assert!((p - e).abs() < 1e-12, "{p} against {e}");
+        }
+        let mut rng = SplitMix64::new(11);
+        let mut counts = [0usize; 6];
+        const DRAWS: usize = 40_000;
+        for _ in 0..DRAWS {
+            let f = mixed.draw(&mut rng);
+            assert!(f.frame < mixed.lengths()[f.sequence], "{f:?}");
+            counts[f.sequence] += 1;
+        }
+        for (c, e) in counts.iter().zip(expected) {
+            let seen = *c as f64 / DRAWS as f64;
+            // Four standard deviations of a binomial share at this count.
+            let sd = (e * (1.0 - e) / DRAWS as f64).sqrt();
+            assert!((seen - e).abs() < 4.0 * sd, "{seen} against {e}");
+        }
+        // Every group shared: the shares must sum to 1; an empty sequence is never drawn.
+        let all = FrameDraw::shared(&[group(Some(0.25), &[0, 10]), group(Some(0.75), &[10])]);
+        let all = all.unwrap();
+        assert_eq!(all.sequence_probabilities()[0], 0.0);
+        assert!((0..1000).all(|_| all.draw(&mut rng).sequence != 0));
+    }
+
+    #[test]
+    fn impossible_shares_are_errors() {
+        let cases = [
+            (
+                vec![group(Some(0.0), &[10]), group(None, &[10])],
+                "not in (0, 1]",
+            ),
+            (vec![group(Some(1.5), &[10])], "not in (0, 1]"),
+            (vec![group(Some(f64::NAN), &[10])], "not in (0, 1]"),
+            (
+                vec![group(Some(0.5), &[0]), group(None, &[10])],
+                "no frames",
+            ),
+            (
+                vec![group(Some(0.7), &[10]), group(Some(0.6), &[10])],
+                "more than 1",
+            ),
+            (
+                vec![group(Some(1.0), &[10]), group(None, &[10])],
+                "leaves nothing",
+            ),
+            (
+                vec![group(Some(0.5), &[10]), group(Some(0.3), &[10])],
+                "must sum to 1",
+            ),
+        ];
+        for (groups, why) in cases {
+            let e = FrameDraw::shared(&groups).unwrap_err().to_string();
+            assert!(e.contains(why), "{e} should say {why}");
+        }
+    }
+
+    #[test]
+    fn pair_sampler_draws_first_members_by_the_shares() {
+        let cfg = PairSamplerConfig::default();
+        let draw = FrameDraw::shared(&[group(Some(0.9), &[100]), group(None, &[300])]).unwrap();
+        let mut s = PairSampler::with_draw(cfg, draw, 5).unwrap();
+        let first = (0..2000)
+            .filter(|_| s.next_pair().first.sequence == 0)
+            .count();
+        assert!(
+            (1700..1900).contains(&first),
+            "{first} of 2000 from the shared sequence"
+        );
+    }
 
     #[test]
     fn pairs_follow_the_rules_and_the_seed() {

@@ -10,7 +10,7 @@
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::interpolate::{Interpolate2d, Interpolate2dConfig, InterpolateMode};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
-use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
+use burn::nn::{BatchNorm, BatchNormConfig, InstanceNorm, InstanceNormConfig, PaddingConfig2d};
 use burn::prelude::*;
 use burn::tensor::activation::{relu, sigmoid};
 use serde::{Deserialize, Serialize};
@@ -41,6 +41,17 @@ pub struct GeneratorConfig {
     /// the same resolution.
     #[serde(default = "default_convolutions_per_level")]
     pub convolutions_per_level: usize,
+    /// The first this many encoder levels normalise each convolution's output per image and
+    /// channel (instance norm, with a learned scale and shift) instead of by batch statistics:
+    /// IBN-Net's "instance norm in the shallow layers" (Pan et al., ECCV 2018), which removes
+    /// contrast and brightness differences between domains (synthetic and real streets, one
+    /// drive and another) where a network sees them first. 0: the paper's networks.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub instance_norm_levels: usize,
+}
+
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 /// The paper's kernel.
@@ -54,32 +65,53 @@ fn default_convolutions_per_level() -> usize {
     1
 }
 
-/// Convolution, optional batch norm, ReLU.
+/// What follows each convolution of a level before its ReLU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum LevelNorm {
+    None,
+    Batch,
+    Instance,
+}
+
+/// Convolution, optional batch or instance norm, ReLU.
 #[derive(Module, Debug)]
 pub struct ConvLayer {
     conv: Conv2d,
     norm: Option<BatchNorm>,
+    /// Apart from `norm` so that the weight names of batch-norm networks stay as they were.
+    instance: Option<InstanceNorm>,
 }
 
 impl ConvLayer {
-    fn new(input: usize, output: usize, kernel: usize, batch_norm: bool, device: &Device) -> Self {
+    fn new(input: usize, output: usize, kernel: usize, norm: LevelNorm, device: &Device) -> Self {
         ConvLayer {
             conv: Conv2dConfig::new([input, output], [kernel, kernel])
                 .with_padding(PaddingConfig2d::Same)
                 .init(device),
-            norm: batch_norm.then(|| BatchNormConfig::new(output).init(device)),
+            norm: (norm == LevelNorm::Batch).then(|| BatchNormConfig::new(output).init(device)),
+            instance: (norm == LevelNorm::Instance)
+                .then(|| InstanceNormConfig::new(output).init(device)),
         }
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        conv_norm_relu(&self.conv, self.norm.as_ref(), x)
+        conv_norm_relu(&self.conv, self.norm.as_ref(), self.instance.as_ref(), x)
     }
 }
 
-/// Convolution, batch norm when present, ReLU: one layer, wherever its fields sit.
-fn conv_norm_relu(conv: &Conv2d, norm: Option<&BatchNorm>, x: Tensor<4>) -> Tensor<4> {
+/// Convolution, batch or instance norm when present, ReLU: one layer, wherever its fields sit.
+fn conv_norm_relu(
+    conv: &Conv2d,
+    norm: Option<&BatchNorm>,
+    instance: Option<&InstanceNorm>,
+    x: Tensor<4>,
+) -> Tensor<4> {
     let x = conv.forward(x);
-    relu(match norm {
+    let x = match norm {
+        Some(n) => n.forward(x),
+        None => x,
+    };
+    relu(match instance {
         Some(n) => n.forward(x),
         None => x,
     })
@@ -92,21 +124,37 @@ fn conv_norm_relu(conv: &Conv2d, norm: Option<&BatchNorm>, x: Tensor<4>) -> Tens
 pub struct ConvBlock {
     conv: Conv2d,
     norm: Option<BatchNorm>,
+    instance: Option<InstanceNorm>,
     more: Vec<ConvLayer>,
 }
 
 impl ConvBlock {
-    fn new(input: usize, output: usize, config: &GeneratorConfig, device: &Device) -> Self {
-        let (k, bn) = (config.kernel_size, config.batch_norm);
-        let ConvLayer { conv, norm } = ConvLayer::new(input, output, k, bn, device);
-        let more = (1..config.convolutions_per_level)
-            .map(|_| ConvLayer::new(output, output, k, bn, device))
+    fn new(
+        input: usize,
+        output: usize,
+        norm: LevelNorm,
+        k: usize,
+        per_level: usize,
+        device: &Device,
+    ) -> Self {
+        let ConvLayer {
+            conv,
+            norm: batch,
+            instance,
+        } = ConvLayer::new(input, output, k, norm, device);
+        let more = (1..per_level)
+            .map(|_| ConvLayer::new(output, output, k, norm, device))
             .collect();
-        ConvBlock { conv, norm, more }
+        ConvBlock {
+            conv,
+            norm: batch,
+            instance,
+            more,
+        }
     }
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = conv_norm_relu(&self.conv, self.norm.as_ref(), x);
+        let x = conv_norm_relu(&self.conv, self.norm.as_ref(), self.instance.as_ref(), x);
         self.more.iter().fold(x, |x, layer| layer.forward(x))
     }
 }
@@ -144,7 +192,34 @@ impl GeneratorConfig {
             skip_connections: false,
             transposed_convolution: false,
             convolutions_per_level: 1,
+            instance_norm_levels: 0,
         }
+    }
+
+    /// The normalisation of encoder level `level` (`None` for the decoder).
+    fn level_norm(&self, encoder_level: Option<usize>) -> LevelNorm {
+        match encoder_level {
+            Some(i) if i < self.instance_norm_levels => LevelNorm::Instance,
+            _ if self.batch_norm => LevelNorm::Batch,
+            _ => LevelNorm::None,
+        }
+    }
+
+    fn block(
+        &self,
+        input: usize,
+        output: usize,
+        encoder_level: Option<usize>,
+        device: &Device,
+    ) -> ConvBlock {
+        ConvBlock::new(
+            input,
+            output,
+            self.level_norm(encoder_level),
+            self.kernel_size,
+            self.convolutions_per_level,
+            device,
+        )
     }
 
     /// Number of encoder (and decoder) levels: the length of `channels`.
@@ -161,7 +236,7 @@ impl GeneratorConfig {
     pub fn init(&self, device: &Device) -> Generator {
         let ch = &self.channels;
         let encoder = (0..ch.len())
-            .map(|i| ConvBlock::new(if i == 0 { 1 } else { ch[i - 1] }, ch[i], self, device))
+            .map(|i| self.block(if i == 0 { 1 } else { ch[i - 1] }, ch[i], Some(i), device))
             .collect();
         // Decoder block j brings ch[j] channels from resolution 1/2^(j+1) to 1/2^j and hands
         // ch[j-1] (ch[0] for the last) to the next block.
@@ -180,7 +255,7 @@ impl GeneratorConfig {
                             .with_stride([2, 2])
                             .init(device)
                     }),
-                    block: ConvBlock::new(input, output, self, device),
+                    block: self.block(input, output, None, device),
                 }
             })
             .collect();

@@ -201,6 +201,73 @@ fn a_second_convolution_per_level_adds_one_same_width_layer_per_block() {
     );
 }
 
+#[test]
+fn instance_norm_levels_replace_batch_norm_and_undo_the_input_contrast() {
+    let dev = device();
+    let bn = GeneratorConfig {
+        batch_norm: true,
+        skip_connections: true,
+        ..GeneratorConfig::new(vec![4, 8, 16])
+    };
+    let ibn = GeneratorConfig {
+        instance_norm_levels: 2,
+        ..bn.clone()
+    };
+    // Instance norm's learned scale and shift (2 c) replace batch norm's scale, shift and two
+    // running statistics (4 c) in encoder levels 0 and 1 (4 and 8 channels).
+    assert_eq!(
+        ibn.init(&dev).num_params() + 2 * 4 + 2 * 8,
+        bn.init(&dev).num_params()
+    );
+    dev.seed(7);
+    let g = ibn.init(&dev);
+    let (h, w) = (16, 24);
+    let x: Vec<f32> = (0..h * w)
+        .map(|i| ((i * 37) % 101) as f32 / 100.0)
+        .collect();
+    let cr = |scale: f32| {
+        let v: Vec<f32> = x.iter().map(|v| v * scale).collect();
+        values(g.forward(Tensor::<4>::from_data(
+            TensorData::new(v, [1, 1, h, w]),
+            &dev,
+        )))
+    };
+    // The first convolution's output, normalised per image and channel, does not depend on the
+    // input's contrast (up to the norm's epsilon): what IBN-Net relies on across domains.
+    let (one, faint) = (cr(1.0), cr(0.4));
+    let worst = one
+        .iter()
+        .zip(&faint)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
+    assert!(
+        worst < 1e-3,
+        "CR moved by {worst} with the input's contrast"
+    );
+    assert!(
+        one.iter().any(|v| (v - one[0]).abs() > 1e-4),
+        "a constant CR proves nothing"
+    );
+    let plain = bn.init(&dev);
+    let cr_bn = |scale: f32| {
+        let v: Vec<f32> = x.iter().map(|v| v * scale).collect();
+        values(plain.forward(Tensor::<4>::from_data(
+            TensorData::new(v, [1, 1, h, w]),
+            &dev,
+        )))
+    };
+    let (one, faint) = (cr_bn(1.0), cr_bn(0.4));
+    let moved = one
+        .iter()
+        .zip(&faint)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max);
+    assert!(
+        moved > 1e-3,
+        "batch norm's evaluation mode should see the contrast ({moved})"
+    );
+}
+
 fn small_config() -> GeneratorConfig {
     GeneratorConfig::new(vec![4, 8])
 }

@@ -14,6 +14,7 @@ fn model(batch_norm: bool, skip: bool) -> ModelConfig {
             skip_connections: skip,
             transposed_convolution: skip,
             convolutions_per_level: if skip { 2 } else { 1 },
+            instance_norm_levels: usize::from(skip),
             ..GeneratorConfig::new(vec![4, 8, 16])
         },
     }

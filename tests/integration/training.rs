@@ -734,6 +734,60 @@ fn overrides_enter_lists_of_sources_by_index() {
     }
 }
 
+#[test]
+fn split_shares_weight_the_training_draws_and_bad_shares_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let prepared = dir.path().join("prepared");
+    let text = std::fs::read_to_string(two_drive_config(dir.path(), &prepared)).unwrap();
+    let set = |s: &[&str]| {
+        let sets: Vec<String> = s.iter().map(|v| v.to_string()).collect();
+        TrainConfig::from_toml_str(&text, &sets)
+    };
+    // The 12 frames of the second split take 80 % of the draws beside the first's 24.
+    let cfg = set(&["data.train.1.share=0.8"]).unwrap();
+    assert_eq!(cfg.data.train_splits()[1].share, Some(0.8));
+    assert_eq!(
+        TrainConfig::from_toml_str(&cfg.to_toml().unwrap(), &[]).unwrap(),
+        cfg
+    );
+    let data = commonrep_train::training::prepare_data(&cfg, false).unwrap();
+    let p = data.train.draw().unwrap().sequence_probabilities();
+    assert!(
+        (p[0] - 0.2).abs() < 1e-12 && (p[1] - 0.8).abs() < 1e-12,
+        "{p:?}"
+    );
+    // Without shares every frame is equally likely, as before shares existed.
+    let plain = commonrep_train::training::prepare_data(&set(&[]).unwrap(), false).unwrap();
+    let p = plain.train.draw().unwrap().sequence_probabilities();
+    assert!((p[0] - 24.0 / 36.0).abs() < 1e-12, "{p:?}");
+    for (overrides, needle) in [
+        (
+            vec!["data.train.0.share=0.0"],
+            "`data.train.0.share`: 0 is not in (0, 1]",
+        ),
+        (
+            vec!["data.train.1.share=1.5"],
+            "`data.train.1.share`: 1.5 is not in (0, 1]",
+        ),
+        (
+            vec!["data.train.0.share=0.6", "data.train.1.share=0.7"],
+            "shares sum to 1.300, more than 1",
+        ),
+        (
+            vec!["data.validation.0.share=0.5"],
+            "validation splits take none",
+        ),
+    ] {
+        let e = set(&overrides).unwrap_err().to_string();
+        assert!(e.contains(needle), "{overrides:?}: {e}");
+    }
+    // What only the frames can tell is refused at the first draw, naming the problem.
+    let all = set(&["data.train.0.share=0.5", "data.train.1.share=0.3"]).unwrap();
+    let data = commonrep_train::training::prepare_data(&all, false).unwrap();
+    let e = data.train.draw().unwrap_err().to_string();
+    assert!(e.contains("must sum to 1"), "{e}");
+}
+
 /// The shipped synthetic-pretrained KITTI weights (weights/README.md).
 const SHIPPED_WEIGHTS: &str = "weights/synth_pretrain_kitti";
 

@@ -12,7 +12,7 @@ use nalgebra::{Isometry3, Matrix4};
 use rayon::prelude::*;
 
 use commonrep_data::image_io::write_atomic;
-use commonrep_data::sampler::FrameId;
+use commonrep_data::sampler::{DrawGroup, FrameDraw, FrameId};
 use commonrep_data::targets::edge_share;
 use commonrep_data::{FrameRange, ImageF32, Sequence};
 
@@ -61,6 +61,9 @@ fn file_identity(path: &Path) -> Result<String> {
 pub struct FrameSet {
     /// The sequences of the split, indexed by `FrameId::sequence`.
     pub sequences: Vec<CachedSequence>,
+    /// Per config split, in order: its share of the draws and how many of `sequences` are its
+    /// (empty: every frame equally likely).
+    pub split_shares: Vec<(Option<f64>, usize)>,
 }
 
 /// The cache files of one source sequence's frames in a split.
@@ -80,6 +83,25 @@ impl FrameSet {
     /// Frames per sequence, in order (what the samplers draw from).
     pub fn lengths(&self) -> Vec<usize> {
         self.sequences.iter().map(|s| s.files.len()).collect()
+    }
+
+    /// How batches draw frames from the set: by the splits' shares, else uniformly.
+    pub fn draw(&self) -> Result<FrameDraw> {
+        let lengths = self.lengths();
+        if self.split_shares.iter().all(|(share, _)| share.is_none()) {
+            return Ok(FrameDraw::uniform(&lengths));
+        }
+        let mut groups = Vec::with_capacity(self.split_shares.len());
+        let mut next = 0;
+        for &(share, count) in &self.split_shares {
+            let end = (next + count).min(lengths.len());
+            groups.push(DrawGroup {
+                share,
+                lengths: lengths[next..end].to_vec(),
+            });
+            next = end;
+        }
+        Ok(FrameDraw::shared(&groups)?)
     }
 
     /// Frames over all sequences.

@@ -249,6 +249,11 @@ pub struct SourceSplit {
     /// `START..END` (`START..` to the end).
     #[serde(default = "default_all_frames")]
     pub frames: FrameRange,
+    /// This split's share of the training draws, in (0, 1], spread over its frames; splits
+    /// without one share what is left by frames, and without any share every frame is equally
+    /// likely (so 112 real frames can take half of each batch beside 10000 synthetic ones).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub share: Option<f64>,
 }
 
 impl DataConfig {
@@ -257,6 +262,7 @@ impl DataConfig {
             (Some(source), Some(frames)) => vec![SourceSplit {
                 source: source.clone(),
                 frames: *frames,
+                share: None,
             }],
             _ => list.to_vec(),
         }
@@ -433,14 +439,18 @@ impl std::fmt::Display for ModelConfig {
         let g = &self.generator;
         write!(
             f,
-            "{} network with channels {:?} (kernel {}, batch norm {}, skips {}, transposed {}, {} convolution(s) per level)",
+            "{} network with channels {:?} (kernel {}, batch norm {}, skips {}, transposed {}, {} convolution(s) per level{})",
             self.architecture,
             g.channels,
             g.kernel_size,
             g.batch_norm,
             g.skip_connections,
             g.transposed_convolution,
-            g.convolutions_per_level
+            g.convolutions_per_level,
+            match g.instance_norm_levels {
+                0 => String::new(),
+                n => format!(", instance norm in the first {n} encoder level(s)"),
+            }
         )
     }
 }
@@ -701,6 +711,16 @@ impl TrainConfig {
                 ),
             );
         }
+        if m.instance_norm_levels > m.channels.len() {
+            return bad(
+                "model.instance_norm_levels",
+                format!(
+                    "{} is more than the {} levels of `model.channels`",
+                    m.instance_norm_levels,
+                    m.channels.len()
+                ),
+            );
+        }
         if m.kernel_size.is_multiple_of(2) {
             return bad(
                 "model.kernel_size",
@@ -757,6 +777,33 @@ impl TrainConfig {
             if splits.is_empty() {
                 return bad(key, "no sources: give `source` with frame ranges, or at least one `[[data.train]]` and one `[[data.validation]]`".into());
             }
+        }
+        if d.validation.iter().any(|split| split.share.is_some()) {
+            return bad(
+                "data.validation.share",
+                "shares weight the training draws; validation splits take none".into(),
+            );
+        }
+        let mut shares = 0.0;
+        for (k, share) in d
+            .train
+            .iter()
+            .enumerate()
+            .filter_map(|(k, s)| Some((k, s.share?)))
+        {
+            if !(share > 0.0 && share <= 1.0) {
+                return bad(
+                    &format!("data.train.{k}.share"),
+                    format!("{share} is not in (0, 1]"),
+                );
+            }
+            shares += share;
+        }
+        if shares > 1.0 + 1e-6 {
+            return bad(
+                "data.train.share",
+                format!("the splits' shares sum to {shares:.3}, more than 1"),
+            );
         }
         let t = &self.data.target;
         if !(t.depth_step > 0.0 && t.depth_step.is_finite()) {

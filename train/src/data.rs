@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use commonrep_data::camera::ImageSize;
 use commonrep_data::image_io::rgb_to_gray;
 use commonrep_data::preprocess::{canny_edges, chebyshev_distance, encode_depth};
-use commonrep_data::sampler::{uniform_frame, PairSampler, PairSamplerConfig, SplitMix64};
+use commonrep_data::sampler::{PairSampler, PairSamplerConfig, SplitMix64};
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::targets::edge_target;
 use commonrep_data::{
@@ -226,7 +226,9 @@ pub fn prepare_splits(
 ) -> Result<FrameSet> {
     let mut set = FrameSet::default();
     for split in splits {
-        for seq in open_sequences(&split.source, usize::MAX)? {
+        let sequences = open_sequences(&split.source, usize::MAX)?;
+        set.split_shares.push((split.share, sequences.len()));
+        for seq in sequences {
             let prepare_one = preparer(config, &split.source, &seq)?;
             set.sequences.push(prepare_cached(
                 &seq,
@@ -294,7 +296,7 @@ pub fn pair_batch(
     step: u64,
     stream: u64,
 ) -> Result<PairBatch> {
-    let mut s = PairSampler::new(*sampler, &frames.lengths(), step_seed(seed, step, stream))?;
+    let mut s = PairSampler::with_draw(*sampler, frames.draw()?, step_seed(seed, step, stream))?;
     let mut b = PairBatch {
         image_1: Vec::new(),
         image_2: Vec::new(),
@@ -333,7 +335,7 @@ pub fn edge_batch(
     sparse_depth: bool,
 ) -> Result<EdgeBatch> {
     let mut r = SplitMix64::new(step_seed(seed, step, stream));
-    let lengths = frames.lengths();
+    let draw = frames.draw()?;
     if frames.is_empty() {
         return Err(TrainError::Config("no frames to draw a batch from".into()));
     }
@@ -344,7 +346,7 @@ pub fn edge_batch(
         size: batch,
     };
     for _ in 0..batch {
-        let f = frames.load(uniform_frame(&mut r, &lengths))?;
+        let f = frames.load(draw.draw(&mut r))?;
         match augment {
             None => {
                 b.image.extend_from_slice(&f.image.data);
