@@ -819,6 +819,41 @@ fn the_shipped_weights_load_and_give_a_cr() {
     }
 }
 
+#[test]
+fn a_batch_of_inputs_gives_the_crs_of_one_input_at_a_time() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join(SHIPPED_WEIGHTS);
+    let run = Run::open(&dir, Backend::Flex).unwrap();
+    let input = |k: usize| {
+        let data = (0..144 * 496)
+            .map(|i| (((i * (7 + k)) % 97) as f32 / 96.0) * if i % 496 < 200 { 0.3 } else { 1.0 })
+            .collect();
+        commonrep_data::ImageF32::from_vec(496, 144, data).unwrap()
+    };
+    let inputs: Vec<_> = (0..3).map(input).collect();
+    for image_side in [true, false] {
+        let batch = run.generate_batch(&inputs, image_side).unwrap();
+        assert_eq!(batch.len(), 3);
+        for (one, input) in batch.iter().zip(&inputs) {
+            let alone = run.generate(input, image_side).unwrap();
+            let worst = alone
+                .data
+                .iter()
+                .zip(&one.data)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f32::max);
+            assert!(worst < 1e-5, "batched CR off by {worst}");
+        }
+        assert_ne!(batch[0].data, batch[1].data);
+    }
+    let small = commonrep_data::ImageF32::from_vec(256, 144, vec![0.5; 256 * 144]).unwrap();
+    let e = run
+        .generate_batch(&[inputs[0].clone(), small], true)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("mixes 496x144 and 256x144"), "{e}");
+    assert!(run.generate_batch(&[], true).unwrap().is_empty());
+}
+
 /// The names the code writes for a choice (`key()`, `Display`) are the names the config reads
 /// (serde's): the prepared-frame cache is keyed by the former, so a drift between them would
 /// silently invalidate or, worse, confuse caches.

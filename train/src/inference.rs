@@ -61,7 +61,19 @@ impl Run {
     /// 2^levels runs (localisation renders a map wider than the view); the training size is
     /// the one the weights were fitted at.
     pub fn generate(&self, input: &ImageF32, image_side: bool) -> Result<ImageF32> {
-        let (w, h) = (input.width, input.height);
+        let mut crs = self.generate_batch(std::slice::from_ref(input), image_side)?;
+        crs.pop()
+            .ok_or_else(|| TrainError::Model("the network gave no CR".into()))
+    }
+
+    /// The CRs of several inputs of one size in one forward pass (the evaluation's frames):
+    /// the same CRs as one `generate` each, as the networks in inference mode treat every
+    /// sample on its own, in fewer and larger products.
+    pub fn generate_batch(&self, inputs: &[ImageF32], image_side: bool) -> Result<Vec<ImageF32>> {
+        let Some(first) = inputs.first() else {
+            return Ok(Vec::new());
+        };
+        let (w, h) = (first.width, first.height);
         let multiple = self.size_multiple();
         if w == 0 || h == 0 || w % multiple != 0 || h % multiple != 0 {
             let (tw, th) = self.size();
@@ -70,8 +82,19 @@ impl Run {
                  (the network was trained at {tw}x{th})"
             )));
         }
+        if let Some(other) = inputs.iter().find(|i| (i.width, i.height) != (w, h)) {
+            return Err(TrainError::Model(format!(
+                "a batch of CR inputs mixes {w}x{h} and {}x{}",
+                other.width, other.height
+            )));
+        }
+        let pixels = (w * h) as usize;
+        let mut data = Vec::with_capacity(pixels * inputs.len());
+        for input in inputs {
+            data.extend_from_slice(&input.data);
+        }
         let x = Tensor::<4>::from_data(
-            TensorData::new(input.data.clone(), [1, 1, h as usize, w as usize]),
+            TensorData::new(data, [inputs.len(), 1, h as usize, w as usize]),
             &self.device,
         );
         let (image, depth) = self.network.generators();
@@ -83,7 +106,9 @@ impl Run {
         let data = cr
             .try_into_vec_as::<f32>()
             .map_err(|e| TrainError::Model(format!("{e:?}")))?;
-        Ok(ImageF32::from_vec(w, h, data)?)
+        data.chunks_exact(pixels)
+            .map(|one| Ok(ImageF32::from_vec(w, h, one.to_vec())?))
+            .collect()
     }
 
     /// The CR of a camera image of any size (grey, fitted to the network size).

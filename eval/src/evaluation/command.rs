@@ -7,7 +7,7 @@ use image::RgbImage;
 use opencv::prelude::*;
 
 use commonrep_data::image_io::{check_new_folder, colorize_depth, save_rgb, write_folder_atomic};
-use commonrep_data::FrameRange;
+use commonrep_data::{FrameRange, ImageF32};
 use commonrep_train::config::{DataSource, LocalMapConfig};
 use commonrep_train::data::{network_camera, open_source, prepare};
 use commonrep_train::inference::Run;
@@ -20,6 +20,11 @@ use crate::matching::{detect_with, match_features, Detector, DetectorSettings};
 use crate::report::{report_json, run_sentence};
 use crate::run_data::{commit, grey_rgb, test_data, TestSplit};
 use crate::{EvalError, Result};
+
+/// Frames per forward pass when the evaluation computes its CRs: enough to fill both cores on
+/// the networks' deep, small levels, few enough that the activations of a 496x144 batch stay
+/// near 100 MB.
+const CR_BATCH: usize = 8;
 
 /// How many pairs to evaluate: at most N (the first of the test frames) or all, written `N` or
 /// `all`.
@@ -234,16 +239,26 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         });
     }
     let mut frames = Vec::with_capacity(prepared.len());
-    for (i, p) in prepared.into_iter().enumerate() {
-        frames.push(EvalFrame {
-            index: range.start + i,
-            cr_image: run.generate(&p.image, true)?,
-            cr_depth: run.generate(&p.depth, false)?,
-            grey: p.image,
-            depth_input: p.depth,
-            depth: p.metric_depth,
-            world_from_camera: p.world_from_camera,
-        });
+    let mut prepared = prepared.into_iter().peekable();
+    while prepared.peek().is_some() {
+        let chunk: Vec<_> = prepared.by_ref().take(CR_BATCH).collect();
+        let images: Vec<ImageF32> = chunk.iter().map(|p| p.image.clone()).collect();
+        let depths: Vec<ImageF32> = chunk.iter().map(|p| p.depth.clone()).collect();
+        let crs = run
+            .generate_batch(&images, true)?
+            .into_iter()
+            .zip(run.generate_batch(&depths, false)?);
+        for (p, (cr_image, cr_depth)) in chunk.into_iter().zip(crs) {
+            frames.push(EvalFrame {
+                index: range.start + frames.len(),
+                cr_image,
+                cr_depth,
+                grey: p.image,
+                depth_input: p.depth,
+                depth: p.metric_depth,
+                world_from_camera: p.world_from_camera,
+            });
+        }
     }
     let canny = data.canny.params();
     let settings = &options.detector_settings;
