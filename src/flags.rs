@@ -306,6 +306,10 @@ pub struct EvalArgs {
     /// With --local-map-radius: leave each frame's own scan out of its map.
     #[arg(long)]
     pub local_map_without_own_scan: bool,
+    /// Also match each CR against the frame's training target (diagnostic rows, made with the
+    /// true calibration): which network fails on frames it never saw.
+    #[arg(long)]
+    pub target_checks: bool,
     #[command(flatten)]
     pub detectors: DetectorArgs,
     #[arg(long, default_value = "flex")]
@@ -346,6 +350,7 @@ impl EvalArgs {
             data: self.data.source(),
             training_source: self.training_source,
             detector_settings: self.detectors.settings(),
+            target_checks: self.target_checks,
             // The own-scan flag alone still asks for a map, so that it is refused, not ignored.
             local_map: (self.local_map_radius.is_some() || self.local_map_without_own_scan).then(
                 || commonrep_train::config::LocalMapConfig {

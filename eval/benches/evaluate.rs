@@ -14,7 +14,7 @@ use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
 use commonrep_data::preprocess::CannyParams;
 use commonrep_data::FrameRange;
-use commonrep_eval::evaluation::pairs::{evaluate_pairs, EvalFrame};
+use commonrep_eval::evaluation::pairs::{evaluate_pairs, EvalFrame, Row};
 use commonrep_train::data::{network_camera, open_source, prepare};
 use commonrep_train::TrainConfig;
 
@@ -44,6 +44,7 @@ fn frames(cache: &Path, width: u32, height: u32) -> (Vec<EvalFrame>, commonrep_d
             index,
             cr_image: p.image.clone(),
             cr_depth: p.depth.clone(),
+            target: p.edges,
             grey: p.image,
             depth_input: p.depth,
             depth: p.metric_depth,
@@ -67,9 +68,17 @@ fn bench(c: &mut Criterion) {
         let (frames, camera) = frames(cache.path(), w, h);
         group.bench_function(format!("{PAIRS}_pairs_all_rows_orb_sift_{w}x{h}"), |b| {
             b.iter(|| {
-                evaluate_pairs(&frames, PAIRS, 1, &camera, &canny, &Default::default())
-                    .expect("evaluates")
-                    .len()
+                evaluate_pairs(
+                    &frames,
+                    PAIRS,
+                    1,
+                    &Row::ALL,
+                    &camera,
+                    &canny,
+                    &Default::default(),
+                )
+                .expect("evaluates")
+                .len()
             })
         });
     }

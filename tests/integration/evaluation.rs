@@ -5,7 +5,7 @@ use image::GrayImage;
 
 use commonrep_data::synth::{drive_name, generate, SynthConfig};
 use commonrep_data::{project_scans, DepthRange, Sequence};
-use commonrep_eval::evaluation::pairs::{gt_errors, EvalFrame, PairResult, Row};
+use commonrep_eval::evaluation::pairs::{evaluate_pair, gt_errors, EvalFrame, PairResult, Row};
 use commonrep_eval::evaluation::report::summarise;
 use commonrep_eval::matching::{
     detect, detect_with, match_features, ransac, Detector, DetectorSettings, Geometry,
@@ -189,6 +189,7 @@ fn eval_frame(seq: &Sequence, f: usize) -> EvalFrame {
         index: f,
         cr_image: g.clone(),
         cr_depth: g.clone(),
+        target: g.clone(),
         depth_input: g.clone(),
         grey: g,
         depth,
@@ -445,6 +446,56 @@ fn a_common_edges_run_evaluates_with_every_row() {
     assert!(std::fs::read_to_string(out.join("report.md"))
         .unwrap()
         .contains("common_edges network"));
+}
+
+#[test]
+fn target_checks_add_two_rows_that_score_each_cr_against_the_target() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path(), "common_edges", 3);
+    let out = dir.path().join("report");
+    assert_ok(&report_cli(
+        "eval",
+        &run,
+        &out,
+        &["--pairs", "2", "--target-checks"],
+    ));
+    let json: serde_json::Value = read_json(&out.join("report.json"));
+    let rows = json["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 16, "8 rows x 2 detectors");
+    for key in ["image_cr_vs_target", "depth_cr_vs_target"] {
+        assert_eq!(rows.iter().filter(|r| r["row"] == key).count(), 2, "{key}");
+    }
+    // A CR that were its target matches it exactly: every match lies on the identity.
+    let dir2 = tempfile::tempdir().unwrap();
+    let seq = synthetic(dir2.path(), 2);
+    let mut frame = eval_frame(&seq, 0);
+    frame.cr_image = commonrep_data::ImageF32::from_gray8(&grey(&seq, 1));
+    let camera = seq
+        .camera
+        .fit_to_size(seq.camera.width(), seq.camera.height())
+        .unwrap()
+        .0;
+    let canny = commonrep_data::preprocess::CannyParams::default();
+    let settings = DetectorSettings::default();
+    let eval = |row| {
+        evaluate_pair(
+            row,
+            Detector::Orb,
+            &settings,
+            &frame,
+            &frame,
+            &camera,
+            &canny,
+        )
+        .unwrap()
+    };
+    let same = eval(Row::DepthCrVsTarget);
+    assert!(
+        same.matches > 50 && same.correct() == same.matches,
+        "{same:?}"
+    );
+    let other = eval(Row::ImageCrVsTarget);
+    assert!(other.correct() < same.correct(), "{other:?}");
 }
 
 #[test]

@@ -14,7 +14,7 @@ use commonrep_train::inference::Run;
 use commonrep_train::plot::{captioned_grid, titled};
 use commonrep_train::Backend;
 
-use crate::evaluation::pairs::{evaluate_pairs, EvalFrame, PairResult};
+use crate::evaluation::pairs::{evaluate_pairs, EvalFrame, PairResult, Row};
 use crate::evaluation::report::{json_rows, markdown_table, pairs_csv, summarise, RowSummary};
 use crate::matching::{detect_with, match_features, Detector, DetectorSettings};
 use crate::report::{report_json, run_sentence};
@@ -71,6 +71,9 @@ pub struct EvalOptions {
     /// Another depth input than the run's: score the image against these local maps (a run
     /// trained on own scans against the maps it would localise in, or the reverse).
     pub local_map: Option<LocalMapConfig>,
+    /// Also match each CR against the frame's training target (diagnostic rows: the target is
+    /// made with the true calibration).
+    pub target_checks: bool,
 }
 
 impl Default for EvalOptions {
@@ -85,6 +88,7 @@ impl Default for EvalOptions {
             training_source: None,
             detector_settings: DetectorSettings::default(),
             local_map: None,
+            target_checks: false,
         }
     }
 }
@@ -253,6 +257,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
                 index: range.start + frames.len(),
                 cr_image,
                 cr_depth,
+                target: p.edges,
                 grey: p.image,
                 depth_input: p.depth,
                 depth: p.metric_depth,
@@ -262,7 +267,19 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     }
     let canny = data.canny.params();
     let settings = &options.detector_settings;
-    let results = evaluate_pairs(&frames, pairs, options.gap, &camera, &canny, settings)?;
+    let mut rows = Row::ALL.to_vec();
+    if options.target_checks {
+        rows.extend(Row::TARGET_CHECKS);
+    }
+    let results = evaluate_pairs(
+        &frames,
+        pairs,
+        options.gap,
+        &rows,
+        &camera,
+        &canny,
+        settings,
+    )?;
     let rows = summarise(&results);
     let pairs_asked = match options.pairs {
         Some(n) if n > available => format!("{n} asked, {available} available"),

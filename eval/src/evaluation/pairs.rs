@@ -36,6 +36,12 @@ pub enum Row {
     /// same-frame row: what fixed-pattern artefacts alone (borders, padding bands, a constant
     /// sky) score. Every CR row must clearly beat it.
     Control,
+    /// CR of image(t) vs the training target of frame t (made with the true calibration, so a
+    /// diagnostic, opt-in): how much of what the target holds the image network draws.
+    ImageCrVsTarget,
+    /// CR of depth(t) vs the training target of frame t: the same for the depth network; the
+    /// pair of them says which side fails on frames it never saw.
+    DepthCrVsTarget,
 }
 
 impl Row {
@@ -49,6 +55,21 @@ impl Row {
         Row::Control,
     ];
 
+    /// The opt-in diagnostic rows against the training target (`eval --target-checks`).
+    pub const TARGET_CHECKS: [Row; 2] = [Row::ImageCrVsTarget, Row::DepthCrVsTarget];
+
+    /// Every row the report may hold, in report order.
+    pub const EVERY: [Row; 8] = [
+        Row::ImageVsImage,
+        Row::CrVsCr,
+        Row::CrVsCrSameFrame,
+        Row::GreyVsDepth,
+        Row::EdgesVsDepthEdges,
+        Row::Control,
+        Row::ImageCrVsTarget,
+        Row::DepthCrVsTarget,
+    ];
+
     /// The row's label in the report tables.
     pub fn label(&self) -> &'static str {
         match self {
@@ -58,6 +79,8 @@ impl Row {
             Row::GreyVsDepth => "baseline: grey image vs. raw depth (t, t)",
             Row::EdgesVsDepthEdges => "baseline: Canny(image) vs. depth edges (t, t)",
             Row::Control => "control: image CR (t) vs. depth map CR of a far frame, identity truth",
+            Row::ImageCrVsTarget => "check: image CR vs. the training target (t, t)",
+            Row::DepthCrVsTarget => "check: depth map CR vs. the training target (t, t)",
         }
     }
 
@@ -70,6 +93,8 @@ impl Row {
             Row::GreyVsDepth => "grey_vs_depth",
             Row::EdgesVsDepthEdges => "edges_vs_depth_edges",
             Row::Control => "control_far_frame",
+            Row::ImageCrVsTarget => "image_cr_vs_target",
+            Row::DepthCrVsTarget => "depth_cr_vs_target",
         }
     }
 
@@ -94,6 +119,8 @@ pub struct EvalFrame {
     pub cr_image: ImageF32,
     /// The CR of the depth input.
     pub cr_depth: ImageF32,
+    /// The training target of the frame (for the opt-in target checks).
+    pub target: ImageF32,
     /// The camera's pose, where the data has poses (the t vs t+k ground truth needs it).
     pub world_from_camera: Option<Isometry3<f64>>,
 }
@@ -149,6 +176,8 @@ fn sides(row: Row, t: &EvalFrame, tk: &EvalFrame, canny: &CannyParams) -> (GrayI
         ),
         // `tk` is the far frame here (see `evaluate_pairs`).
         Row::Control => (to_u8(&t.cr_image), to_u8(&tk.cr_depth)),
+        Row::ImageCrVsTarget => (to_u8(&t.cr_image), to_u8(&t.target)),
+        Row::DepthCrVsTarget => (to_u8(&t.cr_depth), to_u8(&t.target)),
     }
 }
 
@@ -285,12 +314,14 @@ pub fn control_partner(t: usize, n: usize) -> usize {
     (t + n / 2) % n.max(1)
 }
 
-/// Every row with ORB and SIFT on the pairs (t, t + gap) for t below `pairs`, in that order
-/// (pair, detector, row); pairs run in parallel.
+/// Every row of `rows` with ORB and SIFT on the pairs (t, t + gap) for t below `pairs`, in
+/// that order (pair, detector, row); pairs run in parallel.
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate_pairs(
     frames: &[EvalFrame],
     pairs: usize,
     gap: usize,
+    rows: &[Row],
     camera: &Camera,
     canny: &CannyParams,
     settings: &DetectorSettings,
@@ -300,9 +331,9 @@ pub fn evaluate_pairs(
         .map(|t| {
             let (a, b) = (&frames[t], &frames[t + gap]);
             let far = &frames[control_partner(t, frames.len())];
-            let mut out = Vec::with_capacity(2 * Row::ALL.len());
+            let mut out = Vec::with_capacity(2 * rows.len());
             for detector in [Detector::Orb, Detector::Sift] {
-                for row in Row::ALL {
+                for &row in rows {
                     let b = if row == Row::Control { far } else { b };
                     out.push(evaluate_pair(row, detector, settings, a, b, camera, canny)?);
                 }
