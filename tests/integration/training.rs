@@ -316,6 +316,7 @@ fn bench_prints_one_json_line() {
     let line = stdout(&o);
     assert!(line.starts_with("{\"backend\": \"flex\", \"width\": 64, \"height\": 32, \"channels\": [4, 8], \"batch\": 4, \"train_pairs_per_s\": "), "{line}");
     assert!(line.contains("\"infer_ms_per_image\": "));
+    assert!(line.contains("\"infer_batch\": 8, \"infer_batched_ms_per_image\": "));
 }
 
 #[test]

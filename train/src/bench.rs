@@ -11,6 +11,7 @@ use crate::backend::Backend;
 use crate::config::TrainConfig;
 use crate::data::{EdgeBatch, PairBatch};
 use crate::error::Result;
+use crate::inference::INFER_BATCH;
 use crate::network::{Batch, Network};
 use crate::training::optimizer;
 
@@ -35,14 +36,17 @@ pub struct BenchResult {
     pub train_pairs_per_s: f64,
     /// Time of the image generator on one network-size image, without autodiff, milliseconds.
     pub infer_ms_per_image: f64,
+    /// The same per image when [`INFER_BATCH`] images go through in one pass (as the
+    /// evaluation computes its CRs), milliseconds.
+    pub infer_batched_ms_per_image: f64,
 }
 
 impl BenchResult {
     /// The result as one JSON object, as `commonrep bench` prints it.
     pub fn to_json(&self) -> String {
         format!(
-            "{{\"backend\": \"{}\", \"width\": {}, \"height\": {}, \"channels\": {:?}, \"batch\": {}, \"train_pairs_per_s\": {:.2}, \"infer_ms_per_image\": {:.3}, \"train_width\": {}, \"train_height\": {}}}",
-            self.backend, self.width, self.height, self.channels, self.batch, self.train_pairs_per_s, self.infer_ms_per_image, self.train_width, self.train_height
+            "{{\"backend\": \"{}\", \"width\": {}, \"height\": {}, \"channels\": {:?}, \"batch\": {}, \"train_pairs_per_s\": {:.2}, \"infer_ms_per_image\": {:.3}, \"infer_batch\": {INFER_BATCH}, \"infer_batched_ms_per_image\": {:.3}, \"train_width\": {}, \"train_height\": {}}}",
+            self.backend, self.width, self.height, self.channels, self.batch, self.train_pairs_per_s, self.infer_ms_per_image, self.infer_batched_ms_per_image, self.train_width, self.train_height
         )
     }
 }
@@ -111,20 +115,25 @@ pub fn bench(config: &TrainConfig, backend: Backend, steps: usize) -> Result<Ben
     let inner = device.without_autodiff();
     let (image, _) = valid.generators();
     let (height, width) = (config.data.height as usize, config.data.width as usize);
-    let x = Tensor::<4>::random(
-        [1, 1, height, width],
-        Distribution::Uniform(0.0, 1.0),
-        &inner,
-    );
-    let mut infer = 0.0;
-    for i in 0..WARMUP + steps.max(1) {
-        let t = Instant::now();
-        let out = image.forward(x.clone());
-        let _ = out.into_data();
-        if i >= WARMUP {
-            infer += t.elapsed().as_secs_f64();
+    let ms_per_image = |images: usize| {
+        let x = Tensor::<4>::random(
+            [images, 1, height, width],
+            Distribution::Uniform(0.0, 1.0),
+            &inner,
+        );
+        let mut infer = 0.0;
+        for i in 0..WARMUP + steps.max(1) {
+            let t = Instant::now();
+            let out = image.forward(x.clone());
+            let _ = out.into_data();
+            if i >= WARMUP {
+                infer += t.elapsed().as_secs_f64();
+            }
         }
-    }
+        1000.0 * infer / (steps.max(1) * images) as f64
+    };
+    let infer_ms_per_image = ms_per_image(1);
+    let infer_batched_ms_per_image = ms_per_image(INFER_BATCH);
     Ok(BenchResult {
         backend,
         width: config.data.width,
@@ -134,6 +143,7 @@ pub fn bench(config: &TrainConfig, backend: Backend, steps: usize) -> Result<Ben
         channels: config.model.generator.channels.clone(),
         batch: config.training.batch_size,
         train_pairs_per_s,
-        infer_ms_per_image: 1000.0 * infer / steps.max(1) as f64,
+        infer_ms_per_image,
+        infer_batched_ms_per_image,
     })
 }

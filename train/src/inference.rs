@@ -18,6 +18,11 @@ use crate::error::{Result, TrainError};
 use crate::network::Network;
 use crate::training::CONFIG_FILE;
 
+/// Frames per forward pass where many CRs are computed at once (the evaluation): enough to fill
+/// both cores on the networks' deep, small levels, few enough that a 496x144 batch's
+/// activations stay in the low hundreds of MB (335 MB peak for a whole evaluation).
+pub const INFER_BATCH: usize = 8;
+
 /// A trained run opened for inference on one backend.
 pub struct Run {
     /// The run's resolved config (its `config.toml`).

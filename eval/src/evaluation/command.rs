@@ -10,7 +10,7 @@ use commonrep_data::image_io::{check_new_folder, colorize_depth, save_rgb, write
 use commonrep_data::{FrameRange, ImageF32};
 use commonrep_train::config::{DataSource, LocalMapConfig};
 use commonrep_train::data::{network_camera, open_source, prepare};
-use commonrep_train::inference::Run;
+use commonrep_train::inference::{Run, INFER_BATCH};
 use commonrep_train::plot::{captioned_grid, titled};
 use commonrep_train::Backend;
 
@@ -20,11 +20,6 @@ use crate::matching::{detect_with, match_features, Detector, DetectorSettings};
 use crate::report::{report_json, run_sentence};
 use crate::run_data::{commit, grey_rgb, test_data, TestSplit};
 use crate::{EvalError, Result};
-
-/// Frames per forward pass when the evaluation computes its CRs: enough to fill both cores on
-/// the networks' deep, small levels, few enough that the activations of a 496x144 batch stay
-/// near 100 MB.
-const CR_BATCH: usize = 8;
 
 /// How many pairs to evaluate: at most N (the first of the test frames) or all, written `N` or
 /// `all`.
@@ -245,7 +240,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     let mut frames = Vec::with_capacity(prepared.len());
     let mut prepared = prepared.into_iter().peekable();
     while prepared.peek().is_some() {
-        let chunk: Vec<_> = prepared.by_ref().take(CR_BATCH).collect();
+        let chunk: Vec<_> = prepared.by_ref().take(INFER_BATCH).collect();
         let images: Vec<ImageF32> = chunk.iter().map(|p| p.image.clone()).collect();
         let depths: Vec<ImageF32> = chunk.iter().map(|p| p.depth.clone()).collect();
         let crs = run
