@@ -16,7 +16,7 @@ pub use architecture::{
 pub use generator::{Generator, GeneratorConfig};
 pub use loss::{
     balanced_bce, common_edges_loss, common_edges_loss_with, double_siamese_loss, CommonEdgesLoss,
-    DoubleSiameseLoss, EdgeLoss, Norm,
+    CrossDirection, DoubleSiameseLoss, EdgeLoss, Norm,
 };
 
 #[cfg(test)]

@@ -139,7 +139,22 @@ pub fn balanced_bce(pred: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
     (positive + negative).mean_dim(1).neg().reshape([n])
 }
 
-/// The Common Edges loss with a choice of edge term and a weight on the cross term.
+/// Which network the Common Edges cross term trains (config `loss.cross_direction`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CrossDirection {
+    /// The paper: both CRs are pulled towards each other.
+    #[default]
+    Mutual,
+    /// Only the image CR is pulled towards the depth CR, which is a fixed target for it (its
+    /// gradient stops there): the depth network, which carries to new drives, teaches the image
+    /// network, which does not, and a strong cross term cannot drag the depth CR towards image
+    /// texture or both towards one constant.
+    ImageFollowsDepth,
+}
+
+/// The Common Edges loss with a choice of edge term and a weight and direction on the cross
+/// term.
 pub fn common_edges_loss_with(
     k1: Tensor<4>,
     k2: Tensor<4>,
@@ -147,8 +162,13 @@ pub fn common_edges_loss_with(
     norm: Norm,
     edge_loss: EdgeLoss,
     cross_weight: f32,
+    direction: CrossDirection,
 ) -> CommonEdgesLoss {
-    let cross = distance(k1.clone(), k2.clone(), norm).mean();
+    let teacher = match direction {
+        CrossDirection::Mutual => k2.clone(),
+        CrossDirection::ImageFollowsDepth => k2.clone().detach(),
+    };
+    let cross = distance(k1.clone(), teacher, norm).mean();
     let edge = |k: Tensor<4>, e: Tensor<4>| match edge_loss {
         EdgeLoss::Norm => distance(k, e, norm).mean(),
         EdgeLoss::BalancedBce => balanced_bce(k, e).mean(),

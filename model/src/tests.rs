@@ -172,7 +172,15 @@ fn balanced_bce_by_hand() {
     // The weighted cross term: weight 0 leaves only the edge terms.
     let k = tensor(vec![0.7, 0.2, 0.2, 0.2], [1, 1, 2, 2], &dev);
     let e = tensor(vec![1.0, 0.0, 0.0, 0.0], [1, 1, 2, 2], &dev);
-    let l = common_edges_loss_with(pred, k, e, Norm::L1Mean, EdgeLoss::BalancedBce, 0.0);
+    let l = common_edges_loss_with(
+        pred,
+        k,
+        e,
+        Norm::L1Mean,
+        EdgeLoss::BalancedBce,
+        0.0,
+        CrossDirection::Mutual,
+    );
     assert!((scalar(l.total) - scalar(l.image_edge) - scalar(l.depth_edge)).abs() < 1e-6);
     assert!(scalar(l.cross) > 0.0);
 }
@@ -310,6 +318,66 @@ fn siamese_weights_are_shared_and_generators_are_not() {
     assert_ne!(
         model.image.head_weight_values(),
         model.depth.head_weight_values()
+    );
+}
+
+#[test]
+fn the_cross_term_trains_both_networks_or_only_the_image_one() {
+    let dev = device().autodiff();
+    dev.seed(4);
+    let model = CommonEdgesConfig::new(small_config()).init(&dev);
+    let x = |hi: f64| {
+        Tensor::<4>::random(
+            [2, 1, 8, 8],
+            burn::tensor::Distribution::Uniform(0.0, hi),
+            &dev,
+        )
+    };
+    let (image, depth, edges) = (x(1.0), x(0.5), x(1.0));
+    let nonzero = |g: Option<Vec<f32>>| g.is_some_and(|g| g.iter().any(|v| *v != 0.0));
+    for (direction, depth_learns) in [
+        (CrossDirection::Mutual, true),
+        (CrossDirection::ImageFollowsDepth, false),
+    ] {
+        let (k1, k2) = model.forward(image.clone(), depth.clone());
+        let l = common_edges_loss_with(
+            k1,
+            k2,
+            edges.clone(),
+            Norm::L1Mean,
+            EdgeLoss::BalancedBce,
+            1.0,
+            direction,
+        );
+        // The cross term alone: what it teaches each network.
+        let grads = l.cross.backward();
+        assert!(
+            nonzero(model.image.head_weight_grad(&grads)),
+            "{direction:?}"
+        );
+        assert_eq!(
+            nonzero(model.depth.head_weight_grad(&grads)),
+            depth_learns,
+            "{direction:?}"
+        );
+    }
+    // The value of the term does not depend on the direction, only its gradient.
+    let value = |direction| {
+        let (k1, k2) = model.forward(image.clone(), depth.clone());
+        let l = common_edges_loss_with(
+            k1,
+            k2,
+            edges.clone(),
+            Norm::L1Mean,
+            EdgeLoss::BalancedBce,
+            1.0,
+            direction,
+        );
+        scalar(l.total)
+    };
+    assert_eq!(
+        value(CrossDirection::Mutual),
+        value(CrossDirection::ImageFollowsDepth)
     );
 }
 

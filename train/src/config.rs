@@ -11,7 +11,7 @@ pub use commonrep_data::preprocess::DepthEncoding;
 pub use commonrep_data::synth::Appearance;
 pub use commonrep_data::targets::EdgeTarget;
 pub use commonrep_data::FrameRange;
-pub use commonrep_model::{Architecture, EdgeLoss, GeneratorConfig, Norm};
+pub use commonrep_model::{Architecture, CrossDirection, EdgeLoss, GeneratorConfig, Norm};
 
 use crate::error::{Result, TrainError};
 
@@ -471,6 +471,9 @@ pub struct LossConfig {
     /// Weight of the Common Edges cross term (the paper: 1).
     #[serde(default = "default_cross_weight")]
     pub cross_weight: f32,
+    /// Which network the cross term trains: `mutual` (the paper) or `image_follows_depth`.
+    #[serde(default)]
+    pub cross_direction: CrossDirection,
 }
 
 /// The `[optimizer]` table: Adam and the learning-rate schedule.

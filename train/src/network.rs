@@ -166,6 +166,7 @@ impl Network {
                     norm,
                     loss.edge_loss,
                     loss.cross_weight,
+                    loss.cross_direction,
                 );
                 read_terms(
                     Architecture::CommonEdges,
