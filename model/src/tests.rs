@@ -228,48 +228,34 @@ fn instance_norm_levels_replace_batch_norm_and_undo_the_input_contrast() {
         bn.init(&dev).num_params()
     );
     dev.seed(7);
-    let g = ibn.init(&dev);
-    let (h, w) = (16, 24);
-    let x: Vec<f32> = (0..h * w)
-        .map(|i| ((i * 37) % 101) as f32 / 100.0)
-        .collect();
-    let cr = |scale: f32| {
-        let v: Vec<f32> = x.iter().map(|v| v * scale).collect();
-        values(g.forward(Tensor::<4>::from_data(
-            TensorData::new(v, [1, 1, h, w]),
-            &dev,
-        )))
+    // How far a generator's CR moves when the input's contrast falls to 40 %, and whether the
+    // CR has structure at all (a constant CR would prove nothing).
+    let contrast_shift = |g: &Generator| {
+        let (h, w) = (16, 24);
+        let cr = |scale: f32| {
+            let v: Vec<f32> = (0..h * w)
+                .map(|i| scale * ((i * 37) % 101) as f32 / 100.0)
+                .collect();
+            values(g.forward(tensor(v, [1, 1, h, w], &dev)))
+        };
+        let (one, faint) = (cr(1.0), cr(0.4));
+        assert!(
+            one.iter().any(|v| (v - one[0]).abs() > 1e-4),
+            "a constant CR"
+        );
+        one.iter()
+            .zip(&faint)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max)
     };
     // The first convolution's output, normalised per image and channel, does not depend on the
     // input's contrast (up to the norm's epsilon): what IBN-Net relies on across domains.
-    let (one, faint) = (cr(1.0), cr(0.4));
-    let worst = one
-        .iter()
-        .zip(&faint)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f32::max);
+    let worst = contrast_shift(&ibn.init(&dev));
     assert!(
         worst < 1e-3,
         "CR moved by {worst} with the input's contrast"
     );
-    assert!(
-        one.iter().any(|v| (v - one[0]).abs() > 1e-4),
-        "a constant CR proves nothing"
-    );
-    let plain = bn.init(&dev);
-    let cr_bn = |scale: f32| {
-        let v: Vec<f32> = x.iter().map(|v| v * scale).collect();
-        values(plain.forward(Tensor::<4>::from_data(
-            TensorData::new(v, [1, 1, h, w]),
-            &dev,
-        )))
-    };
-    let (one, faint) = (cr_bn(1.0), cr_bn(0.4));
-    let moved = one
-        .iter()
-        .zip(&faint)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f32::max);
+    let moved = contrast_shift(&bn.init(&dev));
     assert!(
         moved > 1e-3,
         "batch norm's evaluation mode should see the contrast ({moved})"
@@ -335,12 +321,9 @@ fn the_cross_term_trains_both_networks_or_only_the_image_one() {
     };
     let (image, depth, edges) = (x(1.0), x(0.5), x(1.0));
     let nonzero = |g: Option<Vec<f32>>| g.is_some_and(|g| g.iter().any(|v| *v != 0.0));
-    for (direction, depth_learns) in [
-        (CrossDirection::Mutual, true),
-        (CrossDirection::ImageFollowsDepth, false),
-    ] {
+    let loss = |direction| {
         let (k1, k2) = model.forward(image.clone(), depth.clone());
-        let l = common_edges_loss_with(
+        common_edges_loss_with(
             k1,
             k2,
             edges.clone(),
@@ -348,9 +331,14 @@ fn the_cross_term_trains_both_networks_or_only_the_image_one() {
             EdgeLoss::BalancedBce,
             1.0,
             direction,
-        );
+        )
+    };
+    for (direction, depth_learns) in [
+        (CrossDirection::Mutual, true),
+        (CrossDirection::ImageFollowsDepth, false),
+    ] {
         // The cross term alone: what it teaches each network.
-        let grads = l.cross.backward();
+        let grads = loss(direction).cross.backward();
         assert!(
             nonzero(model.image.head_weight_grad(&grads)),
             "{direction:?}"
@@ -362,22 +350,9 @@ fn the_cross_term_trains_both_networks_or_only_the_image_one() {
         );
     }
     // The value of the term does not depend on the direction, only its gradient.
-    let value = |direction| {
-        let (k1, k2) = model.forward(image.clone(), depth.clone());
-        let l = common_edges_loss_with(
-            k1,
-            k2,
-            edges.clone(),
-            Norm::L1Mean,
-            EdgeLoss::BalancedBce,
-            1.0,
-            direction,
-        );
-        scalar(l.total)
-    };
     assert_eq!(
-        value(CrossDirection::Mutual),
-        value(CrossDirection::ImageFollowsDepth)
+        scalar(loss(CrossDirection::Mutual).total),
+        scalar(loss(CrossDirection::ImageFollowsDepth).total)
     );
 }
 

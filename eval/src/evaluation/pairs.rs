@@ -59,16 +59,9 @@ impl Row {
     pub const TARGET_CHECKS: [Row; 2] = [Row::ImageCrVsTarget, Row::DepthCrVsTarget];
 
     /// Every row the report may hold, in report order.
-    pub const EVERY: [Row; 8] = [
-        Row::ImageVsImage,
-        Row::CrVsCr,
-        Row::CrVsCrSameFrame,
-        Row::GreyVsDepth,
-        Row::EdgesVsDepthEdges,
-        Row::Control,
-        Row::ImageCrVsTarget,
-        Row::DepthCrVsTarget,
-    ];
+    pub fn every() -> impl Iterator<Item = Row> {
+        Row::ALL.into_iter().chain(Row::TARGET_CHECKS)
+    }
 
     /// The row's label in the report tables.
     pub fn label(&self) -> &'static str {

@@ -45,7 +45,7 @@ pub fn summarise(results: &[PairResult]) -> Vec<RowSummary> {
     let mut out = Vec::new();
     let mut reference: HashMap<Detector, f64> = HashMap::new();
     for detector in [Detector::Orb, Detector::Sift] {
-        for row in Row::EVERY {
+        for row in Row::every() {
             let rs: Vec<&PairResult> = results
                 .iter()
                 .filter(|r| r.row == row && r.detector == detector)
