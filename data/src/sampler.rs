@@ -107,6 +107,27 @@ pub struct DrawGroup {
 /// Below this, a share sum counts as 1 (shares are written as decimals in TOML).
 const SHARE_TOLERANCE: f64 = 1e-6;
 
+/// The first problem of a list of splits' shares that no frames can change: a share outside
+/// (0, 1] (with its split's index and the reason), or shares that sum past 1 (no index). The
+/// config checks this before preparing anything; `FrameDraw::shared` again, with the frames.
+pub fn share_problem(shares: &[Option<f64>]) -> Option<(Option<usize>, String)> {
+    let mut given = 0.0;
+    for (k, share) in shares.iter().enumerate() {
+        if let Some(share) = *share {
+            if !(share > 0.0 && share <= 1.0) {
+                return Some((Some(k), format!("{share} is not in (0, 1]")));
+            }
+            given += share;
+        }
+    }
+    (given > 1.0 + SHARE_TOLERANCE).then(|| {
+        (
+            None,
+            format!("the splits' shares sum to {given:.3}, more than 1"),
+        )
+    })
+}
+
 impl FrameDraw {
     /// Every frame of every sequence equally likely.
     pub fn uniform(lengths: &[usize]) -> Self {
@@ -127,22 +148,20 @@ impl FrameDraw {
             return Ok(Self::uniform(&lengths));
         }
         let bad = |why: String| Err(DataError::Sampler(why));
+        let shares: Vec<Option<f64>> = groups.iter().map(|g| g.share).collect();
+        match share_problem(&shares) {
+            Some((Some(k), why)) => return bad(format!("split {k}: share {why}")),
+            Some((None, why)) => return bad(why),
+            None => {}
+        }
         let frames = |g: &DrawGroup| g.lengths.iter().sum::<usize>();
-        let mut given = 0.0;
-        for (k, g) in groups.iter().enumerate() {
-            if let Some(share) = g.share {
-                if !(share > 0.0 && share <= 1.0) {
-                    return bad(format!("split {k}: share {share} is not in (0, 1]"));
-                }
-                if frames(g) == 0 {
-                    return bad(format!("split {k} has a share of the draws but no frames"));
-                }
-                given += share;
-            }
+        if let Some(k) = groups
+            .iter()
+            .position(|g| g.share.is_some() && frames(g) == 0)
+        {
+            return bad(format!("split {k} has a share of the draws but no frames"));
         }
-        if given > 1.0 + SHARE_TOLERANCE {
-            return bad(format!("the splits' shares sum to {given:.3}, more than 1"));
-        }
+        let given: f64 = shares.iter().flatten().sum();
         let rest_frames: usize = groups
             .iter()
             .filter(|g| g.share.is_none())

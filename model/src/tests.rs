@@ -13,6 +13,11 @@ fn tensor(values: Vec<f32>, shape: [usize; 4], device: &Device) -> Tensor<4> {
     Tensor::<4>::from_data(TensorData::new(values, shape), device)
 }
 
+/// Random values uniform in [0, hi).
+fn uniform(shape: [usize; 4], hi: f64, device: &Device) -> Tensor<4> {
+    Tensor::<4>::random(shape, burn::tensor::Distribution::Uniform(0.0, hi), device)
+}
+
 fn scalar(t: Tensor<1>) -> f32 {
     t.into_scalar::<f32>()
 }
@@ -44,11 +49,7 @@ fn shapes_for_every_level_count_and_option() {
             let g = config.init(&dev);
             let m = config.size_multiple();
             let (h, w) = (2 * m, 3 * m);
-            let input = Tensor::<4>::random(
-                [2, 1, h, w],
-                burn::tensor::Distribution::Uniform(0.0, 1.0),
-                &dev,
-            );
+            let input = uniform([2, 1, h, w], 1.0, &dev);
             let out = g.forward(input);
             assert_eq!(
                 out.dims(),
@@ -271,13 +272,7 @@ fn siamese_weights_are_shared_and_generators_are_not() {
     let dev = device().autodiff();
     dev.seed(3);
     let model = DoubleSiameseConfig::new(small_config()).init(&dev);
-    let input = |seed: f32| {
-        Tensor::<4>::random(
-            [1, 1, 8, 8],
-            burn::tensor::Distribution::Uniform(0.0, seed as f64),
-            &dev,
-        )
-    };
+    let input = |hi: f64| uniform([1, 1, 8, 8], hi, &dev);
     // A loss that sees only the second member's image CR still reaches the image generator's
     // one set of weights; the depth generator gets nothing from it.
     let out = model.forward(input(1.0), input(0.5), input(1.0), input(0.5));
@@ -312,13 +307,7 @@ fn the_cross_term_trains_both_networks_or_only_the_image_one() {
     let dev = device().autodiff();
     dev.seed(4);
     let model = CommonEdgesConfig::new(small_config()).init(&dev);
-    let x = |hi: f64| {
-        Tensor::<4>::random(
-            [2, 1, 8, 8],
-            burn::tensor::Distribution::Uniform(0.0, hi),
-            &dev,
-        )
-    };
+    let x = |hi: f64| uniform([2, 1, 8, 8], hi, &dev);
     let (image, depth, edges) = (x(1.0), x(0.5), x(1.0));
     let nonzero = |g: Option<Vec<f32>>| g.is_some_and(|g| g.iter().any(|v| *v != 0.0));
     let loss = |direction| {
@@ -360,11 +349,7 @@ fn the_cross_term_trains_both_networks_or_only_the_image_one() {
 fn common_edges_generators_are_independent() {
     let dev = device().autodiff();
     let model = CommonEdgesConfig::new(small_config()).init(&dev);
-    let x = Tensor::<4>::random(
-        [1, 1, 8, 8],
-        burn::tensor::Distribution::Uniform(0.0, 1.0),
-        &dev,
-    );
+    let x = uniform([1, 1, 8, 8], 1.0, &dev);
     let (k1, _k2) = model.forward(x.clone(), x);
     let grads = k1.sum().backward();
     assert!(model.image.head_weight_grad(&grads).is_some());

@@ -6,6 +6,8 @@ use burn::prelude::*;
 use commonrep_train::config::{Architecture, GeneratorConfig, ModelConfig};
 use commonrep_train::{Backend, Network};
 
+use crate::helpers::max_difference;
+
 fn model(batch_norm: bool, skip: bool) -> ModelConfig {
     ModelConfig {
         architecture: Architecture::DoubleSiamese,
@@ -37,13 +39,6 @@ fn crs(backend: Backend, config: &ModelConfig, bytes: &[u8]) -> (Vec<f32>, Vec<f
         image.forward(x.clone()).try_into_vec_as::<f32>().unwrap(),
         depth.forward(x).try_into_vec_as::<f32>().unwrap(),
     )
-}
-
-fn max_difference(a: &[f32], b: &[f32]) -> f32 {
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
 }
 
 #[test]

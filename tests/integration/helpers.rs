@@ -3,6 +3,14 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// The largest absolute difference between two equally long outputs.
+pub fn max_difference(a: &[f32], b: &[f32]) -> f32 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
 /// The shared real KITTI sample, if this checkout sits next to `shared/`.
 pub fn kitti_sample() -> Option<PathBuf> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));

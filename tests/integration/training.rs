@@ -646,12 +646,7 @@ fn init_from_starts_from_another_runs_weights_and_rejects_another_network() {
             a.generate(&input, image_side).unwrap(),
             b.generate(&input, image_side).unwrap(),
         );
-        let diff = x
-            .data
-            .iter()
-            .zip(&y.data)
-            .map(|(p, q)| (p - q).abs())
-            .fold(0.0f32, f32::max);
+        let diff = max_difference(&x.data, &y.data);
         assert!(diff < 1e-5, "outputs differ by {diff}");
     }
     // A fresh run differs from it (the check above can fail).
@@ -752,14 +747,14 @@ fn split_shares_weight_the_training_draws_and_bad_shares_are_refused() {
         cfg
     );
     let data = commonrep_train::training::prepare_data(&cfg, false).unwrap();
-    let p = data.train.draw().unwrap().sequence_probabilities();
+    let p = data.train.draw().sequence_probabilities();
     assert!(
         (p[0] - 0.2).abs() < 1e-12 && (p[1] - 0.8).abs() < 1e-12,
         "{p:?}"
     );
     // Without shares every frame is equally likely, as before shares existed.
     let plain = commonrep_train::training::prepare_data(&set(&[]).unwrap(), false).unwrap();
-    let p = plain.train.draw().unwrap().sequence_probabilities();
+    let p = plain.train.draw().sequence_probabilities();
     assert!((p[0] - 24.0 / 36.0).abs() < 1e-12, "{p:?}");
     for (overrides, needle) in [
         (
@@ -782,10 +777,12 @@ fn split_shares_weight_the_training_draws_and_bad_shares_are_refused() {
         let e = set(&overrides).unwrap_err().to_string();
         assert!(e.contains(needle), "{overrides:?}: {e}");
     }
-    // What only the frames can tell is refused at the first draw, naming the problem.
+    // What only the frames can tell is refused once they are prepared, naming the problem.
     let all = set(&["data.train.0.share=0.5", "data.train.1.share=0.3"]).unwrap();
-    let data = commonrep_train::training::prepare_data(&all, false).unwrap();
-    let e = data.train.draw().unwrap_err().to_string();
+    let e = match commonrep_train::training::prepare_data(&all, false) {
+        Ok(_) => panic!("shares of 0.8 in all were accepted"),
+        Err(e) => e.to_string(),
+    };
     assert!(e.contains("must sum to 1"), "{e}");
 }
 
@@ -831,24 +828,20 @@ fn a_batch_of_inputs_gives_the_crs_of_one_input_at_a_time() {
         commonrep_data::ImageF32::from_vec(496, 144, data).unwrap()
     };
     let inputs: Vec<_> = (0..3).map(input).collect();
+    let batch_of: Vec<_> = inputs.iter().collect();
     for image_side in [true, false] {
-        let batch = run.generate_batch(&inputs, image_side).unwrap();
+        let batch = run.generate_batch(&batch_of, image_side).unwrap();
         assert_eq!(batch.len(), 3);
         for (one, input) in batch.iter().zip(&inputs) {
             let alone = run.generate(input, image_side).unwrap();
-            let worst = alone
-                .data
-                .iter()
-                .zip(&one.data)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0, f32::max);
+            let worst = max_difference(&alone.data, &one.data);
             assert!(worst < 1e-5, "batched CR off by {worst}");
         }
         assert_ne!(batch[0].data, batch[1].data);
     }
     let small = commonrep_data::ImageF32::from_vec(256, 144, vec![0.5; 256 * 144]).unwrap();
     let e = run
-        .generate_batch(&[inputs[0].clone(), small], true)
+        .generate_batch(&[&inputs[0], &small], true)
         .unwrap_err()
         .to_string();
     assert!(e.contains("mixes 496x144 and 256x144"), "{e}");

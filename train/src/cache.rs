@@ -57,13 +57,12 @@ fn file_identity(path: &Path) -> Result<String> {
 }
 
 /// The frames of one split: per source sequence, the cache file of every frame.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct FrameSet {
     /// The sequences of the split, indexed by `FrameId::sequence`.
     pub sequences: Vec<CachedSequence>,
-    /// Per config split, in order: its share of the draws and how many of `sequences` are its
-    /// (empty: every frame equally likely).
-    pub split_shares: Vec<(Option<f64>, usize)>,
+    /// How batches draw from `sequences`, fixed with them in [`FrameSet::new`].
+    draw: FrameDraw,
 }
 
 /// The cache files of one source sequence's frames in a split.
@@ -85,23 +84,26 @@ impl FrameSet {
         self.sequences.iter().map(|s| s.files.len()).collect()
     }
 
+    /// The set of `splits`, each a share of the draws (`None`: a part of the rest, by frames)
+    /// with its sequences; an error names the problem when the shares cannot be drawn from
+    /// these frames (`FrameDraw::shared`).
+    pub fn new(splits: Vec<(Option<f64>, Vec<CachedSequence>)>) -> Result<Self> {
+        let groups: Vec<DrawGroup> = splits
+            .iter()
+            .map(|(share, sequences)| DrawGroup {
+                share: *share,
+                lengths: sequences.iter().map(|s| s.files.len()).collect(),
+            })
+            .collect();
+        Ok(FrameSet {
+            draw: FrameDraw::shared(&groups)?,
+            sequences: splits.into_iter().flat_map(|(_, s)| s).collect(),
+        })
+    }
+
     /// How batches draw frames from the set: by the splits' shares, else uniformly.
-    pub fn draw(&self) -> Result<FrameDraw> {
-        let lengths = self.lengths();
-        if self.split_shares.iter().all(|(share, _)| share.is_none()) {
-            return Ok(FrameDraw::uniform(&lengths));
-        }
-        let mut groups = Vec::with_capacity(self.split_shares.len());
-        let mut next = 0;
-        for &(share, count) in &self.split_shares {
-            let end = (next + count).min(lengths.len());
-            groups.push(DrawGroup {
-                share,
-                lengths: lengths[next..end].to_vec(),
-            });
-            next = end;
-        }
-        Ok(FrameDraw::shared(&groups)?)
+    pub fn draw(&self) -> &FrameDraw {
+        &self.draw
     }
 
     /// Frames over all sequences.

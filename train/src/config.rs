@@ -787,26 +787,12 @@ impl TrainConfig {
                 "shares weight the training draws; validation splits take none".into(),
             );
         }
-        let mut shares = 0.0;
-        for (k, share) in d
-            .train
-            .iter()
-            .enumerate()
-            .filter_map(|(k, s)| Some((k, s.share?)))
-        {
-            if !(share > 0.0 && share <= 1.0) {
-                return bad(
-                    &format!("data.train.{k}.share"),
-                    format!("{share} is not in (0, 1]"),
-                );
-            }
-            shares += share;
-        }
-        if shares > 1.0 + 1e-6 {
-            return bad(
-                "data.train.share",
-                format!("the splits' shares sum to {shares:.3}, more than 1"),
-            );
+        let shares: Vec<Option<f64>> = d.train.iter().map(|split| split.share).collect();
+        if let Some((k, why)) = commonrep_data::sampler::share_problem(&shares) {
+            return match k {
+                Some(k) => bad(&format!("data.train.{k}.share"), why),
+                None => bad("data.train.share", why),
+            };
         }
         let t = &self.data.target;
         if !(t.depth_step > 0.0 && t.depth_step.is_finite()) {

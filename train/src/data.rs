@@ -224,13 +224,12 @@ pub fn prepare_splits(
     splits: &[SourceSplit],
     progress: bool,
 ) -> Result<FrameSet> {
-    let mut set = FrameSet::default();
+    let mut prepared = Vec::with_capacity(splits.len());
     for split in splits {
-        let sequences = open_sequences(&split.source, usize::MAX)?;
-        set.split_shares.push((split.share, sequences.len()));
-        for seq in sequences {
+        let mut sequences = Vec::new();
+        for seq in open_sequences(&split.source, usize::MAX)? {
             let prepare_one = preparer(config, &split.source, &seq)?;
-            set.sequences.push(prepare_cached(
+            sequences.push(prepare_cached(
                 &seq,
                 split.frames,
                 &preparation_settings(config, &split.source),
@@ -239,8 +238,9 @@ pub fn prepare_splits(
                 prepare_one,
             )?);
         }
+        prepared.push((split.share, sequences));
     }
-    Ok(set)
+    FrameSet::new(prepared)
 }
 
 /// A Double Siamese batch as flat `[batch, 1, H, W]` arrays.
@@ -296,7 +296,11 @@ pub fn pair_batch(
     step: u64,
     stream: u64,
 ) -> Result<PairBatch> {
-    let mut s = PairSampler::with_draw(*sampler, frames.draw()?, step_seed(seed, step, stream))?;
+    let mut s = PairSampler::with_draw(
+        *sampler,
+        frames.draw().clone(),
+        step_seed(seed, step, stream),
+    )?;
     let mut b = PairBatch {
         image_1: Vec::new(),
         image_2: Vec::new(),
@@ -335,7 +339,7 @@ pub fn edge_batch(
     sparse_depth: bool,
 ) -> Result<EdgeBatch> {
     let mut r = SplitMix64::new(step_seed(seed, step, stream));
-    let draw = frames.draw()?;
+    let draw = frames.draw();
     if frames.is_empty() {
         return Err(TrainError::Config("no frames to draw a batch from".into()));
     }

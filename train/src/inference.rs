@@ -66,7 +66,7 @@ impl Run {
     /// 2^levels runs (localisation renders a map wider than the view); the training size is
     /// the one the weights were fitted at.
     pub fn generate(&self, input: &ImageF32, image_side: bool) -> Result<ImageF32> {
-        let mut crs = self.generate_batch(std::slice::from_ref(input), image_side)?;
+        let mut crs = self.generate_batch(&[input], image_side)?;
         crs.pop()
             .ok_or_else(|| TrainError::Model("the network gave no CR".into()))
     }
@@ -74,7 +74,7 @@ impl Run {
     /// The CRs of several inputs of one size in one forward pass (the evaluation's frames):
     /// the same CRs as one `generate` each, as the networks in inference mode treat every
     /// sample on its own, in fewer and larger products.
-    pub fn generate_batch(&self, inputs: &[ImageF32], image_side: bool) -> Result<Vec<ImageF32>> {
+    pub fn generate_batch(&self, inputs: &[&ImageF32], image_side: bool) -> Result<Vec<ImageF32>> {
         let Some(first) = inputs.first() else {
             return Ok(Vec::new());
         };

@@ -241,8 +241,8 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     let mut prepared = prepared.into_iter().peekable();
     while prepared.peek().is_some() {
         let chunk: Vec<_> = prepared.by_ref().take(INFER_BATCH).collect();
-        let images: Vec<ImageF32> = chunk.iter().map(|p| p.image.clone()).collect();
-        let depths: Vec<ImageF32> = chunk.iter().map(|p| p.depth.clone()).collect();
+        let images: Vec<&ImageF32> = chunk.iter().map(|p| &p.image).collect();
+        let depths: Vec<&ImageF32> = chunk.iter().map(|p| &p.depth).collect();
         let crs = run
             .generate_batch(&images, true)?
             .into_iter()
