@@ -310,6 +310,10 @@ pub struct EvalArgs {
     /// true calibration): which network fails on frames it never saw.
     #[arg(long)]
     pub target_checks: bool,
+    /// Also match each CR against the other sensor's own edges, softened as the target is (no
+    /// learning on that side): the image's Canny edges, the depth's discontinuities.
+    #[arg(long)]
+    pub one_side_fixed: bool,
     #[command(flatten)]
     pub detectors: DetectorArgs,
     #[arg(long, default_value = "flex")]
@@ -351,6 +355,7 @@ impl EvalArgs {
             training_source: self.training_source,
             detector_settings: self.detectors.settings(),
             target_checks: self.target_checks,
+            one_side_fixed: self.one_side_fixed,
             // The own-scan flag alone still asks for a map, so that it is refused, not ignored.
             local_map: (self.local_map_radius.is_some() || self.local_map_without_own_scan).then(
                 || commonrep_train::config::LocalMapConfig {

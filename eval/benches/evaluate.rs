@@ -44,6 +44,8 @@ fn frames(cache: &Path, width: u32, height: u32) -> (Vec<EvalFrame>, commonrep_d
             index,
             cr_image: p.image.clone(),
             cr_depth: p.depth.clone(),
+            image_edges: p.edges.clone(),
+            depth_edges: p.edges.clone(),
             target: p.edges,
             grey: p.image,
             depth_input: p.depth,

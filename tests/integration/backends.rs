@@ -124,37 +124,70 @@ fn conv_output_and_gradients(backend: Backend, case: &ConvCase) -> [Vec<f32>; 4]
 #[test]
 fn flex_convolutions_and_their_gradients_match_ndarray() {
     use burn::tensor::ops::ConvOptions;
-    // Every path of the patched flex convolutions (vendor/burn-flex/PATCH.md): the direct
-    // multiply-adds of few input channels, the stacked panel of up to 32 channels, one product
-    // per tap beyond, asymmetric and even-kernel padding, and the cases left to burn-flex and
-    // Burn's defaults (stride, dilation, groups, padding of a kernel's size or more).
+    // Every path of the patched flex convolutions (vendor/burn-flex/PATCH.md) with the kernel
+    // this CPU runs (`flex_convolutions_match_ndarray_on_every_kernel` runs it on the others): the
+    // direct multiply-adds of few input channels, the stacked panel of up to 32 channels, one
+    // product per tap beyond, asymmetric and even-kernel padding, and the cases left to
+    // burn-flex and Burn's defaults (stride, dilation, groups, padding of a kernel's size or
+    // more).
     let same = ConvOptions::new([1, 1], [1, 1], [1, 1], 1);
+    const SMALL: [usize; 2] = [9, 11];
     let cases = [
-        ([3, 5], [3, 3], same.clone()),
-        ([40, 6], [3, 3], same.clone()),
-        ([6, 40], [3, 3], same.clone()),
+        // A grid of many column tiles and blocks, and output rows past the last full tile of
+        // rows (38 = 9 x 4 + 2 forward, 21 = 5 x 4 + 1 for the input gradient).
+        ([21, 38], [3, 3], same.clone(), [37, 70]),
+        ([3, 5], [3, 3], same.clone(), SMALL),
+        ([40, 6], [3, 3], same.clone(), SMALL),
+        ([6, 40], [3, 3], same.clone(), SMALL),
         (
             [12, 12],
             [3, 3],
             ConvOptions::new([1, 1], [0, 0], [1, 1], 1),
+            SMALL,
         ),
-        ([3, 5], [1, 1], ConvOptions::new([1, 1], [0, 0], [1, 1], 1)),
+        (
+            [3, 5],
+            [1, 1],
+            ConvOptions::new([1, 1], [0, 0], [1, 1], 1),
+            SMALL,
+        ),
         (
             [5, 4],
             [2, 3],
             ConvOptions::new_with_padding([1, 1], [(0, 1), (1, 1)], [1, 1], 1),
+            SMALL,
         ),
-        ([3, 5], [3, 3], ConvOptions::new([1, 1], [2, 2], [2, 2], 1)),
-        ([3, 5], [3, 3], ConvOptions::new([2, 2], [1, 1], [1, 1], 1)),
-        ([3, 5], [3, 3], ConvOptions::new([1, 1], [3, 3], [1, 1], 1)),
-        ([4, 6], [3, 3], ConvOptions::new([1, 1], [1, 1], [1, 1], 2)),
+        (
+            [3, 5],
+            [3, 3],
+            ConvOptions::new([1, 1], [2, 2], [2, 2], 1),
+            SMALL,
+        ),
+        (
+            [3, 5],
+            [3, 3],
+            ConvOptions::new([2, 2], [1, 1], [1, 1], 1),
+            SMALL,
+        ),
+        (
+            [3, 5],
+            [3, 3],
+            ConvOptions::new([1, 1], [3, 3], [1, 1], 1),
+            SMALL,
+        ),
+        (
+            [4, 6],
+            [3, 3],
+            ConvOptions::new([1, 1], [1, 1], [1, 1], 2),
+            SMALL,
+        ),
     ];
-    for (channels, kernel, options) in cases {
+    for (channels, kernel, options, size) in cases {
         let case = ConvCase {
             channels,
             kernel,
             options,
-            size: [9, 11],
+            size,
         };
         assert_close_to_ndarray(
             &[
@@ -169,6 +202,31 @@ fn flex_convolutions_and_their_gradients_match_ndarray() {
                 "{channels:?} channels, {kernel:?} kernel, {:?}",
                 case.options
             ),
+        );
+    }
+}
+
+#[test]
+fn flex_convolutions_match_ndarray_on_every_kernel() {
+    // The patched burn-flex picks its convolution kernel once per process (AVX-512, AVX2 or
+    // gemm, the widest the CPU has); `BURN_FLEX_CONV_KERNEL` narrows it, so the parity test runs
+    // again in a child process per narrower kernel. A kernel the CPU lacks falls back to gemm.
+    let exe = std::env::current_exe().expect("the test binary's path");
+    for kernel in ["avx2", "gemm"] {
+        let out = std::process::Command::new(&exe)
+            .args([
+                "--exact",
+                "backends::flex_convolutions_and_their_gradients_match_ndarray",
+                "--test-threads=1",
+            ])
+            .env("BURN_FLEX_CONV_KERNEL", kernel)
+            .output()
+            .expect("the test binary runs");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success() && stdout.contains("1 passed"),
+            "kernel {kernel}: {stdout}{}",
+            String::from_utf8_lossy(&out.stderr)
         );
     }
 }

@@ -190,6 +190,8 @@ fn eval_frame(seq: &Sequence, f: usize) -> EvalFrame {
         cr_image: g.clone(),
         cr_depth: g.clone(),
         target: g.clone(),
+        image_edges: g.clone(),
+        depth_edges: g.clone(),
         depth_input: g.clone(),
         grey: g,
         depth,
@@ -496,6 +498,64 @@ fn target_checks_add_two_rows_that_score_each_cr_against_the_target() {
     );
     let other = eval(Row::ImageCrVsTarget);
     assert!(other.correct() < same.correct(), "{other:?}");
+}
+
+#[test]
+fn one_side_fixed_rows_match_each_cr_against_the_other_sensors_own_edges() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path(), "common_edges", 3);
+    let out = dir.path().join("report");
+    assert_ok(&report_cli(
+        "eval",
+        &run,
+        &out,
+        &["--pairs", "2", "--one-side-fixed"],
+    ));
+    let rows = read_json(&out.join("report.json"))["rows"].clone();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 16, "8 rows x 2 detectors");
+    for key in ["image_edges_vs_depth_cr", "image_cr_vs_depth_edges"] {
+        assert_eq!(rows.iter().filter(|r| r["row"] == key).count(), 2, "{key}");
+    }
+    // Each side's edges come from its own sensor only: a brightness step with no depth gives
+    // image edges and no depth edges, a depth step on a flat image the reverse.
+    let (w, h) = (24u32, 16u32);
+    let mut step_image = commonrep_data::ImageF32::new(w, h);
+    let mut flat_depth = commonrep_data::DepthMap::new(w, h);
+    let mut step_depth = commonrep_data::DepthMap::new(w, h);
+    for y in 0..h {
+        for x in 0..w {
+            let i = (y * w + x) as usize;
+            step_image.data[i] = if x < 12 { 0.1 } else { 0.9 };
+            flat_depth.data[i] = 10.0;
+            step_depth.data[i] = if x < 12 { 5.0 } else { 20.0 };
+        }
+    }
+    let flat_image = commonrep_data::ImageF32::new(w, h);
+    let canny = commonrep_data::preprocess::CannyParams::default();
+    let target = commonrep_data::targets::EdgeTargetParams {
+        kind: commonrep_data::targets::EdgeTarget::Common,
+        soft_sigma: 1.0,
+        ..Default::default()
+    };
+    let sum = |i: &commonrep_data::ImageF32| i.data.iter().sum::<f32>();
+    let (image_edges, depth_edges) = commonrep_eval::evaluation::pairs::one_sensor_edges(
+        &step_image,
+        &flat_depth,
+        &canny,
+        &target,
+    );
+    assert!(sum(&image_edges) > 10.0 && sum(&depth_edges) == 0.0);
+    let (image_edges, depth_edges) = commonrep_eval::evaluation::pairs::one_sensor_edges(
+        &flat_image,
+        &step_depth,
+        &canny,
+        &target,
+    );
+    assert!(sum(&image_edges) == 0.0 && sum(&depth_edges) > 10.0);
+    // Softened as the target is: the depth edge spreads beyond its one-pixel line.
+    let touched = depth_edges.data.iter().filter(|&&v| v > 0.0).count();
+    assert!(touched > 2 * h as usize, "{touched}");
 }
 
 #[test]

@@ -7,6 +7,7 @@ use image::RgbImage;
 use opencv::prelude::*;
 
 use commonrep_data::image_io::{check_new_folder, colorize_depth, save_rgb, write_folder_atomic};
+use commonrep_data::view::network_depth;
 use commonrep_data::{FrameRange, ImageF32};
 use commonrep_train::config::{DataSource, LocalMapConfig};
 use commonrep_train::data::{network_camera, open_source, prepare};
@@ -14,7 +15,7 @@ use commonrep_train::inference::{Run, INFER_BATCH};
 use commonrep_train::plot::{captioned_grid, titled};
 use commonrep_train::Backend;
 
-use crate::evaluation::pairs::{evaluate_pairs, EvalFrame, PairResult, Row};
+use crate::evaluation::pairs::{evaluate_pairs, one_sensor_edges, EvalFrame, PairResult, Row};
 use crate::evaluation::report::{json_rows, markdown_table, pairs_csv, summarise, RowSummary};
 use crate::matching::{detect_with, match_features, Detector, DetectorSettings};
 use crate::report::{report_json, run_sentence};
@@ -69,6 +70,9 @@ pub struct EvalOptions {
     /// Also match each CR against the frame's training target (diagnostic rows: the target is
     /// made with the true calibration).
     pub target_checks: bool,
+    /// Also match each CR against the other sensor's own softened edges (no learning on that
+    /// side).
+    pub one_side_fixed: bool,
 }
 
 impl Default for EvalOptions {
@@ -84,6 +88,7 @@ impl Default for EvalOptions {
             detector_settings: DetectorSettings::default(),
             local_map: None,
             target_checks: false,
+            one_side_fixed: false,
         }
     }
 }
@@ -237,6 +242,8 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             gap: options.gap,
         });
     }
+    let canny = data.canny.params();
+    let target = data.target.params();
     let mut frames = Vec::with_capacity(prepared.len());
     let mut prepared = prepared.into_iter().peekable();
     while prepared.peek().is_some() {
@@ -248,7 +255,11 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             .into_iter()
             .zip(run.generate_batch(&depths, false)?);
         for (p, (cr_image, cr_depth)) in chunk.into_iter().zip(crs) {
+            let seen = network_depth(&p.metric_depth, data.densify);
+            let (image_edges, depth_edges) = one_sensor_edges(&p.image, &seen, &canny, &target);
             frames.push(EvalFrame {
+                image_edges,
+                depth_edges,
                 index: range.start + frames.len(),
                 cr_image,
                 cr_depth,
@@ -260,11 +271,13 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             });
         }
     }
-    let canny = data.canny.params();
     let settings = &options.detector_settings;
     let mut rows = Row::ALL.to_vec();
     if options.target_checks {
         rows.extend(Row::TARGET_CHECKS);
+    }
+    if options.one_side_fixed {
+        rows.extend(Row::ONE_SIDE_FIXED);
     }
     let results = evaluate_pairs(
         &frames,

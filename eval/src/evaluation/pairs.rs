@@ -5,6 +5,7 @@ use image::GrayImage;
 use nalgebra::{Isometry3, Point2};
 
 use commonrep_data::preprocess::{canny_edges, CannyParams};
+use commonrep_data::targets::{edge_target, EdgeTarget, EdgeTargetParams};
 use commonrep_data::{Camera, DepthMap, ImageF32};
 
 use rayon::prelude::*;
@@ -42,6 +43,12 @@ pub enum Row {
     /// CR of depth(t) vs the training target of frame t: the same for the depth network; the
     /// pair of them says which side fails on frames it never saw.
     DepthCrVsTarget,
+    /// The image's own softened Canny edges (no learning, no depth) vs. CR of depth(t): a
+    /// learned depth side against a fixed image side (opt-in).
+    ImageEdgesVsDepthCr,
+    /// CR of image(t) vs. the softened depth discontinuities of depth(t) (no learning, no
+    /// image): a learned image side against a fixed depth side (opt-in).
+    ImageCrVsDepthEdges,
 }
 
 impl Row {
@@ -58,9 +65,15 @@ impl Row {
     /// The opt-in diagnostic rows against the training target (`eval --target-checks`).
     pub const TARGET_CHECKS: [Row; 2] = [Row::ImageCrVsTarget, Row::DepthCrVsTarget];
 
+    /// The opt-in rows that keep one side unlearned (`eval --one-side-fixed`).
+    pub const ONE_SIDE_FIXED: [Row; 2] = [Row::ImageEdgesVsDepthCr, Row::ImageCrVsDepthEdges];
+
     /// Every row the report may hold, in report order.
     pub fn every() -> impl Iterator<Item = Row> {
-        Row::ALL.into_iter().chain(Row::TARGET_CHECKS)
+        Row::ALL
+            .into_iter()
+            .chain(Row::TARGET_CHECKS)
+            .chain(Row::ONE_SIDE_FIXED)
     }
 
     /// The row's label in the report tables.
@@ -74,6 +87,8 @@ impl Row {
             Row::Control => "control: image CR (t) vs. depth map CR of a far frame, identity truth",
             Row::ImageCrVsTarget => "check: image CR vs. the training target (t, t)",
             Row::DepthCrVsTarget => "check: depth map CR vs. the training target (t, t)",
+            Row::ImageEdgesVsDepthCr => "one side fixed: soft Canny(image) vs. depth map CR (t, t)",
+            Row::ImageCrVsDepthEdges => "one side fixed: image CR vs. soft depth edges (t, t)",
         }
     }
 
@@ -88,6 +103,8 @@ impl Row {
             Row::Control => "control_far_frame",
             Row::ImageCrVsTarget => "image_cr_vs_target",
             Row::DepthCrVsTarget => "depth_cr_vs_target",
+            Row::ImageEdgesVsDepthCr => "image_edges_vs_depth_cr",
+            Row::ImageCrVsDepthEdges => "image_cr_vs_depth_edges",
         }
     }
 
@@ -114,6 +131,10 @@ pub struct EvalFrame {
     pub cr_depth: ImageF32,
     /// The training target of the frame (for the opt-in target checks).
     pub target: ImageF32,
+    /// The image's Canny edges softened as the target is (for the one-side-fixed rows).
+    pub image_edges: ImageF32,
+    /// The depth discontinuities of the network's depth, softened as the target is.
+    pub depth_edges: ImageF32,
     /// The camera's pose, where the data has poses (the t vs t+k ground truth needs it).
     pub world_from_camera: Option<Isometry3<f64>>,
 }
@@ -151,6 +172,24 @@ impl PairResult {
     }
 }
 
+/// Each sensor's own edges, softened and thresholded as the training target (`target`) is but
+/// made from one sensor alone: the grey image's Canny edges, and the depth discontinuities of
+/// `depth` (the network's depth, densified where the run densifies). The one-side-fixed rows
+/// match each CR against the other sensor's.
+pub fn one_sensor_edges(
+    grey: &ImageF32,
+    depth: &DepthMap,
+    canny: &CannyParams,
+    target: &EdgeTargetParams,
+) -> (ImageF32, ImageF32) {
+    let image_canny = canny_edges(grey, canny);
+    let only = |kind| EdgeTargetParams { kind, ..*target };
+    (
+        edge_target(&image_canny, depth, &only(EdgeTarget::Canny)),
+        edge_target(&image_canny, depth, &only(EdgeTarget::Depth)),
+    )
+}
+
 /// A [0, 1] image as 8-bit grey, as the detectors take it.
 pub fn to_u8(image: &ImageF32) -> GrayImage {
     image.to_gray8()
@@ -171,6 +210,8 @@ fn sides(row: Row, t: &EvalFrame, tk: &EvalFrame, canny: &CannyParams) -> (GrayI
         Row::Control => (to_u8(&t.cr_image), to_u8(&tk.cr_depth)),
         Row::ImageCrVsTarget => (to_u8(&t.cr_image), to_u8(&t.target)),
         Row::DepthCrVsTarget => (to_u8(&t.cr_depth), to_u8(&t.target)),
+        Row::ImageEdgesVsDepthCr => (to_u8(&t.image_edges), to_u8(&t.cr_depth)),
+        Row::ImageCrVsDepthEdges => (to_u8(&t.cr_image), to_u8(&t.depth_edges)),
     }
 }
 
