@@ -330,3 +330,50 @@ fn flex_convolutions_do_not_depend_on_the_thread_count() {
         assert_eq!(on(1), on(3), "{channels:?}");
     }
 }
+
+/// 2x2 max pooling's output, indices and input gradient on `backend`, for an input of distinct
+/// values (ties may pick either index) of `size` (height, width).
+fn max_pool_and_gradient(backend: Backend, size: [usize; 2], ceil_mode: bool) -> [Vec<f32>; 3] {
+    let device = backend.device().autodiff();
+    let [h, w] = size;
+    let n = 2 * 3 * h * w;
+    // A permutation of 0..n (n is not a multiple of 7919), so every value is distinct.
+    let values: Vec<f32> = (0..n).map(|i| ((i * 7919) % n) as f32 / n as f32).collect();
+    let x = Tensor::<4>::from_data(TensorData::new(values, [2, 3, h, w]), &device).require_grad();
+    let options = burn::tensor::ops::MaxPoolOptions::new([2, 2])
+        .with_stride([2, 2])
+        .with_ceil_mode(ceil_mode);
+    let (y, indices) = burn::tensor::module::max_pool2d_with_indices(x.clone(), options);
+    let r_values: Vec<f32> = (0..y.shape().num_elements())
+        .map(|i| (i % 5) as f32 - 2.0)
+        .collect();
+    let r = Tensor::<4>::from_data(TensorData::new(r_values, y.shape()), &device);
+    let output = y.clone().try_into_vec_as::<f32>().unwrap();
+    let indices = indices
+        .into_data()
+        .convert::<i64>()
+        .try_to_vec::<i64>()
+        .unwrap()
+        .into_iter()
+        .map(|i| i as f32)
+        .collect();
+    let grads = (y * r).sum().backward();
+    let gradient = x.grad(&grads).unwrap().try_into_vec_as::<f32>().unwrap();
+    [output, indices, gradient]
+}
+
+#[test]
+fn flex_max_pooling_matches_ndarray() {
+    // The patched 2x2 path (even and odd sizes: an odd last row or column is left out) and the
+    // general kernel it falls back to (ceil mode with odd sizes keeps partial windows).
+    for (size, ceil_mode) in [([8, 12], false), ([9, 11], false), ([9, 11], true)] {
+        let flex = max_pool_and_gradient(Backend::Flex, size, ceil_mode);
+        let ndarray = max_pool_and_gradient(Backend::Ndarray, size, ceil_mode);
+        for (what, (f, n)) in ["output", "indices", "input gradient"]
+            .iter()
+            .zip(flex.iter().zip(&ndarray))
+        {
+            assert_eq!(f, n, "{what}, {size:?}, ceil mode {ceil_mode}");
+        }
+    }
+}
