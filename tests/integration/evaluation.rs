@@ -450,23 +450,27 @@ fn a_common_edges_run_evaluates_with_every_row() {
         .contains("common_edges network"));
 }
 
-#[test]
-fn target_checks_add_two_rows_that_score_each_cr_against_the_target() {
+/// An evaluation of a tiny run with an opt-in `flag` holds the six standard rows and the two
+/// rows `keys`, each for both detectors.
+fn assert_opt_in_rows(flag: &str, keys: [&str; 2]) {
     let dir = tempfile::tempdir().unwrap();
     let run = tiny_run(dir.path(), "common_edges", 3);
     let out = dir.path().join("report");
-    assert_ok(&report_cli(
-        "eval",
-        &run,
-        &out,
-        &["--pairs", "2", "--target-checks"],
-    ));
+    assert_ok(&report_cli("eval", &run, &out, &["--pairs", "2", flag]));
     let json: serde_json::Value = read_json(&out.join("report.json"));
     let rows = json["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 16, "8 rows x 2 detectors");
-    for key in ["image_cr_vs_target", "depth_cr_vs_target"] {
+    for key in keys {
         assert_eq!(rows.iter().filter(|r| r["row"] == key).count(), 2, "{key}");
     }
+}
+
+#[test]
+fn target_checks_add_two_rows_that_score_each_cr_against_the_target() {
+    assert_opt_in_rows(
+        "--target-checks",
+        ["image_cr_vs_target", "depth_cr_vs_target"],
+    );
     // A CR that were its target matches it exactly: every match lies on the identity.
     let dir2 = tempfile::tempdir().unwrap();
     let seq = synthetic(dir2.path(), 2);
@@ -502,21 +506,10 @@ fn target_checks_add_two_rows_that_score_each_cr_against_the_target() {
 
 #[test]
 fn one_side_fixed_rows_match_each_cr_against_the_other_sensors_own_edges() {
-    let dir = tempfile::tempdir().unwrap();
-    let run = tiny_run(dir.path(), "common_edges", 3);
-    let out = dir.path().join("report");
-    assert_ok(&report_cli(
-        "eval",
-        &run,
-        &out,
-        &["--pairs", "2", "--one-side-fixed"],
-    ));
-    let rows = read_json(&out.join("report.json"))["rows"].clone();
-    let rows = rows.as_array().unwrap();
-    assert_eq!(rows.len(), 16, "8 rows x 2 detectors");
-    for key in ["image_edges_vs_depth_cr", "image_cr_vs_depth_edges"] {
-        assert_eq!(rows.iter().filter(|r| r["row"] == key).count(), 2, "{key}");
-    }
+    assert_opt_in_rows(
+        "--one-side-fixed",
+        ["image_edges_vs_depth_cr", "image_cr_vs_depth_edges"],
+    );
     // Each side's edges come from its own sensor only: a brightness step with no depth gives
     // image edges and no depth edges, a depth step on a flat image the reverse.
     let (w, h) = (24u32, 16u32);
