@@ -5,6 +5,15 @@ use burn::prelude::*;
 use crate::loss::distance;
 use crate::*;
 
+/// The backend's random generator is one per process, and tests run in parallel: every test
+/// that draws from it (random inputs, initial weights) holds this lock, so that a seeded test
+/// gets the same draws however the others are scheduled.
+static RANDOM_DRAWS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn random_draws() -> std::sync::MutexGuard<'static, ()> {
+    RANDOM_DRAWS.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 fn device() -> Device {
     Device::flex()
 }
@@ -28,6 +37,7 @@ fn values(t: Tensor<4>) -> Vec<f32> {
 
 #[test]
 fn shapes_for_every_level_count_and_option() {
+    let _draws = random_draws();
     let dev = device();
     for levels in 1..=4 {
         let channels: Vec<usize> = (0..levels).map(|i| 4 << i).collect();
@@ -188,6 +198,7 @@ fn balanced_bce_by_hand() {
 
 #[test]
 fn a_second_convolution_per_level_adds_one_same_width_layer_per_block() {
+    let _draws = random_draws();
     let dev = device();
     let channels = vec![4, 8, 16];
     let one = GeneratorConfig {
@@ -212,6 +223,7 @@ fn a_second_convolution_per_level_adds_one_same_width_layer_per_block() {
 
 #[test]
 fn instance_norm_levels_replace_batch_norm_and_undo_the_input_contrast() {
+    let _draws = random_draws();
     let dev = device();
     let bn = GeneratorConfig {
         batch_norm: true,
@@ -269,6 +281,7 @@ fn small_config() -> GeneratorConfig {
 
 #[test]
 fn siamese_weights_are_shared_and_generators_are_not() {
+    let _draws = random_draws();
     let dev = device().autodiff();
     dev.seed(3);
     let model = DoubleSiameseConfig::new(small_config()).init(&dev);
@@ -304,6 +317,7 @@ fn siamese_weights_are_shared_and_generators_are_not() {
 
 #[test]
 fn the_cross_term_trains_both_networks_or_only_the_image_one() {
+    let _draws = random_draws();
     let dev = device().autodiff();
     dev.seed(4);
     let model = CommonEdgesConfig::new(small_config()).init(&dev);
@@ -347,6 +361,7 @@ fn the_cross_term_trains_both_networks_or_only_the_image_one() {
 
 #[test]
 fn common_edges_generators_are_independent() {
+    let _draws = random_draws();
     let dev = device().autodiff();
     let model = CommonEdgesConfig::new(small_config()).init(&dev);
     let x = uniform([1, 1, 8, 8], 1.0, &dev);

@@ -245,32 +245,54 @@ fn assert_close_to_ndarray(names: &[&str], flex: &[Vec<f32>], ndarray: &[Vec<f32
 }
 
 /// Batch normalisation in training mode on `backend`: the output, the batch's mean and
-/// variance, and the gradients of `sum(batch_norm_train(x) * r)` with respect to `x`, `gamma`
-/// and `beta`.
-fn batch_norm_train_and_gradients(backend: Backend, shape: [usize; 4]) -> Vec<Vec<f32>> {
+/// variance, the inference form's output with those statistics, and the gradients of
+/// `sum(batch_norm_train(x) * r)` with respect to `x`, `gamma` and `beta`. The channels of `x`
+/// sit at different offsets (up to 10 times their spread): a mean that is not subtracted
+/// exactly would show.
+/// Also returns its inputs `x`, `gamma`, `beta` and `r`.
+fn batch_norm_train_and_gradients(
+    backend: Backend,
+    shape: [usize; 4],
+) -> (Vec<Vec<f32>>, [Vec<f32>; 4]) {
     let device = backend.device().autodiff();
     let channels = shape[1];
+    let plane = shape[2] * shape[3];
     let values = |n: usize, k: usize, offset: f32| -> Vec<f32> {
         (0..n)
             .map(|i| (((i * k) % 89) as f32 / 30.0) - 1.0 + offset)
             .collect()
     };
     let n = shape.iter().product();
+    let x_values: Vec<f32> = values(n, 37, 0.5)
+        .into_iter()
+        .enumerate()
+        .map(|(i, v)| v + 4.0 * ((i / plane) % channels) as f32)
+        .collect();
+    let inputs = [
+        x_values,
+        values(channels, 11, 1.5),
+        values(channels, 5, 0.0),
+        values(n, 13, 0.0),
+    ];
     let x =
-        Tensor::<4>::from_data(TensorData::new(values(n, 37, 0.5), shape), &device).require_grad();
-    let gamma = Tensor::<1>::from_data(
-        TensorData::new(values(channels, 11, 1.5), [channels]),
-        &device,
-    )
-    .require_grad();
-    let beta = Tensor::<1>::from_data(
-        TensorData::new(values(channels, 5, 0.0), [channels]),
-        &device,
-    )
-    .require_grad();
+        Tensor::<4>::from_data(TensorData::new(inputs[0].clone(), shape), &device).require_grad();
+    let gamma = Tensor::<1>::from_data(TensorData::new(inputs[1].clone(), [channels]), &device)
+        .require_grad();
+    let beta = Tensor::<1>::from_data(TensorData::new(inputs[2].clone(), [channels]), &device)
+        .require_grad();
     let result =
         burn::tensor::module::batch_norm_train(x.clone(), gamma.clone(), beta.clone(), 1e-5);
-    let r = Tensor::<4>::from_data(TensorData::new(values(n, 13, 0.0), shape), &device);
+    let inference = burn::tensor::module::batch_norm(
+        x.clone().detach(),
+        gamma.clone().detach(),
+        beta.clone().detach(),
+        result.mean.clone().detach(),
+        result.variance.clone().detach(),
+        1e-5,
+    )
+    .try_into_vec_as::<f32>()
+    .unwrap();
+    let r = Tensor::<4>::from_data(TensorData::new(inputs[3].clone(), shape), &device);
     let output = result.output.clone().try_into_vec_as::<f32>().unwrap();
     let mean = result.mean.try_into_vec_as::<f32>().unwrap();
     let variance = result.variance.try_into_vec_as::<f32>().unwrap();
@@ -282,29 +304,95 @@ fn batch_norm_train_and_gradients(backend: Backend, shape: [usize; 4]) -> Vec<Ve
         .try_into_vec_as::<f32>()
         .unwrap();
     let beta_grad = beta.grad(&grads).unwrap().try_into_vec_as::<f32>().unwrap();
-    vec![output, mean, variance, x_grad, gamma_grad, beta_grad]
+    (
+        vec![
+            output, mean, variance, inference, x_grad, gamma_grad, beta_grad,
+        ],
+        inputs,
+    )
+}
+
+/// What [`batch_norm_train_and_gradients`] computes, in `f64` from the same `f32` inputs: an
+/// independent reference for sums over thousands of values, where `f32` sums in any order drift
+/// by more than the parity tolerance.
+fn batch_norm_reference(shape: [usize; 4], inputs: &[Vec<f32>; 4]) -> Vec<Vec<f32>> {
+    let [x, gamma, beta, r] = inputs;
+    let [batch, channels, h, w] = shape;
+    let plane = h * w;
+    let count = (batch * plane) as f64;
+    let index = |n: usize, c: usize, i: usize| (n * channels + c) * plane + i;
+    let mut out = vec![
+        vec![0.0f32; x.len()],
+        vec![],
+        vec![],
+        vec![],
+        vec![0.0f32; x.len()],
+    ];
+    let (mut gamma_grad, mut beta_grad) = (vec![], vec![]);
+    for c in 0..channels {
+        let each = || (0..batch).flat_map(move |n| (0..plane).map(move |i| index(n, c, i)));
+        let mean = each().map(|k| x[k] as f64).sum::<f64>() / count;
+        let variance = each().map(|k| (x[k] as f64 - mean).powi(2)).sum::<f64>() / count;
+        let inv_std = 1.0 / (variance + 1e-5).sqrt();
+        let normalised = |k: usize| (x[k] as f64 - mean) * inv_std;
+        let dy_sum: f64 = each().map(|k| r[k] as f64).sum();
+        let dy_normalised: f64 = each().map(|k| r[k] as f64 * normalised(k)).sum();
+        let g = gamma[c] as f64;
+        for k in each() {
+            out[0][k] = (normalised(k) * g + beta[c] as f64) as f32;
+            out[4][k] = (g
+                * inv_std
+                * (r[k] as f64 - dy_sum / count - normalised(k) * dy_normalised / count))
+                as f32;
+        }
+        out[1].push(mean as f32);
+        out[2].push(variance as f32);
+        gamma_grad.push(dy_normalised as f32);
+        beta_grad.push(dy_sum as f32);
+    }
+    out[3] = out[0].clone();
+    out.push(gamma_grad);
+    out.push(beta_grad);
+    out
 }
 
 #[test]
 fn flex_batch_norm_training_matches_ndarray() {
-    // Training-mode batch normalisation and its gradients, which both CPU backends take from
-    // Burn's default composition today; a backend kernel for it (vendor/burn-flex/PATCH.md lists
-    // one that was measured and not kept) must keep this.
+    // Batch normalisation and its gradients: ndarray takes them from Burn's default
+    // composition, flex from the patch's fused loops (vendor/burn-flex/PATCH.md).
+    const NAMES: [&str; 7] = [
+        "output",
+        "mean",
+        "variance",
+        "inference output",
+        "input gradient",
+        "gamma gradient",
+        "beta gradient",
+    ];
     for shape in [[2, 3, 4, 5], [3, 4, 8, 8], [1, 2, 1, 33]] {
         assert_close_to_ndarray(
-            &[
-                "output",
-                "mean",
-                "variance",
-                "input gradient",
-                "gamma gradient",
-                "beta gradient",
-            ],
-            &batch_norm_train_and_gradients(Backend::Flex, shape),
-            &batch_norm_train_and_gradients(Backend::Ndarray, shape),
+            &NAMES,
+            &batch_norm_train_and_gradients(Backend::Flex, shape).0,
+            &batch_norm_train_and_gradients(Backend::Ndarray, shape).0,
             &format!("{shape:?}"),
         );
     }
+    // Above the patch's parallel threshold, with planes of no multiple of its lanes: against
+    // the f64 reference, and the same bits on one thread as on the pool's.
+    let shape = [4, 6, 41, 47];
+    let (flex, inputs) = batch_norm_train_and_gradients(Backend::Flex, shape);
+    assert_close_to_ndarray(
+        &NAMES,
+        &flex,
+        &batch_norm_reference(shape, &inputs),
+        "f64 reference",
+    );
+    let on_one_thread = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("a thread pool")
+        .install(|| batch_norm_train_and_gradients(Backend::Flex, shape).0);
+    assert_eq!(flex, on_one_thread);
 }
 
 #[test]
