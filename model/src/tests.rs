@@ -11,7 +11,9 @@ use crate::*;
 static RANDOM_DRAWS: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn random_draws() -> std::sync::MutexGuard<'static, ()> {
-    RANDOM_DRAWS.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    RANDOM_DRAWS
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 fn device() -> Device {

@@ -465,3 +465,30 @@ fn flex_max_pooling_matches_ndarray() {
         }
     }
 }
+
+#[test]
+fn backend_run_returns_the_result_and_passes_a_panic_on() {
+    use rayon::prelude::*;
+    // On flex the work runs on a thread of the pool while the others wait for work: nested
+    // parallel work must still run (on every thread), and run completely.
+    let sum = Backend::Flex.run(|| {
+        assert!(rayon::current_thread_index().is_some(), "not on the pool");
+        (0..100_000u64).into_par_iter().map(|i| i * i).sum::<u64>()
+    });
+    assert_eq!(sum, (0..100_000u64).map(|i| i * i).sum::<u64>());
+    // Nested, as a training run that computes CRs would be.
+    assert_eq!(Backend::Flex.run(|| Backend::Flex.run(|| 7)), 7);
+    // Other backends run the work where they are called.
+    assert_eq!(
+        Backend::Wgpu.run(rayon::current_thread_index),
+        rayon::current_thread_index()
+    );
+    // A panic reaches the caller, and the waiting threads stop (no hang).
+    let caught = std::panic::catch_unwind(|| Backend::Flex.run(|| panic!("inside the work")));
+    assert!(caught.is_err());
+    assert_eq!(
+        Backend::Flex.run(|| 1 + 1),
+        2,
+        "the pool works after a panic"
+    );
+}

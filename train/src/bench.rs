@@ -85,6 +85,14 @@ pub fn random_batch(config: &TrainConfig) -> Batch {
 /// Times `steps` training steps and as many image-generator inferences on random inputs, each
 /// after two untimed warm-up runs.
 pub fn bench(config: &TrainConfig, backend: Backend, steps: usize) -> Result<BenchResult> {
+    backend.run(|| bench_on_this_thread(config, backend, steps))
+}
+
+fn bench_on_this_thread(
+    config: &TrainConfig,
+    backend: Backend,
+    steps: usize,
+) -> Result<BenchResult> {
     let device = backend.device().autodiff();
     device.seed(config.training.seed);
     let (h, w) = config.train_size();

@@ -31,6 +31,8 @@ pub struct Run {
     pub network: Network,
     /// The backend's device, without autodiff.
     pub device: Device,
+    /// The backend the device belongs to.
+    pub backend: Backend,
 }
 
 impl Run {
@@ -48,6 +50,7 @@ impl Run {
             config,
             network: network.valid(),
             device,
+            backend,
         })
     }
 
@@ -102,15 +105,16 @@ impl Run {
             TensorData::new(data, [inputs.len(), 1, h as usize, w as usize]),
             &self.device,
         );
-        let (image, depth) = self.network.generators();
-        let cr = if image_side {
-            image.forward(x)
-        } else {
-            depth.forward(x)
-        };
-        let data = cr
-            .try_into_vec_as::<f32>()
-            .map_err(|e| TrainError::Model(format!("{e:?}")))?;
+        let data = self.backend.run(|| {
+            let (image, depth) = self.network.generators();
+            let cr = if image_side {
+                image.forward(x)
+            } else {
+                depth.forward(x)
+            };
+            cr.try_into_vec_as::<f32>()
+                .map_err(|e| TrainError::Model(format!("{e:?}")))
+        })?;
         data.chunks_exact(pixels)
             .map(|one| Ok(ImageF32::from_vec(w, h, one.to_vec())?))
             .collect()

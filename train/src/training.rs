@@ -260,6 +260,16 @@ fn save_checkpoint(
 
 /// Trains per `config` into `run_dir` (created; with `resume`, continued from its checkpoint).
 pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Result<TrainSummary> {
+    options
+        .backend
+        .run(|| train_on_this_thread(config, run_dir, options))
+}
+
+fn train_on_this_thread(
+    config: &TrainConfig,
+    run_dir: &Path,
+    options: &TrainOptions,
+) -> Result<TrainSummary> {
     let resume_from = run_folder::check(run_dir, config, options.resume)?;
     let prepare_start = Instant::now();
     let prepared = prepare_data(config, options.progress)?;
