@@ -52,9 +52,7 @@ impl Backend {
             Backend::Wgpu => Device::wgpu(burn::prelude::DeviceKind::DefaultDevice),
         }
     }
-}
 
-impl Backend {
     /// Runs `work`, and on flex on a thread of rayon's global pool while the pool's other
     /// threads stay awake; returns its result.
     ///
