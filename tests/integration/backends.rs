@@ -466,6 +466,69 @@ fn flex_max_pooling_matches_ndarray() {
     }
 }
 
+/// A U-Net decoder's join: `x` upsampled 2x by nearest neighbour, concatenated with `skip` along
+/// the channels, weighted and summed; the output and the gradients of `x` and `skip`.
+fn upsample_and_skip(
+    backend: Backend,
+    batch: usize,
+    channels: usize,
+    size: [usize; 2],
+) -> [Vec<f32>; 3] {
+    use burn::nn::interpolate::{Interpolate2dConfig, InterpolateMode};
+    let device = backend.device().autodiff();
+    let [h, w] = size;
+    let ramp = |n: usize, k: usize| -> Vec<f32> {
+        (0..n)
+            .map(|i| ((i * k) % 1009) as f32 / 1009.0 - 0.5)
+            .collect()
+    };
+    let x = Tensor::<4>::from_data(
+        TensorData::new(ramp(batch * channels * h * w, 7), [batch, channels, h, w]),
+        &device,
+    )
+    .require_grad();
+    let skip_shape = [batch, channels + 1, 2 * h, 2 * w];
+    let skip = Tensor::<4>::from_data(
+        TensorData::new(ramp(skip_shape.iter().product(), 13), skip_shape),
+        &device,
+    )
+    .require_grad();
+    let nearest = Interpolate2dConfig::new()
+        .with_scale_factor(Some([2.0, 2.0]))
+        .with_mode(InterpolateMode::Nearest)
+        .init();
+    let joined = Tensor::cat(vec![nearest.forward(x.clone()), skip.clone()], 1);
+    let r = Tensor::<4>::from_data(
+        TensorData::new(ramp(joined.shape().num_elements(), 31), joined.shape()),
+        &device,
+    );
+    let output = joined.clone().try_into_vec_as::<f32>().unwrap();
+    let grads = (joined * r).sum().backward();
+    [
+        output,
+        x.grad(&grads).unwrap().try_into_vec_as::<f32>().unwrap(),
+        skip.grad(&grads).unwrap().try_into_vec_as::<f32>().unwrap(),
+    ]
+}
+
+#[test]
+fn flex_skip_concatenation_and_upsampling_match_ndarray() {
+    // The patched concatenation (rows in parallel above burn-flex's threshold) and the
+    // upsampling's gradient read from the concatenation's gradient slice where it lies
+    // (vendor/burn-flex/PATCH.md): the same copies and the same additions in the same order, so
+    // the same bits. A small case runs on one thread, the large one in parallel.
+    for (batch, channels, size) in [(2, 3, [5, 7]), (4, 16, [32, 40])] {
+        let flex = upsample_and_skip(Backend::Flex, batch, channels, size);
+        let ndarray = upsample_and_skip(Backend::Ndarray, batch, channels, size);
+        for (what, (f, n)) in ["output", "gradient of x", "gradient of the skip"]
+            .iter()
+            .zip(flex.iter().zip(&ndarray))
+        {
+            assert_eq!(f, n, "{what}, batch {batch}, {channels} channels, {size:?}");
+        }
+    }
+}
+
 #[test]
 fn backend_run_returns_the_result_and_passes_a_panic_on() {
     use rayon::prelude::*;
