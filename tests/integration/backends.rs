@@ -467,7 +467,8 @@ fn flex_max_pooling_matches_ndarray() {
 }
 
 /// A U-Net decoder's join: `x` upsampled 2x by nearest neighbour, concatenated with `skip` along
-/// the channels, weighted and summed; the output and the gradients of `x` and `skip`.
+/// the channels, through a ReLU, weighted and summed, plus the sum of the skip's squares; the
+/// output and the gradients of `x` and `skip`.
 fn upsample_and_skip(
     backend: Backend,
     batch: usize,
@@ -497,13 +498,17 @@ fn upsample_and_skip(
         .with_scale_factor(Some([2.0, 2.0]))
         .with_mode(InterpolateMode::Nearest)
         .init();
-    let joined = Tensor::cat(vec![nearest.forward(x.clone()), skip.clone()], 1);
+    let joined = burn::tensor::activation::relu(Tensor::cat(
+        vec![nearest.forward(x.clone()), skip.clone()],
+        1,
+    ));
     let r = Tensor::<4>::from_data(
         TensorData::new(ramp(joined.shape().num_elements(), 31), joined.shape()),
         &device,
     );
     let output = joined.clone().try_into_vec_as::<f32>().unwrap();
-    let grads = (joined * r).sum().backward();
+    // The skip is used twice, so its two gradients are summed.
+    let grads = ((joined * r).sum() + (skip.clone() * skip.clone()).sum()).backward();
     [
         output,
         x.grad(&grads).unwrap().try_into_vec_as::<f32>().unwrap(),
@@ -513,9 +518,10 @@ fn upsample_and_skip(
 
 #[test]
 fn flex_skip_concatenation_and_upsampling_match_ndarray() {
-    // The patched concatenation (rows in parallel above burn-flex's threshold) and the
-    // upsampling's gradient read from the concatenation's gradient slice where it lies
-    // (vendor/burn-flex/PATCH.md): the same copies and the same additions in the same order, so
+    // The patched concatenation (rows in parallel above burn-flex's threshold), the upsampling's
+    // gradient read from the concatenation's gradient slice where it lies, ReLU and its gradient
+    // in parallel, and the gradient sum in parallel from 256 K elements
+    // (vendor/burn-flex/PATCH.md): the same copies and the same arithmetic on every element, so
     // the same bits. A small case runs on one thread, the large one in parallel.
     for (batch, channels, size) in [(2, 3, [5, 7]), (4, 16, [32, 40])] {
         let flex = upsample_and_skip(Backend::Flex, batch, channels, size);
