@@ -19,7 +19,8 @@ use commonrep_eval::localization::command::{
 };
 use commonrep_eval::localization::pnp::{Lifting, Solver};
 use commonrep_eval::matching::{
-    Detector, DetectorSettings, ORB_DEFAULT_FEATURES, SIFT_DEFAULT_CONTRAST_THRESHOLD,
+    Detector, DetectorSettings, ORB_DEFAULT_FEATURES, ORB_DEFAULT_PATCH_SIZE,
+    SIFT_DEFAULT_CONTRAST_THRESHOLD,
 };
 use commonrep_eval::EvalError;
 use commonrep_train::config::DataSource as RunSource;
@@ -314,6 +315,10 @@ pub struct EvalArgs {
     /// learning on that side): the image's Canny edges, the depth's discontinuities.
     #[arg(long)]
     pub one_side_fixed: bool,
+    /// Test-time adaptation: recompute the networks' batch norm statistics from the test
+    /// frames' inputs (each sensor on its own; no pairing, no weight change) before scoring.
+    #[arg(long)]
+    pub adapt_batch_norm: bool,
     #[command(flatten)]
     pub detectors: DetectorArgs,
     #[arg(long, default_value = "flex")]
@@ -333,6 +338,10 @@ pub struct DetectorArgs {
     /// SIFT's contrast threshold on the CR, baseline and control rows.
     #[arg(long, default_value_t = SIFT_DEFAULT_CONTRAST_THRESHOLD)]
     pub sift_contrast_threshold: f64,
+    /// ORB's patch size on the CR, baseline and control rows; it also sets ORB's border (edge
+    /// threshold), where it finds no keypoints.
+    #[arg(long, default_value_t = ORB_DEFAULT_PATCH_SIZE)]
+    pub orb_patch_size: usize,
 }
 
 impl DetectorArgs {
@@ -340,6 +349,7 @@ impl DetectorArgs {
         DetectorSettings {
             orb_features: self.orb_features,
             sift_contrast_threshold: self.sift_contrast_threshold,
+            orb_patch_size: self.orb_patch_size,
         }
     }
 }
@@ -356,6 +366,7 @@ impl EvalArgs {
             detector_settings: self.detectors.settings(),
             target_checks: self.target_checks,
             one_side_fixed: self.one_side_fixed,
+            adapt_batch_norm: self.adapt_batch_norm,
             // The own-scan flag alone still asks for a map, so that it is refused, not ignored.
             local_map: (self.local_map_radius.is_some() || self.local_map_without_own_scan).then(
                 || commonrep_train::config::LocalMapConfig {

@@ -56,19 +56,30 @@ impl Detector {
 pub const ORB_DEFAULT_FEATURES: usize = 500;
 /// OpenCV's SIFT contrast threshold.
 pub const SIFT_DEFAULT_CONTRAST_THRESHOLD: f64 = 0.04;
+/// OpenCV's ORB patch size, which is also its default edge threshold (the border, in pixels of
+/// each pyramid level, where ORB finds no keypoints).
+pub const ORB_DEFAULT_PATCH_SIZE: usize = 31;
+/// The range of ORB patch sizes a setting may ask for: below 7 pixels a BRIEF test pair has
+/// almost no room, past 63 a 144-pixel-high frame has no row left for a keypoint.
+pub const ORB_PATCH_SIZES: std::ops::RangeInclusive<usize> = 7..=63;
 /// The most ORB features a setting may ask for: past this the cross-checked brute-force matcher
 /// (quadratic in the features) dominates an evaluation for no measurable gain.
 pub const ORB_MAX_FEATURES: usize = 20_000;
 
 /// The detector settings that may differ from OpenCV's defaults. CRs are soft, low-contrast
-/// images: SIFT's default contrast threshold drops most of their extrema, and ORB's budget of
-/// 500 is spent on the strongest corners wherever they are. Every other setting stays OpenCV's.
+/// images: SIFT's default contrast threshold drops most of their extrema, ORB's budget of 500
+/// is spent on the strongest corners wherever they are, and ORB's 31-pixel border keeps its
+/// keypoints out of 62 of a 144-pixel-high frame's rows (at the finest level; more at coarser
+/// ones), where the kerb and the lower outlines of cars lie. Every other setting stays OpenCV's.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DetectorSettings {
     /// ORB's feature budget (`nfeatures`).
     pub orb_features: usize,
     /// SIFT's contrast threshold (`contrastThreshold`), on intensities in [0, 1].
     pub sift_contrast_threshold: f64,
+    /// ORB's patch size (`patchSize`, the side of the patch its descriptor samples), which
+    /// also sets its border (`edgeThreshold`), as OpenCV's defaults (31, 31) are equal.
+    pub orb_patch_size: usize,
 }
 
 impl Default for DetectorSettings {
@@ -77,6 +88,7 @@ impl Default for DetectorSettings {
         DetectorSettings {
             orb_features: ORB_DEFAULT_FEATURES,
             sift_contrast_threshold: SIFT_DEFAULT_CONTRAST_THRESHOLD,
+            orb_patch_size: ORB_DEFAULT_PATCH_SIZE,
         }
     }
 }
@@ -98,6 +110,17 @@ impl DetectorSettings {
                 ),
             });
         }
+        if !ORB_PATCH_SIZES.contains(&self.orb_patch_size) {
+            return Err(crate::EvalError::Option {
+                option: "orb_patch_size",
+                why: format!(
+                    "must be between {} and {}, got {}",
+                    ORB_PATCH_SIZES.start(),
+                    ORB_PATCH_SIZES.end(),
+                    self.orb_patch_size
+                ),
+            });
+        }
         let c = self.sift_contrast_threshold;
         if !(c.is_finite() && c > 0.0 && c < 1.0) {
             return Err(crate::EvalError::Option {
@@ -113,8 +136,8 @@ impl std::fmt::Display for DetectorSettings {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "ORB {} features, SIFT contrast threshold {}",
-            self.orb_features, self.sift_contrast_threshold
+            "ORB {} features, ORB patch size {}, SIFT contrast threshold {}",
+            self.orb_features, self.orb_patch_size, self.sift_contrast_threshold
         )
     }
 }
@@ -158,16 +181,17 @@ pub fn detect_with(
     let no_mask = Mat::default();
     match detector {
         Detector::Orb => {
-            // OpenCV's defaults but for the budget (checked above to fit an i32).
+            // OpenCV's defaults but for the budget and the patch (checked above to fit an i32).
+            let patch = settings.orb_patch_size as i32;
             let mut orb = ORB::create(
                 settings.orb_features as i32,
                 1.2,
                 8,
-                31,
+                patch,
                 0,
                 2,
                 opencv::features2d::ORB_ScoreType::HARRIS_SCORE,
-                31,
+                patch,
                 20,
             )?;
             orb.detect_and_compute_def(&mat, &no_mask, &mut keypoints, &mut descriptors)?

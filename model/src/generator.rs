@@ -299,6 +299,63 @@ impl Generator {
 }
 
 impl Generator {
+    /// Every batch norm of the generator.
+    fn batch_norms_mut(&mut self) -> Vec<&mut BatchNorm> {
+        let blocks = self
+            .encoder
+            .iter_mut()
+            .chain(self.decoder.iter_mut().map(|d| &mut d.block));
+        let mut norms = Vec::new();
+        for block in blocks {
+            norms.extend(block.norm.as_mut());
+            norms.extend(block.more.iter_mut().filter_map(|l| l.norm.as_mut()));
+        }
+        norms
+    }
+
+    /// Whether the generator has batch norm layers, whose statistics
+    /// [`recalibrate_batch_norm`](Self::recalibrate_batch_norm) can replace.
+    pub fn has_batch_norm(&self) -> bool {
+        self.encoder
+            .iter()
+            .chain(self.decoder.iter().map(|d| &d.block))
+            .any(|b| b.norm.is_some() || b.more.iter().any(|l| l.norm.is_some()))
+    }
+
+    /// The same weights with every batch norm's running statistics replaced by the mean over
+    /// `batches` of each batch's statistics, weighted by batch size (the training's moving
+    /// average replaced by an exact one), for inference.
+    ///
+    /// Each layer's statistics are those of its inputs when the layers before it normalise with
+    /// the batch's own statistics, as in training. Batches must be on the generator's device;
+    /// they are moved onto the autodiff backend here, where batch norm takes its training path.
+    /// The generator comes back in inference mode ([`Module::valid`]); no weight changes.
+    pub fn recalibrate_batch_norm(self, batches: impl IntoIterator<Item = Tensor<4>>) -> Generator {
+        let mut g = self.train();
+        let momenta: Vec<f64> = g.batch_norms_mut().iter().map(|n| n.momentum).collect();
+        let mut seen = 0usize;
+        for x in batches {
+            let n = x.dims()[0];
+            if n == 0 {
+                continue;
+            }
+            seen += n;
+            // A cumulative mean: the k-th batch enters with weight n_k / (n_1 + ... + n_k), so
+            // the first one replaces the training's statistics whole.
+            let momentum = n as f64 / seen as f64;
+            for norm in g.batch_norms_mut() {
+                norm.momentum = momentum;
+            }
+            drop(g.forward(x.autodiff()));
+        }
+        for (norm, momentum) in g.batch_norms_mut().into_iter().zip(momenta) {
+            norm.momentum = momentum;
+        }
+        g.valid()
+    }
+}
+
+impl Generator {
     /// The head's weights, for tests and diagnostics.
     pub fn head_weight_values(&self) -> Vec<f32> {
         self.head

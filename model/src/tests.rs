@@ -375,3 +375,71 @@ fn common_edges_generators_are_independent() {
         .head_weight_grad(&grads)
         .is_none_or(|g| g.iter().all(|v| *v == 0.0)));
 }
+
+#[test]
+fn batch_norm_recalibration_replaces_the_statistics_with_those_of_the_inputs() {
+    let _draws = random_draws();
+    let dev = device();
+    let config = GeneratorConfig {
+        batch_norm: true,
+        skip_connections: true,
+        convolutions_per_level: 2,
+        ..GeneratorConfig::new(vec![4, 8])
+    };
+    let fresh = config.init(&dev).valid();
+    // Far from the fresh statistics (mean 0, variance 1), as a new sensor's inputs would be.
+    let x = uniform([4, 1, 16, 16], 5.0, &dev);
+    let other = uniform([2, 1, 16, 16], 100.0, &dev);
+    let weights = fresh.head_weight_values();
+
+    // One batch: inference on the recalibrated statistics is the training path's batch
+    // normalisation of that batch, layer after layer (up to the running variance's n / (n - 1)).
+    let once = fresh.clone().recalibrate_batch_norm([x.clone()]);
+    let batch_path = values(
+        fresh
+            .clone()
+            .train()
+            .forward(x.clone().autodiff())
+            .without_autodiff(),
+    );
+    let recalibrated = values(once.forward(x.clone()));
+    let stale = values(fresh.forward(x.clone()));
+    let gap = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0, f32::max)
+    };
+    assert!(
+        gap(&recalibrated, &batch_path) < 1e-2,
+        "{}",
+        gap(&recalibrated, &batch_path)
+    );
+    assert!(
+        gap(&stale, &batch_path) > 0.1,
+        "the fresh statistics already fit: {}",
+        gap(&stale, &batch_path)
+    );
+
+    // The statistics are replaced whole, not averaged into the old ones: starting from
+    // statistics of other data gives the same bits.
+    let halves = || [x.clone().narrow(0, 0, 2), x.clone().narrow(0, 2, 2)];
+    let from_fresh = values(
+        fresh
+            .clone()
+            .recalibrate_batch_norm(halves())
+            .forward(x.clone()),
+    );
+    let from_other = fresh
+        .clone()
+        .recalibrate_batch_norm([other])
+        .recalibrate_batch_norm(halves());
+    assert_eq!(from_fresh, values(from_other.forward(x.clone())));
+    // Inference mode, weights untouched: a second forward pass changes nothing.
+    assert_eq!(from_fresh, values(from_other.forward(x.clone())));
+    assert_eq!(from_other.head_weight_values(), weights);
+
+    // Without batch norm there is nothing to recalibrate.
+    assert!(!GeneratorConfig::new(vec![4, 8]).init(&dev).has_batch_norm());
+    assert!(from_other.has_batch_norm());
+}

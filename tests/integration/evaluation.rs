@@ -76,6 +76,7 @@ fn detector_settings_reach_opencv_and_spare_the_reference_row() {
     let more = DetectorSettings {
         orb_features: 2000,
         sift_contrast_threshold: 0.01,
+        ..DetectorSettings::default()
     };
     for detector in [Detector::Orb, Detector::Sift] {
         let base = detect(detector, &img).unwrap().len();
@@ -86,6 +87,42 @@ fn detector_settings_reach_opencv_and_spare_the_reference_row() {
             detector.name()
         );
     }
+    // A smaller patch shrinks ORB's border: keypoints where the default finds none, the same
+    // keypoints as OpenCV's ORB of that patch size and border.
+    let small = DetectorSettings {
+        orb_patch_size: 15,
+        ..DetectorSettings::default()
+    };
+    let ours = detect_with(Detector::Orb, &small, &img).unwrap();
+    let mut orb = ORB::create(
+        500,
+        1.2,
+        8,
+        15,
+        0,
+        2,
+        opencv::features2d::ORB_ScoreType::HARRIS_SCORE,
+        15,
+        20,
+    )
+    .unwrap();
+    let (mut keypoints, mut descriptors) = (Vector::<KeyPoint>::new(), Mat::default());
+    orb.detect_and_compute_def(&mat, &Mat::default(), &mut keypoints, &mut descriptors)
+        .unwrap();
+    assert_eq!(ours.len(), keypoints.len());
+    let (w, h) = (img.width() as f32, img.height() as f32);
+    let near_border = |f: &commonrep_eval::matching::Features| {
+        f.keypoints
+            .iter()
+            .filter(|k| {
+                let p = k.pt();
+                p.x < 31.0 || p.y < 31.0 || p.x > w - 32.0 || p.y > h - 32.0
+            })
+            .count()
+    };
+    let default_orb = detect_with(Detector::Orb, &DetectorSettings::default(), &img).unwrap();
+    assert_eq!(near_border(&default_orb), 0);
+    assert!(near_border(&ours) > 0);
     assert_eq!(
         Row::ImageVsImage.detector_settings(&more),
         DetectorSettings::default()
@@ -109,6 +146,10 @@ fn detector_settings_reach_opencv_and_spare_the_reference_row() {
         },
         DetectorSettings {
             sift_contrast_threshold: 0.0,
+            ..DetectorSettings::default()
+        },
+        DetectorSettings {
+            orb_patch_size: 5,
             ..DetectorSettings::default()
         },
     ] {
@@ -633,4 +674,50 @@ fn a_data_override_is_tested_on_all_its_frames_by_default() {
     );
     assert_ok(&o);
     assert_eq!(read_json(&localised.join("report.json"))["frames"], "0..2");
+}
+
+#[test]
+fn batch_norm_adaptation_is_reported_and_refused_without_batch_norm() {
+    let dir = tempfile::tempdir().unwrap();
+    let plain = tiny_run(dir.path(), "common_edges", 2);
+    let refused = dir.path().join("refused");
+    let o = report_cli(
+        "eval",
+        &plain,
+        &refused,
+        &["--pairs", "2", "--adapt-batch-norm"],
+    );
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--adapt-batch-norm needs networks with batch norm"),
+        "{err}"
+    );
+    assert!(!refused.exists());
+
+    let dir2 = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir2.path(), "common_edges", 2);
+    let normed = dir2.path().join("run");
+    assert_ok(&train_cli(
+        &config,
+        &normed,
+        &["--set", "model.batch_norm=true"],
+    ));
+    let mut reports = Vec::new();
+    for extra in [&[][..], &["--adapt-batch-norm"][..]] {
+        let out = dir2.path().join(format!("report{}", reports.len()));
+        let mut args = vec!["--pairs", "2"];
+        args.extend_from_slice(extra);
+        assert_ok(&report_cli("eval", &normed, &out, &args));
+        reports.push((
+            read_json(&out.join("report.json")),
+            std::fs::read_to_string(out.join("report.md")).unwrap(),
+        ));
+    }
+    assert_eq!(reports[0].0["adapt_batch_norm"], false);
+    assert!(reports[0].1.contains("batch norm statistics: the run's"));
+    assert_eq!(reports[1].0["adapt_batch_norm"], true);
+    assert!(reports[1]
+        .1
+        .contains("recomputed from the inputs of these 6 test frames"));
 }

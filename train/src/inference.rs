@@ -78,8 +78,56 @@ impl Run {
     /// the same CRs as one `generate` each, as the networks in inference mode treat every
     /// sample on its own, in fewer and larger products.
     pub fn generate_batch(&self, inputs: &[&ImageF32], image_side: bool) -> Result<Vec<ImageF32>> {
-        let Some(first) = inputs.first() else {
+        if inputs.is_empty() {
             return Ok(Vec::new());
+        }
+        let x = self.input_tensor(inputs)?;
+        let [_, _, h, w] = x.dims();
+        let pixels = h * w;
+        let data = self.backend.run(|| {
+            let (image, depth) = self.network.generators();
+            let cr = if image_side {
+                image.forward(x)
+            } else {
+                depth.forward(x)
+            };
+            cr.try_into_vec_as::<f32>()
+                .map_err(|e| TrainError::Model(format!("{e:?}")))
+        })?;
+        data.chunks_exact(pixels)
+            .map(|one| Ok(ImageF32::from_vec(w as u32, h as u32, one.to_vec())?))
+            .collect()
+    }
+
+    /// Replaces the networks' batch norm statistics, the training's moving averages, by the
+    /// exact statistics of these inputs: grey images for the image network, encoded depth maps
+    /// for the depth network, each list of one size (test-time adaptation to new data; no
+    /// weight changes, and the two sensors' inputs are not paired). An error if the networks
+    /// have no batch norm or a list is empty.
+    pub fn recalibrate_batch_norm(
+        &mut self,
+        images: &[&ImageF32],
+        depths: &[&ImageF32],
+    ) -> Result<()> {
+        if !self.network.has_batch_norm() {
+            return Err(TrainError::Model(
+                "the run's networks have no batch norm whose statistics could be recalibrated"
+                    .into(),
+            ));
+        }
+        let image_batches = self.input_batches(images)?;
+        let depth_batches = self.input_batches(depths)?;
+        let network = self.network.clone();
+        self.network = self
+            .backend
+            .run(|| network.recalibrate_batch_norm(image_batches, depth_batches));
+        Ok(())
+    }
+
+    /// Inputs of one size, at least one, as one `[n, 1, h, w]` tensor on the run's device.
+    fn input_tensor(&self, inputs: &[&ImageF32]) -> Result<Tensor<4>> {
+        let Some(first) = inputs.first() else {
+            return Err(TrainError::Model("an empty batch of CR inputs".into()));
         };
         let (w, h) = (first.width, first.height);
         let multiple = self.size_multiple();
@@ -101,22 +149,22 @@ impl Run {
         for input in inputs {
             data.extend_from_slice(&input.data);
         }
-        let x = Tensor::<4>::from_data(
+        Ok(Tensor::<4>::from_data(
             TensorData::new(data, [inputs.len(), 1, h as usize, w as usize]),
             &self.device,
-        );
-        let data = self.backend.run(|| {
-            let (image, depth) = self.network.generators();
-            let cr = if image_side {
-                image.forward(x)
-            } else {
-                depth.forward(x)
-            };
-            cr.try_into_vec_as::<f32>()
-                .map_err(|e| TrainError::Model(format!("{e:?}")))
-        })?;
-        data.chunks_exact(pixels)
-            .map(|one| Ok(ImageF32::from_vec(w, h, one.to_vec())?))
+        ))
+    }
+
+    /// Inputs of one size as tensors of at most [`INFER_BATCH`] samples.
+    fn input_batches(&self, inputs: &[&ImageF32]) -> Result<Vec<Tensor<4>>> {
+        if inputs.is_empty() {
+            return Err(TrainError::Model(
+                "no inputs to compute statistics from".into(),
+            ));
+        }
+        inputs
+            .chunks(INFER_BATCH)
+            .map(|chunk| self.input_tensor(chunk))
             .collect()
     }
 

@@ -119,6 +119,35 @@ impl Network {
         }
     }
 
+    /// Whether the generators have batch norm (whose statistics
+    /// [`recalibrate_batch_norm`](Self::recalibrate_batch_norm) replaces).
+    pub fn has_batch_norm(&self) -> bool {
+        let (image, depth) = self.generators();
+        image.has_batch_norm() || depth.has_batch_norm()
+    }
+
+    /// Both generators' batch norm statistics recomputed, the image generator's from
+    /// `image_batches` and the depth generator's from `depth_batches` (each sensor on its own:
+    /// no pairing between them is used), in inference mode.
+    pub fn recalibrate_batch_norm(
+        self,
+        image_batches: impl IntoIterator<Item = Tensor<4>>,
+        depth_batches: impl IntoIterator<Item = Tensor<4>>,
+    ) -> Network {
+        match self {
+            Network::DoubleSiamese(mut m) => {
+                m.image = m.image.recalibrate_batch_norm(image_batches);
+                m.depth = m.depth.recalibrate_batch_norm(depth_batches);
+                Network::DoubleSiamese(m)
+            }
+            Network::CommonEdges(mut m) => {
+                m.image = m.image.recalibrate_batch_norm(image_batches);
+                m.depth = m.depth.recalibrate_batch_norm(depth_batches);
+                Network::CommonEdges(m)
+            }
+        }
+    }
+
     /// The image and depth generators.
     pub fn generators(&self) -> (&commonrep_model::Generator, &commonrep_model::Generator) {
         match self {

@@ -73,6 +73,9 @@ pub struct EvalOptions {
     /// Also match each CR against the other sensor's own softened edges (no learning on that
     /// side).
     pub one_side_fixed: bool,
+    /// Test-time adaptation: replace the networks' batch norm statistics by those of the test
+    /// frames' own inputs (each sensor on its own, no pairing, no weight change) before scoring.
+    pub adapt_batch_norm: bool,
 }
 
 impl Default for EvalOptions {
@@ -89,6 +92,7 @@ impl Default for EvalOptions {
             local_map: None,
             target_checks: false,
             one_side_fixed: false,
+            adapt_batch_norm: false,
         }
     }
 }
@@ -177,7 +181,7 @@ fn match_drawing(
 /// The report's sentence on the detector settings.
 fn settings_sentence(settings: &DetectorSettings) -> String {
     if settings.is_default() {
-        "Detectors: OpenCV's defaults on every row (ORB 500 features, SIFT contrast threshold 0.04).".into()
+        "Detectors: OpenCV's defaults on every row (ORB 500 features, ORB patch size 31, SIFT contrast threshold 0.04).".into()
     } else {
         format!(
             "Detectors: {settings} on every CR, baseline and control row; OpenCV's defaults on the image-vs-image row."
@@ -195,7 +199,14 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         });
     }
     options.detector_settings.check()?;
-    let run = Run::open(run_dir, options.backend)?;
+    let mut run = Run::open(run_dir, options.backend)?;
+    if options.adapt_batch_norm && !run.network.has_batch_norm() {
+        return Err(EvalError::Option {
+            option: "adapt_batch_norm",
+            why: "needs networks with batch norm (`model.batch_norm = true`); this run's have none"
+                .into(),
+        });
+    }
     let (split, split_label) = match (options.training_source, &options.data) {
         (Some(_), Some(_)) => return Err(EvalError::Conflict("training_source", "data")),
         (Some(k), None) => (
@@ -242,6 +253,17 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             gap: options.gap,
         });
     }
+    let batch_norm = if options.adapt_batch_norm {
+        let images: Vec<&ImageF32> = prepared.iter().map(|p| &p.image).collect();
+        let depths: Vec<&ImageF32> = prepared.iter().map(|p| &p.depth).collect();
+        run.recalibrate_batch_norm(&images, &depths)?;
+        format!(
+            "recomputed from the inputs of these {} test frames, each sensor on its own (test-time adaptation)",
+            prepared.len()
+        )
+    } else {
+        "the run's, from training".to_string()
+    };
     let canny = data.canny.params();
     let target = data.target.params();
     let mut frames = Vec::with_capacity(prepared.len());
@@ -297,7 +319,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     let commit = commit();
     let table = markdown_table(&rows);
     let markdown = format!(
-        "# commonrep evaluation\n\n{}, {pairs} pairs of frames t and t+{} ({pairs_asked}) from {} frames {range} ({split_label}), on {}; depth input: {depth_input}.\n\n{table}\n\
+        "# commonrep evaluation\n\n{}, {pairs} pairs of frames t and t+{} ({pairs_asked}) from {} frames {range} ({split_label}), on {}; depth input: {depth_input}; batch norm statistics: {batch_norm}.\n\n{table}\n\
          Distances are mean descriptor distances of the cross-checked matches divided by the image-vs-image row's (paper table 1). \
          Reprojection error: mean over RANSAC inliers under the fitted model (homography for t vs t, fundamental matrix for t vs t+k), 3 px threshold. \
          Ground-truth error: pixel distance for t vs t; for t vs t+k the depth-side keypoint lifted with its depth, moved with the relative pose and projected (only where poses are known). \
@@ -324,7 +346,9 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             ("gap", options.gap.into()),
             ("local_map_radius", data.local_map.radius.into()),
             ("local_map_own_scan", data.local_map.own_scan.into()),
+            ("adapt_batch_norm", options.adapt_batch_norm.into()),
             ("orb_features", settings.orb_features.into()),
+            ("orb_patch_size", settings.orb_patch_size.into()),
             (
                 "sift_contrast_threshold",
                 settings.sift_contrast_threshold.into(),

@@ -774,6 +774,10 @@ pub fn write_report(
                 options.detector_settings.orb_features.into(),
             ),
             (
+                "orb_patch_size",
+                options.detector_settings.orb_patch_size.into(),
+            ),
+            (
                 "sift_contrast_threshold",
                 options.detector_settings.sift_contrast_threshold.into(),
             ),
@@ -982,7 +986,10 @@ fn detector_text(options: &LocalizeOptions) -> String {
     let settings = &options.detector_settings;
     match options.detector {
         _ if settings.is_default() => options.detector.name().to_string(),
-        crate::matching::Detector::Orb => format!("ORB ({} features)", settings.orb_features),
+        crate::matching::Detector::Orb => format!(
+            "ORB ({} features, patch size {})",
+            settings.orb_features, settings.orb_patch_size
+        ),
         crate::matching::Detector::Sift => format!(
             "SIFT (contrast threshold {})",
             settings.sift_contrast_threshold
