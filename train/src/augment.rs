@@ -43,6 +43,65 @@ pub struct Augmentation {
     /// Noise standard deviation and the seed of its pixels (0: off).
     noise: f32,
     noise_seed: u64,
+    /// A shadow cast over the sample's image, if it gets one.
+    shadow: Option<Shadow>,
+}
+
+/// Plane waves whose sum decides where a cast shadow lies.
+const SHADOW_WAVES: usize = 4;
+/// Wavelengths of the shadow's waves, sample pixels: blotches from foliage size to a
+/// building's.
+const SHADOW_WAVELENGTHS: [f64; 2] = [12.0, 96.0];
+/// The light a shadow keeps: shadow edges as strong as real ones in KITTI's street scenes.
+const SHADOW_LIGHT: [f64; 2] = [0.3, 0.7];
+/// Width of the shadow's edge in units of the wave sum: a penumbra of one or two pixels.
+const SHADOW_SOFTNESS: f32 = 0.1;
+
+/// A shadow cast over a sample's image, with no counterpart in its depth or target: the
+/// region where a sum of random plane waves exceeds a threshold, darkened. Its edges are
+/// image edges that are no depth edges, the kind the image network must learn to leave out.
+#[derive(Debug, Clone, PartialEq)]
+struct Shadow {
+    /// Each wave's wave vector (radians per sample pixel, x and y) and phase.
+    waves: [(f32, f32, f32); SHADOW_WAVES],
+    /// The wave sum's mean above which a pixel is in shadow, in [-0.3, 0.3].
+    threshold: f32,
+    /// The factor of the intensities in full shadow.
+    light: f32,
+}
+
+impl Shadow {
+    fn draw(r: &mut SplitMix64) -> Shadow {
+        let waves = std::array::from_fn(|_| {
+            let [lo, hi] = SHADOW_WAVELENGTHS;
+            let k = std::f64::consts::TAU / r.uniform(lo, hi);
+            let theta = r.uniform(0.0, std::f64::consts::PI);
+            let phase = r.uniform(0.0, std::f64::consts::TAU);
+            (
+                (k * theta.cos()) as f32,
+                (k * theta.sin()) as f32,
+                phase as f32,
+            )
+        });
+        Shadow {
+            waves,
+            threshold: r.uniform(-0.3, 0.3) as f32,
+            light: r.uniform(SHADOW_LIGHT[0], SHADOW_LIGHT[1]) as f32,
+        }
+    }
+
+    /// The factor of the intensity at sample pixel (`x`, `y`): 1 in light, `light` in shadow.
+    fn factor(&self, x: usize, y: usize) -> f32 {
+        let (x, y) = (x as f32, y as f32);
+        let sum: f32 = self
+            .waves
+            .iter()
+            .map(|&(kx, ky, phase)| (kx * x + ky * y + phase).cos())
+            .sum();
+        let shade =
+            ((sum / SHADOW_WAVES as f32 - self.threshold) / SHADOW_SOFTNESS + 0.5).clamp(0.0, 1.0);
+        1.0 - shade * (1.0 - self.light)
+    }
 }
 
 /// Pixel `i` of a sample row, mirrored when flipping.
@@ -90,6 +149,8 @@ impl Augmentation {
             1.0
         };
         let noise_seed = if augment.noise > 0.0 { r.next_u64() } else { 0 };
+        let shadow = (augment.shadows > 0.0 && r.next_f64() < augment.shadows as f64)
+            .then(|| Shadow::draw(r));
         Augmentation {
             x0,
             y0,
@@ -102,6 +163,7 @@ impl Augmentation {
             gamma,
             noise: augment.noise,
             noise_seed,
+            shadow,
         }
     }
 
@@ -176,14 +238,18 @@ impl Augmentation {
         Ok(())
     }
 
-    /// Appends the sample of the camera image `grey`, jittered: gamma, then gain and offset,
-    /// then noise, clamped to [0, 1].
+    /// Appends the sample of the camera image `grey`, jittered: a cast shadow (on the light,
+    /// before the camera's response), gamma, then gain and offset, then noise, clamped to
+    /// [0, 1].
     pub fn cut_image(&self, grey: &ImageF32, out: &mut Vec<f32>) -> Result<()> {
         let start = out.len();
         self.cut(grey, out, Resample::Bilinear)?;
         let mut noise = (self.noise > 0.0).then(|| SplitMix64::new(self.noise_seed));
-        for v in &mut out[start..] {
+        for (i, v) in out[start..].iter_mut().enumerate() {
             let mut x = *v;
+            if let Some(shadow) = &self.shadow {
+                x *= shadow.factor(i % self.cw, i / self.cw);
+            }
             if self.gamma != 1.0 {
                 x = x.max(0.0).powf(self.gamma);
             }
@@ -353,5 +419,56 @@ mod tests {
         }
         assert!(gammas.iter().all(|g| (0.5..=2.0).contains(g)));
         assert!(gammas.iter().any(|&g| g < 0.9) && gammas.iter().any(|&g| g > 1.1));
+    }
+
+    #[test]
+    fn shadows_darken_only_the_image_in_soft_edged_regions_reproducibly() {
+        let augment = AugmentConfig {
+            shadows: 1.0,
+            ..AugmentConfig::default()
+        };
+        let (w, h) = (64usize, 48usize);
+        let grey = ImageF32::from_vec(w as u32, h as u32, vec![0.8; w * h]).unwrap();
+        let mut r = SplitMix64::new(5);
+        let mut shaded_shares = Vec::new();
+        for _ in 0..20 {
+            let a = Augmentation::draw(&mut r, &augment, w, h);
+            let (mut out, mut again, mut depth) = (Vec::new(), Vec::new(), Vec::new());
+            a.cut_image(&grey, &mut out).unwrap();
+            a.cut_image(&grey, &mut again).unwrap();
+            assert_eq!(out, again);
+            // The depth (and the target) are cut as without shadows.
+            a.cut(&grey, &mut depth, Resample::Nearest).unwrap();
+            assert!(depth.iter().all(|&v| v == 0.8));
+            let light = a.shadow.as_ref().unwrap().light;
+            assert!((0.3..=0.7).contains(&light));
+            // Light keeps the intensity, full shadow scales it by `light`, the edge between.
+            assert!(out
+                .iter()
+                .all(|&v| v <= 0.8 + 1e-6 && v >= 0.8 * light - 1e-6));
+            let shaded = out.iter().filter(|&&v| v < 0.8 * light + 1e-4).count();
+            shaded_shares.push(shaded as f64 / out.len() as f64);
+            let edge = out
+                .iter()
+                .filter(|&&v| v > 0.8 * light + 1e-4 && v < 0.8 - 1e-4)
+                .count();
+            assert!(
+                edge < out.len() / 3,
+                "{edge} of {} pixels on a shadow edge",
+                out.len()
+            );
+        }
+        // Some samples mostly lit, some mostly shaded, most a mix.
+        assert!(shaded_shares.iter().any(|&s| s < 0.3) && shaded_shares.iter().any(|&s| s > 0.5));
+        // Off, nothing is drawn: the next draws are those of a config without the option.
+        let (mut a, mut b) = (SplitMix64::new(9), SplitMix64::new(9));
+        let off = AugmentConfig {
+            shadows: 0.0,
+            ..augment.clone()
+        };
+        let plain = Augmentation::draw(&mut a, &AugmentConfig::default(), w, h);
+        assert_eq!(Augmentation::draw(&mut b, &off, w, h), plain);
+        assert_eq!(a.next_u64(), b.next_u64());
+        assert!(plain.shadow.is_none());
     }
 }

@@ -218,6 +218,11 @@ pub struct AugmentConfig {
     /// (0: off).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub noise: f32,
+    /// Probability that a sample's image gets a cast shadow (a random, soft-edged region
+    /// darkened to 30-70 % of its light) that its depth and target do not show: image edges
+    /// the image network must learn are no depth edges (0: off).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub shadows: f32,
 }
 
 fn is_zero(v: &f32) -> bool {
@@ -237,6 +242,7 @@ impl AugmentConfig {
             || self.zoom.is_some()
             || self.gamma > 0.0
             || self.noise > 0.0
+            || self.shadows > 0.0
     }
 }
 
@@ -879,6 +885,12 @@ impl TrainConfig {
             return bad(
                 "data.augment.noise",
                 format!("{} is not in [0, 0.2]", a.noise),
+            );
+        }
+        if !(0.0..=1.0).contains(&a.shadows) {
+            return bad(
+                "data.augment.shadows",
+                format!("{} is not a probability in [0, 1]", a.shadows),
             );
         }
         let s = &self.data.sampler;
