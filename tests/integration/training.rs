@@ -581,8 +581,23 @@ fn source_lists_and_one_source_do_not_mix() {
         (&edges_text, "data.augment.gamma=1.5", "data.augment.gamma"),
         (&edges_text, "data.augment.noise=-0.1", "data.augment.noise"),
         (
+            &edges_text,
+            "data.augment.shadows=1.5",
+            "data.augment.shadows",
+        ),
+        (
+            &edges_text,
+            "data.augment.shadows=-0.1",
+            "data.augment.shadows",
+        ),
+        (
             &text,
             "data.augment.noise=0.01",
+            "`common_edges` training only",
+        ),
+        (
+            &text,
+            "data.augment.shadows=0.5",
             "`common_edges` training only",
         ),
     ] {
@@ -597,10 +612,12 @@ fn source_lists_and_one_source_do_not_mix() {
             "data.augment.zoom=[1.0, 2.0]".to_string(),
             "data.augment.gamma=0.3".to_string(),
             "data.augment.noise=0.02".to_string(),
+            "data.augment.shadows=0.5".to_string(),
         ],
     )
     .unwrap();
     assert_eq!(augmented.data.augment.zoom, Some([1.0, 2.0]));
+    assert_eq!(augmented.data.augment.shadows, 0.5);
     let none = text.replace("validation_frames = \"18..24\"\n", "");
     let e = TrainConfig::from_toml_str(&none, &[])
         .unwrap_err()

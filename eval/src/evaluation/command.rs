@@ -181,7 +181,7 @@ fn match_drawing(
 /// The report's sentence on the detector settings.
 fn settings_sentence(settings: &DetectorSettings) -> String {
     if settings.is_default() {
-        "Detectors: OpenCV's defaults on every row (ORB 500 features, ORB patch size 31, SIFT contrast threshold 0.04).".into()
+        format!("Detectors: OpenCV's defaults on every row ({settings}).")
     } else {
         format!(
             "Detectors: {settings} on every CR, baseline and control row; OpenCV's defaults on the image-vs-image row."
