@@ -319,6 +319,13 @@ pub struct EvalArgs {
     /// frames' inputs (each sensor on its own; no pairing, no weight change) before scoring.
     #[arg(long)]
     pub adapt_batch_norm: bool,
+    /// Average the CRs with those of another run (repeatable): an ensemble of independently
+    /// trained networks whose inputs are prepared alike.
+    #[arg(long, value_name = "RUN")]
+    pub ensemble: Vec<PathBuf>,
+    /// Average each CR with the mirrored CR of the mirrored input (test-time flip averaging).
+    #[arg(long)]
+    pub flip_average: bool,
     #[command(flatten)]
     pub detectors: DetectorArgs,
     #[arg(long, default_value = "flex")]
@@ -367,6 +374,8 @@ impl EvalArgs {
             target_checks: self.target_checks,
             one_side_fixed: self.one_side_fixed,
             adapt_batch_norm: self.adapt_batch_norm,
+            ensemble: self.ensemble.clone(),
+            flip_average: self.flip_average,
             // The own-scan flag alone still asks for a map, so that it is refused, not ignored.
             local_map: (self.local_map_radius.is_some() || self.local_map_without_own_scan).then(
                 || commonrep_train::config::LocalMapConfig {

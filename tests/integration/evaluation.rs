@@ -677,6 +677,56 @@ fn a_data_override_is_tested_on_all_its_frames_by_default() {
 }
 
 #[test]
+fn an_ensemble_and_flip_averaging_are_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir.path(), "common_edges", 2);
+    let (first, second) = (dir.path().join("a"), dir.path().join("b"));
+    assert_ok(&train_cli(&config, &first, &[]));
+    assert_ok(&train_cli(&config, &second, &["--set", "training.seed=3"]));
+    let plain = dir.path().join("plain");
+    assert_ok(&report_cli("eval", &first, &plain, &["--pairs", "2"]));
+    let json = read_json(&plain.join("report.json"));
+    assert_eq!(json["ensemble"], serde_json::json!([]));
+    assert_eq!(json["flip_average"], false);
+    assert!(std::fs::read_to_string(plain.join("report.md"))
+        .unwrap()
+        .contains("CRs: the run's networks."));
+
+    let averaged = dir.path().join("averaged");
+    let member = second.to_str().unwrap();
+    assert_ok(&report_cli(
+        "eval",
+        &first,
+        &averaged,
+        &["--pairs", "2", "--ensemble", member, "--flip-average"],
+    ));
+    let json = read_json(&averaged.join("report.json"));
+    assert_eq!(json["ensemble"], serde_json::json!([member]));
+    assert_eq!(json["flip_average"], true);
+    let md = std::fs::read_to_string(averaged.join("report.md")).unwrap();
+    assert!(
+        md.contains(&format!(
+            "CRs: the mean of 2 runs' networks (this run and {member}), each averaged with its \
+             mirrored input's mirrored CR."
+        )),
+        "{md}"
+    );
+
+    let missing = dir.path().join("missing");
+    let refused = dir.path().join("refused");
+    let o = report_cli(
+        "eval",
+        &first,
+        &refused,
+        &["--pairs", "2", "--ensemble", missing.to_str().unwrap()],
+    );
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("missing"), "{err}");
+    assert!(!refused.exists());
+}
+
+#[test]
 fn batch_norm_adaptation_is_reported_and_refused_without_batch_norm() {
     let dir = tempfile::tempdir().unwrap();
     let plain = tiny_run(dir.path(), "common_edges", 2);

@@ -865,6 +865,105 @@ fn a_batch_of_inputs_gives_the_crs_of_one_input_at_a_time() {
     assert!(run.generate_batch(&[], true).unwrap().is_empty());
 }
 
+/// An input with structure in both directions, so that a mirror changes it.
+fn lopsided_input(seed: usize, width: u32, height: u32) -> commonrep_data::ImageF32 {
+    let w = width as usize;
+    let data = (0..w * height as usize)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            (((x * x + 3 * y + seed * 11) % 53) as f32 / 52.0) * if x < 20 { 0.4 } else { 1.0 }
+        })
+        .collect();
+    commonrep_data::ImageF32::from_vec(width, height, data).unwrap()
+}
+
+fn mirrored(image: &commonrep_data::ImageF32) -> commonrep_data::ImageF32 {
+    let (w, h) = (image.width as usize, image.height as usize);
+    let data = (0..w * h)
+        .map(|i| image.data[(i / w) * w + (w - 1 - i % w)])
+        .collect();
+    commonrep_data::ImageF32::from_vec(image.width, image.height, data).unwrap()
+}
+
+#[test]
+fn an_ensemble_averages_its_members_crs_and_refuses_other_inputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir.path(), "common_edges", 2);
+    let (first, second) = (dir.path().join("a"), dir.path().join("b"));
+    assert_ok(&train_cli(&config, &first, &[]));
+    assert_ok(&train_cli(&config, &second, &["--set", "training.seed=8"]));
+    let input = lopsided_input(0, 64, 32);
+    for image_side in [true, false] {
+        let a = Run::open(&first, Backend::Flex).unwrap();
+        let b = Run::open(&second, Backend::Flex).unwrap();
+        let (cr_a, cr_b) = (
+            a.generate(&input, image_side).unwrap(),
+            b.generate(&input, image_side).unwrap(),
+        );
+        assert!(
+            max_difference(&cr_a.data, &cr_b.data) > 1e-3,
+            "the seeds agree"
+        );
+
+        // An ensemble's CR is the members' mean; a run with itself is the run alone.
+        let mut pair = Run::open(&first, Backend::Flex).unwrap();
+        pair.add_member(&second).unwrap();
+        assert_eq!(pair.ensemble_size(), 2);
+        let mean: Vec<f32> = cr_a
+            .data
+            .iter()
+            .zip(&cr_b.data)
+            .map(|(x, y)| (x + y) / 2.0)
+            .collect();
+        let worst = max_difference(&pair.generate(&input, image_side).unwrap().data, &mean);
+        assert!(worst < 1e-6, "the ensemble's CR is off the mean by {worst}");
+        let mut twice = Run::open(&first, Backend::Flex).unwrap();
+        twice.add_member(&first).unwrap();
+        assert_eq!(twice.generate(&input, image_side).unwrap().data, cr_a.data);
+    }
+
+    // A member whose inputs are prepared otherwise is refused, naming it and the setting.
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join(SHIPPED_WEIGHTS);
+    let mut run = Run::open(&first, Backend::Flex).unwrap();
+    let e = run.add_member(&shipped).unwrap_err().to_string();
+    assert!(e.contains("synth_pretrain_kitti"), "{e}");
+    assert!(
+        e.contains("its data.width is 496, the first run's is 64"),
+        "{e}"
+    );
+    assert_eq!(run.ensemble_size(), 1);
+}
+
+#[test]
+fn flip_averaging_is_mirror_equivariant_and_the_mean_of_both_passes() {
+    // The shipped weights: a tiny run's CR after a few steps can be constant, which no mirror
+    // changes.
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join(SHIPPED_WEIGHTS);
+    let a = Run::open(&shipped, Backend::Flex).unwrap();
+    let input = lopsided_input(1, 496, 144);
+    for image_side in [true, false] {
+        let cr_a = a.generate(&input, image_side).unwrap();
+        // Flip averaging: the CR of the mirrored input is exactly the mirrored CR, and it is
+        // the mean of the plain CR and the mirrored input's mirrored CR.
+        let mut flipped = Run::open(&shipped, Backend::Flex).unwrap();
+        flipped.set_flip_average(true);
+        assert!(flipped.flip_average());
+        let cr = flipped.generate(&input, image_side).unwrap();
+        let of_mirror = flipped.generate(&mirrored(&input), image_side).unwrap();
+        assert_eq!(mirrored(&of_mirror).data, cr.data);
+        let back = mirrored(&a.generate(&mirrored(&input), image_side).unwrap());
+        let mean: Vec<f32> = cr_a
+            .data
+            .iter()
+            .zip(&back.data)
+            .map(|(x, y)| (x + y) / 2.0)
+            .collect();
+        assert!(max_difference(&cr.data, &mean) < 1e-6);
+        let spread = max_difference(&cr.data, &cr_a.data);
+        assert!(spread > 1e-5, "flip averaging changed nothing: {spread}");
+    }
+}
+
 /// The names the code writes for a choice (`key()`, `Display`) are the names the config reads
 /// (serde's): the prepared-frame cache is keyed by the former, so a drift between them would
 /// silently invalidate or, worse, confuse caches.

@@ -33,6 +33,37 @@ pub struct Run {
     pub device: Device,
     /// The backend the device belongs to.
     pub backend: Backend,
+    /// Further runs' networks whose CRs are averaged with this run's (an ensemble).
+    members: Vec<Network>,
+    /// Average each CR with the mirrored CR of the mirrored input (test-time flip averaging).
+    flip_average: bool,
+}
+
+/// Whether two runs prepare their networks' inputs alike, so that their CRs of one frame can be
+/// averaged: the first setting they differ in, with both values.
+fn input_mismatch(a: &TrainConfig, b: &TrainConfig) -> Option<(&'static str, String, String)> {
+    let (a, b) = (&a.data, &b.data);
+    let keys: [(&'static str, String, String); 6] = [
+        ("data.width", a.width.to_string(), b.width.to_string()),
+        ("data.height", a.height.to_string(), b.height.to_string()),
+        (
+            "data.depth_encoding",
+            format!("{:?}", a.depth_encoding),
+            format!("{:?}", b.depth_encoding),
+        ),
+        (
+            "data.min_depth",
+            a.min_depth.to_string(),
+            b.min_depth.to_string(),
+        ),
+        (
+            "data.max_depth",
+            a.max_depth.to_string(),
+            b.max_depth.to_string(),
+        ),
+        ("data.densify", a.densify.to_string(), b.densify.to_string()),
+    ];
+    keys.into_iter().find(|(_, x, y)| x != y)
 }
 
 impl Run {
@@ -51,7 +82,60 @@ impl Run {
             network: network.valid(),
             device,
             backend,
+            members: Vec::new(),
+            flip_average: false,
         })
+    }
+
+    /// Adds another run's networks to an ensemble: every CR becomes the mean of the members'
+    /// CRs. Its inputs must be prepared as this run's (size, depth encoding and range,
+    /// densification); an error naming both runs otherwise.
+    pub fn add_member(&mut self, run_dir: &Path) -> Result<()> {
+        let other = Run::open(run_dir, self.backend)?;
+        if let Some((key, mine, theirs)) = input_mismatch(&self.config, &other.config) {
+            return Err(TrainError::Checkpoint {
+                path: run_dir.to_path_buf(),
+                message: format!(
+                    "cannot join the ensemble: its {key} is {theirs}, the first run's is {mine}"
+                ),
+            });
+        }
+        if other.size_multiple() != self.size_multiple() {
+            return Err(TrainError::Checkpoint {
+                path: run_dir.to_path_buf(),
+                message: format!(
+                    "cannot join the ensemble: its networks take sides in multiples of {}, the \
+                     first run's in multiples of {}",
+                    other.size_multiple(),
+                    self.size_multiple()
+                ),
+            });
+        }
+        self.members.push(other.network);
+        Ok(())
+    }
+
+    /// Whether every network of the run (and of its ensemble) has batch norm.
+    pub fn has_batch_norm(&self) -> bool {
+        std::iter::once(&self.network)
+            .chain(&self.members)
+            .all(Network::has_batch_norm)
+    }
+
+    /// How many runs' networks make each CR (1 without an ensemble).
+    pub fn ensemble_size(&self) -> usize {
+        1 + self.members.len()
+    }
+
+    /// Test-time flip averaging: each CR becomes the mean of the network's CR and the mirrored
+    /// CR of the mirrored input (the networks trained on mirrored crops).
+    pub fn set_flip_average(&mut self, on: bool) {
+        self.flip_average = on;
+    }
+
+    /// Whether CRs are flip-averaged.
+    pub fn flip_average(&self) -> bool {
+        self.flip_average
     }
 
     fn size(&self) -> (u32, u32) {
@@ -84,14 +168,24 @@ impl Run {
         let x = self.input_tensor(inputs)?;
         let [_, _, h, w] = x.dims();
         let pixels = h * w;
+        let passes = self.ensemble_size() * if self.flip_average { 2 } else { 1 };
         let data = self.backend.run(|| {
-            let (image, depth) = self.network.generators();
-            let cr = if image_side {
-                image.forward(x)
-            } else {
-                depth.forward(x)
-            };
-            cr.try_into_vec_as::<f32>()
+            let mut sum: Option<Tensor<4>> = None;
+            for network in std::iter::once(&self.network).chain(&self.members) {
+                let (image, depth) = network.generators();
+                let generator = if image_side { image } else { depth };
+                let mut cr = generator.forward(x.clone());
+                if self.flip_average {
+                    cr = cr + generator.forward(x.clone().flip([3])).flip([3]);
+                }
+                sum = Some(match sum {
+                    Some(total) => total + cr,
+                    None => cr,
+                });
+            }
+            let mean = sum.map(|total| total / passes as f32);
+            mean.ok_or_else(|| TrainError::Model("the ensemble has no network".into()))?
+                .try_into_vec_as::<f32>()
                 .map_err(|e| TrainError::Model(format!("{e:?}")))
         })?;
         data.chunks_exact(pixels)
@@ -109,7 +203,7 @@ impl Run {
         images: &[&ImageF32],
         depths: &[&ImageF32],
     ) -> Result<()> {
-        if !self.network.has_batch_norm() {
+        if !self.has_batch_norm() {
             return Err(TrainError::Model(
                 "the run's networks have no batch norm whose statistics could be recalibrated"
                     .into(),
@@ -117,10 +211,20 @@ impl Run {
         }
         let image_batches = self.input_batches(images)?;
         let depth_batches = self.input_batches(depths)?;
-        let network = self.network.clone();
-        self.network = self
-            .backend
-            .run(|| network.recalibrate_batch_norm(image_batches, depth_batches));
+        let networks: Vec<Network> = std::iter::once(&self.network)
+            .chain(&self.members)
+            .cloned()
+            .collect();
+        let mut recalibrated = self.backend.run(|| {
+            networks
+                .into_iter()
+                .map(|n| n.recalibrate_batch_norm(image_batches.clone(), depth_batches.clone()))
+                .collect::<Vec<_>>()
+        });
+        self.members = recalibrated.split_off(1);
+        if let Some(first) = recalibrated.pop() {
+            self.network = first;
+        }
         Ok(())
     }
 

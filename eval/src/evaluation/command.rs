@@ -76,6 +76,12 @@ pub struct EvalOptions {
     /// Test-time adaptation: replace the networks' batch norm statistics by those of the test
     /// frames' own inputs (each sensor on its own, no pairing, no weight change) before scoring.
     pub adapt_batch_norm: bool,
+    /// Further runs whose CRs are averaged with the run's (an ensemble of independently
+    /// trained networks; inputs prepared alike).
+    pub ensemble: Vec<PathBuf>,
+    /// Test-time flip averaging: each CR is the mean of the CR and the mirrored CR of the
+    /// mirrored input.
+    pub flip_average: bool,
 }
 
 impl Default for EvalOptions {
@@ -93,6 +99,8 @@ impl Default for EvalOptions {
             target_checks: false,
             one_side_fixed: false,
             adapt_batch_norm: false,
+            ensemble: Vec::new(),
+            flip_average: false,
         }
     }
 }
@@ -178,6 +186,25 @@ fn match_drawing(
     Ok((drawing, dmatches.len()))
 }
 
+/// The report's words on how each CR is made: the run's networks alone, or averaged over an
+/// ensemble and/or mirrored inputs.
+fn cr_sentence(ensemble: &[PathBuf], flip_average: bool) -> String {
+    let mut how = if ensemble.is_empty() {
+        "CRs: the run's networks".to_string()
+    } else {
+        let others: Vec<String> = ensemble.iter().map(|p| p.display().to_string()).collect();
+        format!(
+            "CRs: the mean of {} runs' networks (this run and {})",
+            ensemble.len() + 1,
+            others.join(", ")
+        )
+    };
+    if flip_average {
+        how.push_str(", each averaged with its mirrored input's mirrored CR");
+    }
+    how
+}
+
 /// The report's sentence on the detector settings.
 fn settings_sentence(settings: &DetectorSettings) -> String {
     if settings.is_default() {
@@ -200,7 +227,11 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     }
     options.detector_settings.check()?;
     let mut run = Run::open(run_dir, options.backend)?;
-    if options.adapt_batch_norm && !run.network.has_batch_norm() {
+    for member in &options.ensemble {
+        run.add_member(member)?;
+    }
+    run.set_flip_average(options.flip_average);
+    if options.adapt_batch_norm && !run.has_batch_norm() {
         return Err(EvalError::Option {
             option: "adapt_batch_norm",
             why: "needs networks with batch norm (`model.batch_norm = true`); this run's have none"
@@ -264,6 +295,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     } else {
         "the run's, from training".to_string()
     };
+    let crs_made = cr_sentence(&options.ensemble, options.flip_average);
     let canny = data.canny.params();
     let target = data.target.params();
     let mut frames = Vec::with_capacity(prepared.len());
@@ -319,7 +351,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     let commit = commit();
     let table = markdown_table(&rows);
     let markdown = format!(
-        "# commonrep evaluation\n\n{}, {pairs} pairs of frames t and t+{} ({pairs_asked}) from {} frames {range} ({split_label}), on {}; depth input: {depth_input}; batch norm statistics: {batch_norm}.\n\n{table}\n\
+        "# commonrep evaluation\n\n{}, {pairs} pairs of frames t and t+{} ({pairs_asked}) from {} frames {range} ({split_label}), on {}; depth input: {depth_input}; batch norm statistics: {batch_norm}; {crs_made}.\n\n{table}\n\
          Distances are mean descriptor distances of the cross-checked matches divided by the image-vs-image row's (paper table 1). \
          Reprojection error: mean over RANSAC inliers under the fitted model (homography for t vs t, fundamental matrix for t vs t+k), 3 px threshold. \
          Ground-truth error: pixel distance for t vs t; for t vs t+k the depth-side keypoint lifted with its depth, moved with the relative pose and projected (only where poses are known). \
@@ -347,6 +379,16 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             ("local_map_radius", data.local_map.radius.into()),
             ("local_map_own_scan", data.local_map.own_scan.into()),
             ("adapt_batch_norm", options.adapt_batch_norm.into()),
+            (
+                "ensemble",
+                options
+                    .ensemble
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .into(),
+            ),
+            ("flip_average", options.flip_average.into()),
             ("orb_features", settings.orb_features.into()),
             ("orb_patch_size", settings.orb_patch_size.into()),
             (
