@@ -111,6 +111,30 @@ pub enum EdgeLoss {
     /// rescaled to a mean of 1 per pixel: unscaled, the edge terms' gradients are about p(1-p)
     /// times the cross term's, and the cross term then holds both networks at one constant.
     BalancedBce,
+    /// The Dice loss, one minus the soft Dice coefficient (Milletari et al. 2016), per sample:
+    /// a false edge costs as much as a missed one relative to the target's edges, where the
+    /// balanced BCE weighs a missed edge pixel about `(1 - b) / b` times a false one (10 times
+    /// at 5 % edges), so that the networks draw thick bands and texture.
+    Dice,
+    /// Dice plus the balanced BCE, equally weighted: crisp boundaries from the Dice term with
+    /// the BCE's per-pixel gradient (Deng et al., "Learning to predict crisp boundaries",
+    /// ECCV 2018).
+    DiceBce,
+}
+
+/// Keeps the Dice coefficient defined on an empty target and an all-zero prediction.
+const DICE_EPSILON: f32 = 1.0;
+
+/// Per-sample Dice loss of `pred` in [0, 1] against a soft `target` in [0, 1]:
+/// `1 - (2 sum(p y) + e) / (sum(p^2) + sum(y^2) + e)` with `e = DICE_EPSILON` (so a sample
+/// without edges whose prediction is empty costs 0). Shape `[batch]`.
+pub fn dice_loss(pred: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    let n = pred.dims()[0];
+    let p = pred.reshape([n as i32, -1]);
+    let y = target.reshape([n as i32, -1]);
+    let overlap = (p.clone() * y.clone()).sum_dim(1) * 2.0 + DICE_EPSILON;
+    let size = (p.clone() * p).sum_dim(1) + (y.clone() * y).sum_dim(1) + DICE_EPSILON;
+    (overlap / size).neg().add_scalar(1.0).reshape([n])
 }
 
 /// Keeps `ln` finite on saturated sigmoid outputs.
@@ -172,6 +196,8 @@ pub fn common_edges_loss_with(
     let edge = |k: Tensor<4>, e: Tensor<4>| match edge_loss {
         EdgeLoss::Norm => distance(k, e, norm).mean(),
         EdgeLoss::BalancedBce => balanced_bce(k, e).mean(),
+        EdgeLoss::Dice => dice_loss(k, e).mean(),
+        EdgeLoss::DiceBce => (dice_loss(k.clone(), e.clone()) + balanced_bce(k, e)).mean(),
     };
     let image_edge = edge(k1, edges.clone());
     let depth_edge = edge(k2, edges);

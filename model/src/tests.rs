@@ -160,6 +160,61 @@ fn common_edges_loss_by_hand() {
 }
 
 #[test]
+fn dice_loss_by_hand_weighs_false_and_missed_edges_alike() {
+    let dev = device();
+    // Overlap 2 * 0.8 + 1 = 2.6 over sizes (0.64 + 0.01 + 0.09 + 0.25) + 1 + 1 = 2.99.
+    let pred = tensor(vec![0.8, 0.1, 0.3, 0.5], [1, 1, 2, 2], &dev);
+    let target = tensor(vec![1.0, 0.0, 0.0, 0.0], [1, 1, 2, 2], &dev);
+    let got = scalar(dice_loss(pred, target.clone()));
+    assert!((got - (1.0 - 2.6 / 2.99)).abs() < 1e-6, "{got}");
+    // Against 8 edge pixels of 64, one false edge costs about what one missed edge costs; the
+    // balanced BCE weighs the missed pixel (1 - b) / b = 7 times the false one at b = 1/8.
+    let n = 64;
+    let edge: Vec<f32> = (0..n).map(|i| if i < 8 { 1.0 } else { 0.0 }).collect();
+    let with = |flip: usize, value: f32| {
+        let mut p = edge.clone();
+        p[flip] = value;
+        tensor(p, [1, 1, 8, 8], &dev)
+    };
+    let target = tensor(edge.clone(), [1, 1, 8, 8], &dev);
+    let missed = scalar(dice_loss(with(0, 0.0), target.clone()));
+    let false_edge = scalar(dice_loss(with(20, 1.0), target.clone()));
+    assert!(missed > 0.0 && false_edge > 0.0);
+    assert!(
+        (missed - false_edge).abs() < 0.01,
+        "{missed} vs {false_edge}"
+    );
+    let clamp = |v: f32| v.clamp(0.01, 0.99);
+    let soft = |flip: usize, value: f32| {
+        let mut p: Vec<f32> = edge.iter().map(|&v| clamp(v)).collect();
+        p[flip] = clamp(value);
+        tensor(p, [1, 1, 8, 8], &dev)
+    };
+    let bce_missed = scalar(balanced_bce(soft(0, 0.0), target.clone()));
+    let bce_false = scalar(balanced_bce(soft(20, 1.0), target.clone()));
+    assert!(bce_missed > 5.0 * bce_false, "{bce_missed} vs {bce_false}");
+    // A perfect prediction costs 0, an empty one on an empty target too; it stays in [0, 1].
+    assert!(scalar(dice_loss(target.clone(), target.clone())).abs() < 1e-6);
+    let empty = tensor(vec![0.0; n], [1, 1, 8, 8], &dev);
+    assert!(scalar(dice_loss(empty.clone(), empty.clone())).abs() < 1e-6);
+    let l = scalar(dice_loss(empty, target.clone()));
+    assert!((0.0..=1.0).contains(&l), "{l}");
+    // Dice + BCE is the sum of the two terms.
+    let k = with(20, 1.0);
+    let l = common_edges_loss_with(
+        k.clone(),
+        k.clone(),
+        target.clone(),
+        Norm::L1Mean,
+        EdgeLoss::DiceBce,
+        0.0,
+        CrossDirection::Mutual,
+    );
+    let sum = scalar(dice_loss(k.clone(), target.clone())) + scalar(balanced_bce(k, target));
+    assert!((scalar(l.image_edge) - sum).abs() < 1e-5);
+}
+
+#[test]
 fn balanced_bce_by_hand() {
     let dev = device();
     // One edge pixel of four (share 0.25): it weighs 0.5 / 0.25 = 2, the others 0.5 / 0.75.
