@@ -113,7 +113,7 @@ pub enum EdgeLoss {
     BalancedBce,
     /// The Dice loss, one minus the soft Dice coefficient (Milletari et al. 2016), per sample:
     /// a false edge costs as much as a missed one relative to the target's edges, where the
-    /// balanced BCE weighs a missed edge pixel about `(1 - b) / b` times a false one (10 times
+    /// balanced BCE weighs a missed edge pixel about `(1 - b) / b` times a false one (19 times
     /// at 5 % edges), so that the networks draw thick bands and texture.
     Dice,
     /// Dice plus the balanced BCE, equally weighted: crisp boundaries from the Dice term with
