@@ -16,7 +16,8 @@ pub use architecture::{
 pub use generator::{Generator, GeneratorConfig};
 pub use loss::{
     balanced_bce, common_edges_loss, common_edges_loss_with, dice_loss, double_siamese_loss,
-    CommonEdgesLoss, CrossDirection, DoubleSiameseLoss, EdgeLoss, Norm,
+    tversky_loss, CommonEdgesLoss, CrossDirection, DoubleSiameseLoss, EdgeLoss, Norm,
+    TVERSKY_FALSE_EDGE_WEIGHT,
 };
 
 #[cfg(test)]

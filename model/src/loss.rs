@@ -120,7 +120,15 @@ pub enum EdgeLoss {
     /// the BCE's per-pixel gradient (Deng et al., "Learning to predict crisp boundaries",
     /// ECCV 2018).
     DiceBce,
+    /// The Tversky loss (Salehi et al. 2017), a Dice that weighs false edges
+    /// [`TVERSKY_FALSE_EDGE_WEIGHT`] and missed ones the rest: it asks for more precision
+    /// than Dice, so fewer texture edges that the other sensor cannot see.
+    Tversky,
 }
+
+/// The Tversky loss's weight on false edges (missed edges weigh one minus it; 0.5 is the
+/// Dice coefficient with linear sums).
+pub const TVERSKY_FALSE_EDGE_WEIGHT: f32 = 0.7;
 
 /// Keeps the Dice coefficient defined on an empty target and an all-zero prediction.
 const DICE_EPSILON: f32 = 1.0;
@@ -135,6 +143,25 @@ pub fn dice_loss(pred: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
     let overlap = (p.clone() * y.clone()).sum_dim(1) * 2.0 + DICE_EPSILON;
     let size = (p.clone() * p).sum_dim(1) + (y.clone() * y).sum_dim(1) + DICE_EPSILON;
     (overlap / size).neg().add_scalar(1.0).reshape([n])
+}
+
+/// Per-sample Tversky loss of `pred` in [0, 1] against a soft `target` in [0, 1]:
+/// `1 - (tp + e) / (tp + a fp + (1 - a) fn + e)` with `tp = sum(p y)`, `fp = sum(p (1 - y))`,
+/// `fn = sum((1 - p) y)`, `a = TVERSKY_FALSE_EDGE_WEIGHT` and `e = DICE_EPSILON`. Shape
+/// `[batch]`.
+pub fn tversky_loss(pred: Tensor<4>, target: Tensor<4>) -> Tensor<1> {
+    let n = pred.dims()[0];
+    let p = pred.reshape([n as i32, -1]);
+    let y = target.reshape([n as i32, -1]);
+    let tp = (p.clone() * y.clone()).sum_dim(1);
+    let false_edges = (p.clone() * (y.clone().neg() + 1.0)).sum_dim(1);
+    let missed = ((p.neg() + 1.0) * y).sum_dim(1);
+    let a = TVERSKY_FALSE_EDGE_WEIGHT;
+    let size = tp.clone() + false_edges * a + missed * (1.0 - a) + DICE_EPSILON;
+    ((tp + DICE_EPSILON) / size)
+        .neg()
+        .add_scalar(1.0)
+        .reshape([n])
 }
 
 /// Keeps `ln` finite on saturated sigmoid outputs.
@@ -198,6 +225,7 @@ pub fn common_edges_loss_with(
         EdgeLoss::BalancedBce => balanced_bce(k, e).mean(),
         EdgeLoss::Dice => dice_loss(k, e).mean(),
         EdgeLoss::DiceBce => (dice_loss(k.clone(), e.clone()) + balanced_bce(k, e)).mean(),
+        EdgeLoss::Tversky => tversky_loss(k, e).mean(),
     };
     let image_edge = edge(k1, edges.clone());
     let depth_edge = edge(k2, edges);

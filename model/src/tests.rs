@@ -215,6 +215,32 @@ fn dice_loss_by_hand_weighs_false_and_missed_edges_alike() {
 }
 
 #[test]
+fn tversky_loss_by_hand_charges_false_edges_more_than_missed_ones() {
+    let dev = device();
+    // tp = 0.8, fp = 0.1 + 0.3 + 0.5 = 0.9, fn = 0.2: 1 - 1.8 / (0.8 + 0.63 + 0.06 + 1).
+    let pred = tensor(vec![0.8, 0.1, 0.3, 0.5], [1, 1, 2, 2], &dev);
+    let target = tensor(vec![1.0, 0.0, 0.0, 0.0], [1, 1, 2, 2], &dev);
+    let a = TVERSKY_FALSE_EDGE_WEIGHT;
+    let expected = 1.0 - 1.8 / (0.8 + a * 0.9 + (1.0 - a) * 0.2 + 1.0);
+    let got = scalar(tversky_loss(pred, target));
+    assert!((got - expected).abs() < 1e-6, "{got} vs {expected}");
+    // One false edge pixel costs more than one missed one, against 8 edge pixels of 64.
+    let edge: Vec<f32> = (0..64).map(|i| if i < 8 { 1.0 } else { 0.0 }).collect();
+    let with = |at: usize, value: f32| {
+        let mut p = edge.clone();
+        p[at] = value;
+        tensor(p, [1, 1, 8, 8], &dev)
+    };
+    let target = tensor(edge.clone(), [1, 1, 8, 8], &dev);
+    let missed = scalar(tversky_loss(with(0, 0.0), target.clone()));
+    let false_edge = scalar(tversky_loss(with(20, 1.0), target.clone()));
+    assert!(false_edge > 1.5 * missed, "{false_edge} vs {missed}");
+    assert!(scalar(tversky_loss(target.clone(), target.clone())).abs() < 1e-6);
+    let empty = tensor(vec![0.0; 64], [1, 1, 8, 8], &dev);
+    assert!(scalar(tversky_loss(empty.clone(), empty)).abs() < 1e-6);
+}
+
+#[test]
 fn balanced_bce_by_hand() {
     let dev = device();
     // One edge pixel of four (share 0.25): it weighs 0.5 / 0.25 = 2, the others 0.5 / 0.75.

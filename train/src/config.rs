@@ -471,7 +471,7 @@ pub struct LossConfig {
     /// `l1_mean`, `l1_sum` or `l2_mean`.
     #[serde(default)]
     pub norm: Norm,
-    /// Common Edges edge terms: `norm` (the paper), `balanced_bce`, `dice` or `dice_bce`.
+    /// Common Edges edge terms: `norm` (the paper), `balanced_bce`, `dice`, `dice_bce` or `tversky`.
     #[serde(default)]
     pub edge_loss: EdgeLoss,
     /// Weight of the Common Edges cross term (the paper: 1).
