@@ -159,6 +159,13 @@ fn common_edges_loss_by_hand() {
     assert!((scalar(l.total) - 0.75).abs() < 1e-6);
 }
 
+/// An 8x8 map of `edge`'s values with pixel `at` set to `value`.
+fn one_pixel_changed(edge: &[f32], at: usize, value: f32, dev: &Device) -> Tensor<4> {
+    let mut p = edge.to_vec();
+    p[at] = value;
+    tensor(p, [1, 1, 8, 8], dev)
+}
+
 #[test]
 fn dice_loss_by_hand_weighs_false_and_missed_edges_alike() {
     let dev = device();
@@ -171,11 +178,7 @@ fn dice_loss_by_hand_weighs_false_and_missed_edges_alike() {
     // balanced BCE weighs the missed pixel (1 - b) / b = 7 times the false one at b = 1/8.
     let n = 64;
     let edge: Vec<f32> = (0..n).map(|i| if i < 8 { 1.0 } else { 0.0 }).collect();
-    let with = |flip: usize, value: f32| {
-        let mut p = edge.clone();
-        p[flip] = value;
-        tensor(p, [1, 1, 8, 8], &dev)
-    };
+    let with = |at: usize, value: f32| one_pixel_changed(&edge, at, value, &dev);
     let target = tensor(edge.clone(), [1, 1, 8, 8], &dev);
     let missed = scalar(dice_loss(with(0, 0.0), target.clone()));
     let false_edge = scalar(dice_loss(with(20, 1.0), target.clone()));
@@ -226,11 +229,7 @@ fn tversky_loss_by_hand_charges_false_edges_more_than_missed_ones() {
     assert!((got - expected).abs() < 1e-6, "{got} vs {expected}");
     // One false edge pixel costs more than one missed one, against 8 edge pixels of 64.
     let edge: Vec<f32> = (0..64).map(|i| if i < 8 { 1.0 } else { 0.0 }).collect();
-    let with = |at: usize, value: f32| {
-        let mut p = edge.clone();
-        p[at] = value;
-        tensor(p, [1, 1, 8, 8], &dev)
-    };
+    let with = |at: usize, value: f32| one_pixel_changed(&edge, at, value, &dev);
     let target = tensor(edge.clone(), [1, 1, 8, 8], &dev);
     let missed = scalar(tversky_loss(with(0, 0.0), target.clone()));
     let false_edge = scalar(tversky_loss(with(20, 1.0), target.clone()));

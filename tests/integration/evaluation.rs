@@ -679,10 +679,7 @@ fn a_data_override_is_tested_on_all_its_frames_by_default() {
 #[test]
 fn an_ensemble_and_flip_averaging_are_reported() {
     let dir = tempfile::tempdir().unwrap();
-    let config = tiny_config(dir.path(), "common_edges", 2);
-    let (first, second) = (dir.path().join("a"), dir.path().join("b"));
-    assert_ok(&train_cli(&config, &first, &[]));
-    assert_ok(&train_cli(&config, &second, &["--set", "training.seed=3"]));
+    let (first, second) = two_tiny_runs(dir.path(), 3);
     let plain = dir.path().join("plain");
     assert_ok(&report_cli("eval", &first, &plain, &["--pairs", "2"]));
     let json = read_json(&plain.join("report.json"));

@@ -238,6 +238,17 @@ pub fn tiny_run(dir: &Path, architecture: &str, steps: usize) -> PathBuf {
     run
 }
 
+/// Two runs of the tiny Common Edges config, `dir/a` with its seed and `dir/b` with `seed`:
+/// independently trained networks whose inputs are prepared alike (an ensemble).
+pub fn two_tiny_runs(dir: &Path, seed: u64) -> (PathBuf, PathBuf) {
+    let config = tiny_config(dir, "common_edges", 2);
+    let (first, second) = (dir.join("a"), dir.join("b"));
+    assert_ok(&train_cli(&config, &first, &[]));
+    let seed = format!("training.seed={seed}");
+    assert_ok(&train_cli(&config, &second, &["--set", &seed]));
+    (first, second)
+}
+
 pub fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }

@@ -877,6 +877,11 @@ fn lopsided_input(seed: usize, width: u32, height: u32) -> commonrep_data::Image
     commonrep_data::ImageF32::from_vec(width, height, data).unwrap()
 }
 
+/// The pixelwise mean of two CRs.
+fn mean_of(a: &[f32], b: &[f32]) -> Vec<f32> {
+    a.iter().zip(b).map(|(x, y)| (x + y) / 2.0).collect()
+}
+
 fn mirrored(image: &commonrep_data::ImageF32) -> commonrep_data::ImageF32 {
     let (w, h) = (image.width as usize, image.height as usize);
     let data = (0..w * h)
@@ -888,10 +893,7 @@ fn mirrored(image: &commonrep_data::ImageF32) -> commonrep_data::ImageF32 {
 #[test]
 fn an_ensemble_averages_its_members_crs_and_refuses_other_inputs() {
     let dir = tempfile::tempdir().unwrap();
-    let config = tiny_config(dir.path(), "common_edges", 2);
-    let (first, second) = (dir.path().join("a"), dir.path().join("b"));
-    assert_ok(&train_cli(&config, &first, &[]));
-    assert_ok(&train_cli(&config, &second, &["--set", "training.seed=8"]));
+    let (first, second) = two_tiny_runs(dir.path(), 8);
     let input = lopsided_input(0, 64, 32);
     for image_side in [true, false] {
         let a = Run::open(&first, Backend::Flex).unwrap();
@@ -909,12 +911,7 @@ fn an_ensemble_averages_its_members_crs_and_refuses_other_inputs() {
         let mut pair = Run::open(&first, Backend::Flex).unwrap();
         pair.add_member(&second).unwrap();
         assert_eq!(pair.ensemble_size(), 2);
-        let mean: Vec<f32> = cr_a
-            .data
-            .iter()
-            .zip(&cr_b.data)
-            .map(|(x, y)| (x + y) / 2.0)
-            .collect();
+        let mean = mean_of(&cr_a.data, &cr_b.data);
         let worst = max_difference(&pair.generate(&input, image_side).unwrap().data, &mean);
         assert!(worst < 1e-6, "the ensemble's CR is off the mean by {worst}");
         let mut twice = Run::open(&first, Backend::Flex).unwrap();
@@ -952,12 +949,7 @@ fn flip_averaging_is_mirror_equivariant_and_the_mean_of_both_passes() {
         let of_mirror = flipped.generate(&mirrored(&input), image_side).unwrap();
         assert_eq!(mirrored(&of_mirror).data, cr.data);
         let back = mirrored(&a.generate(&mirrored(&input), image_side).unwrap());
-        let mean: Vec<f32> = cr_a
-            .data
-            .iter()
-            .zip(&back.data)
-            .map(|(x, y)| (x + y) / 2.0)
-            .collect();
+        let mean = mean_of(&cr_a.data, &back.data);
         assert!(max_difference(&cr.data, &mean) < 1e-6);
         let spread = max_difference(&cr.data, &cr_a.data);
         assert!(spread > 1e-5, "flip averaging changed nothing: {spread}");

@@ -117,9 +117,7 @@ impl Run {
 
     /// Whether every network of the run (and of its ensemble) has batch norm.
     pub fn has_batch_norm(&self) -> bool {
-        std::iter::once(&self.network)
-            .chain(&self.members)
-            .all(Network::has_batch_norm)
+        self.network.has_batch_norm() && self.members.iter().all(Network::has_batch_norm)
     }
 
     /// How many runs' networks make each CR (1 without an ensemble).
@@ -170,21 +168,21 @@ impl Run {
         let pixels = h * w;
         let passes = self.ensemble_size() * if self.flip_average { 2 } else { 1 };
         let data = self.backend.run(|| {
-            let mut sum: Option<Tensor<4>> = None;
-            for network in std::iter::once(&self.network).chain(&self.members) {
+            let cr_of = |network: &Network| {
                 let (image, depth) = network.generators();
                 let generator = if image_side { image } else { depth };
-                let mut cr = generator.forward(x.clone());
+                let cr = generator.forward(x.clone());
                 if self.flip_average {
-                    cr = cr + generator.forward(x.clone().flip([3])).flip([3]);
+                    cr + generator.forward(x.clone().flip([3])).flip([3])
+                } else {
+                    cr
                 }
-                sum = Some(match sum {
-                    Some(total) => total + cr,
-                    None => cr,
-                });
-            }
-            let mean = sum.map(|total| total / passes as f32);
-            mean.ok_or_else(|| TrainError::Model("the ensemble has no network".into()))?
+            };
+            let total = self
+                .members
+                .iter()
+                .fold(cr_of(&self.network), |total, member| total + cr_of(member));
+            (total / passes as f32)
                 .try_into_vec_as::<f32>()
                 .map_err(|e| TrainError::Model(format!("{e:?}")))
         })?;
@@ -211,20 +209,14 @@ impl Run {
         }
         let image_batches = self.input_batches(images)?;
         let depth_batches = self.input_batches(depths)?;
-        let networks: Vec<Network> = std::iter::once(&self.network)
-            .chain(&self.members)
-            .cloned()
-            .collect();
-        let mut recalibrated = self.backend.run(|| {
-            networks
-                .into_iter()
-                .map(|n| n.recalibrate_batch_norm(image_batches.clone(), depth_batches.clone()))
-                .collect::<Vec<_>>()
+        let (network, members) = (self.network.clone(), std::mem::take(&mut self.members));
+        let recalibrated = self.backend.run(|| {
+            let recalibrate =
+                |n: Network| n.recalibrate_batch_norm(image_batches.clone(), depth_batches.clone());
+            let members: Vec<Network> = members.into_iter().map(recalibrate).collect();
+            (recalibrate(network), members)
         });
-        self.members = recalibrated.split_off(1);
-        if let Some(first) = recalibrated.pop() {
-            self.network = first;
-        }
+        (self.network, self.members) = recalibrated;
         Ok(())
     }
 

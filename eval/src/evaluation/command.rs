@@ -188,15 +188,14 @@ fn match_drawing(
 
 /// The report's words on how each CR is made: the run's networks alone, or averaged over an
 /// ensemble and/or mirrored inputs.
-fn cr_sentence(ensemble: &[PathBuf], flip_average: bool) -> String {
+fn cr_sentence(ensemble: &[String], flip_average: bool) -> String {
     let mut how = if ensemble.is_empty() {
         "CRs: the run's networks".to_string()
     } else {
-        let others: Vec<String> = ensemble.iter().map(|p| p.display().to_string()).collect();
         format!(
             "CRs: the mean of {} runs' networks (this run and {})",
             ensemble.len() + 1,
-            others.join(", ")
+            ensemble.join(", ")
         )
     };
     if flip_average {
@@ -295,7 +294,12 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     } else {
         "the run's, from training".to_string()
     };
-    let crs_made = cr_sentence(&options.ensemble, options.flip_average);
+    let ensemble: Vec<String> = options
+        .ensemble
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
+    let crs_made = cr_sentence(&ensemble, options.flip_average);
     let canny = data.canny.params();
     let target = data.target.params();
     let mut frames = Vec::with_capacity(prepared.len());
@@ -379,15 +383,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             ("local_map_radius", data.local_map.radius.into()),
             ("local_map_own_scan", data.local_map.own_scan.into()),
             ("adapt_batch_norm", options.adapt_batch_norm.into()),
-            (
-                "ensemble",
-                options
-                    .ensemble
-                    .iter()
-                    .map(|p| p.display().to_string())
-                    .collect::<Vec<_>>()
-                    .into(),
-            ),
+            ("ensemble", ensemble.into()),
             ("flip_average", options.flip_average.into()),
             ("orb_features", settings.orb_features.into()),
             ("orb_patch_size", settings.orb_patch_size.into()),
