@@ -4,7 +4,7 @@
 //! Canny edges confirmed by a nearby depth discontinuity ("common edges"), or the union, each
 //! optionally softened to a profile of one width for both networks.
 
-use crate::preprocess::gaussian_blur;
+use crate::preprocess::{canny_edges, gaussian_blur, CannyParams};
 use crate::raster::{DepthMap, ImageF32};
 
 /// Which edges the networks are trained to draw.
@@ -158,6 +158,13 @@ pub fn edge_target(canny: &ImageF32, depth: &DepthMap, params: &EdgeTargetParams
     soften(&binary, params.soft_sigma)
 }
 
+/// The grey image's own Canny edges softened as the target is: the profile every edge of the
+/// common-edge target has, made from the image alone (the one-side-fixed rows of the evaluation,
+/// and the gate of a Canny-gated image CR).
+pub fn soft_canny(grey: &ImageF32, canny: &CannyParams, soft_sigma: f32) -> ImageF32 {
+    soften(&canny_edges(grey, canny), soft_sigma)
+}
+
 /// The share of pixels on an edge (the mean of the target).
 pub fn edge_share(target: &ImageF32) -> f32 {
     target.data.iter().sum::<f32>() / target.data.len().max(1) as f32
@@ -176,6 +183,32 @@ mod tests {
             }
         }
         d
+    }
+
+    #[test]
+    fn soft_canny_is_the_images_canny_edges_with_the_targets_profile() {
+        let mut grey = ImageF32::new(20, 10);
+        for y in 0..10 {
+            for x in 10..20 {
+                grey.set(x, y, 0.9);
+            }
+        }
+        let canny = CannyParams {
+            low: 50.0,
+            high: 150.0,
+            blur_sigma: 0.0,
+        };
+        let binary = canny_edges(&grey, &canny);
+        assert_eq!(soft_canny(&grey, &canny, 0.0), binary);
+        let edge_x = (0..20).find(|&x| binary.get(x, 5) > 0.0).unwrap();
+        assert!((9..=10).contains(&edge_x), "{edge_x}");
+        let soft = soft_canny(&grey, &canny, 1.0);
+        // The line keeps its peak of 1, falls off beside it and is 0 far from the step.
+        assert!((soft.get(edge_x, 5) - 1.0).abs() < 1e-3);
+        let last_x = (0..20).rev().find(|&x| binary.get(x, 5) > 0.0).unwrap();
+        let beside = soft.get(last_x + 2, 5);
+        assert!(beside > 0.05 && beside < 0.5, "{beside}");
+        assert!(soft.get(2, 5) < 1e-6 && soft.get(18, 5) < 1e-6);
     }
 
     #[test]

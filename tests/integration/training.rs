@@ -931,6 +931,94 @@ fn an_ensemble_averages_its_members_crs_and_refuses_other_inputs() {
     assert_eq!(run.ensemble_size(), 1);
 }
 
+/// A flat grey input with one bright box: Canny edges on the box's outline only.
+fn box_input(width: u32, height: u32) -> commonrep_data::ImageF32 {
+    let w = width as usize;
+    let data = (0..w * height as usize)
+        .map(|i| {
+            let (x, y) = (i % w, i / w);
+            if (30..46).contains(&x) && (8..24).contains(&y) {
+                0.9
+            } else {
+                0.3
+            }
+        })
+        .collect();
+    commonrep_data::ImageF32::from_vec(width, height, data).unwrap()
+}
+
+#[test]
+fn a_canny_gated_image_cr_is_the_networks_cr_times_the_images_soft_edges() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = tiny_run(dir.path(), "common_edges", 2);
+    let config = tiny_config(dir.path(), "common_edges", 2);
+    // Fine-tuning with the gate from ungated weights (the gate has none), one step at a
+    // learning rate that moves no weight measurably, through the gated batches and validation.
+    let gated = dir.path().join("gated");
+    let init = format!("training.init_from={}", toml_string(&source));
+    assert_ok(&train_cli(
+        &config,
+        &gated,
+        &[
+            "--set",
+            &init,
+            "--set",
+            "model.image_cr=\"canny_gated\"",
+            "--set",
+            "data.target.soft_sigma=1.0",
+            "--set",
+            "training.steps=1",
+            "--set",
+            "optimizer.learning_rate=1e-12",
+        ],
+    ));
+    let (plain, gated) = (
+        Run::open(&source, Backend::Flex).unwrap(),
+        Run::open(&gated, Backend::Flex).unwrap(),
+    );
+    let input = box_input(64, 32);
+    let gate = commonrep_data::targets::soft_canny(
+        &input,
+        &commonrep_data::preprocess::CannyParams {
+            low: 50.0,
+            high: 150.0,
+            blur_sigma: 0.0,
+        },
+        1.0,
+    );
+    assert!(gate.data.contains(&1.0) && gate.data.contains(&0.0));
+    let cr = plain.generate(&input, true).unwrap();
+    let expected: Vec<f32> = cr.data.iter().zip(&gate.data).map(|(c, g)| c * g).collect();
+    let worst = max_difference(&gated.generate(&input, true).unwrap().data, &expected);
+    assert!(worst < 1e-5, "the gated CR is off by {worst}");
+    // Away from the box the gated CR is 0 where the network's is not; the depth CR is ungated.
+    assert!(cr.data[0] > 1e-3);
+    assert_eq!(gated.generate(&input, true).unwrap().data[0], 0.0);
+    let worst = max_difference(
+        &gated.generate(&input, false).unwrap().data,
+        &plain.generate(&input, false).unwrap().data,
+    );
+    assert!(worst < 1e-5, "the depth CR changed by {worst}");
+
+    // Ungated and gated runs make no ensemble; Double Siamese has no gate.
+    let mut run = Run::open(&source, Backend::Flex).unwrap();
+    let e = run
+        .add_member(&dir.path().join("gated"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("its model.image_cr is canny_gated, the first run's is network"),
+        "{e}"
+    );
+    let siamese = tiny_config(dir.path(), "double_siamese", 1);
+    let o = train_cli(
+        &siamese,
+        &dir.path().join("bad"),
+        &["--set", "model.image_cr=\"canny_gated\""],
+    );
+    assert_fails_with(&o, &["model.image_cr", "common_edges"]);
+}
+
 #[test]
 fn flip_averaging_is_mirror_equivariant_and_the_mean_of_both_passes() {
     // The shipped weights: a tiny run's CR after a few steps can be constant, which no mirror

@@ -68,6 +68,9 @@ pub fn random_batch(config: &TrainConfig) -> Batch {
             image: random(n, 1),
             depth: random(n, 2),
             edges: random(n, 3),
+            // The gate of a Canny-gated image CR is made with the batch on the CPU; the
+            // benchmark times the networks.
+            image_gate: Vec::new(),
             size: b,
         })
     } else {

@@ -106,7 +106,7 @@ pub fn load_network(
     template: Network,
 ) -> Result<(Network, CheckpointState)> {
     let state = read_state(dir)?;
-    if &state.model != model {
+    if !state.model.same_networks(model) {
         return Err(TrainError::Checkpoint {
             path: dir.join(STATE_FILE),
             message: format!(

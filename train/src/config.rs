@@ -413,17 +413,61 @@ impl Default for CannyConfig {
 pub struct ModelConfig {
     /// `double_siamese` or `common_edges`.
     pub architecture: Architecture,
+    /// What the image CR is made of: the image network's output (the paper), or that output
+    /// gating the image's own soft Canny edges. It adds no weights, so a run may fine-tune
+    /// with a gate from weights trained without one.
+    #[serde(default, skip_serializing_if = "ImageCr::is_network")]
+    pub image_cr: ImageCr,
     /// The generator's settings: every other key of `[model]`.
     #[serde(flatten)]
     pub generator: GeneratorConfig,
 }
 
+impl ModelConfig {
+    /// Whether weights trained for `other` fit these networks: the same architecture and
+    /// generators (the image CR's gate has no weights).
+    pub fn same_networks(&self, other: &ModelConfig) -> bool {
+        self.architecture == other.architecture && self.generator == other.generator
+    }
+}
+
+/// How the image CR is formed (`model.image_cr`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImageCr {
+    /// The image network's output (the paper).
+    #[default]
+    Network,
+    /// The image network's output times the image's own Canny edges (`[data.canny]`), softened
+    /// as the target is (`data.target.soft_sigma`). The common-edge target is such Canny edges
+    /// where a depth discontinuity is near, so the network only has to say which of the image's
+    /// edges are object outlines, a blurry region-scale decision an encoder-decoder makes well,
+    /// while the edges' sharp position comes from the image itself. Common Edges only.
+    CannyGated,
+}
+
+impl ImageCr {
+    fn is_network(&self) -> bool {
+        *self == ImageCr::Network
+    }
+
+    /// The config's name.
+    pub fn key(&self) -> &'static str {
+        match self {
+            ImageCr::Network => "network",
+            ImageCr::CannyGated => "canny_gated",
+        }
+    }
+}
+
 /// serde cannot reject unknown keys of a struct with a flattened member, so the table is read
-/// in two steps: `architecture` (an error names `model.architecture`), then every other key as
-/// the generator's, which rejects unknown ones.
+/// in two steps: `architecture` and `image_cr` (an error names `model.architecture`), then
+/// every other key as the generator's, which rejects unknown ones.
 #[derive(Deserialize)]
 struct ModelTable {
     architecture: Architecture,
+    #[serde(default)]
+    image_cr: ImageCr,
     #[serde(flatten)]
     generator: toml::Table,
 }
@@ -435,6 +479,7 @@ impl TryFrom<ModelTable> for ModelConfig {
             .map_err(|e| e.to_string())?;
         Ok(ModelConfig {
             architecture: table.architecture,
+            image_cr: table.image_cr,
             generator,
         })
     }
@@ -445,7 +490,7 @@ impl std::fmt::Display for ModelConfig {
         let g = &self.generator;
         write!(
             f,
-            "{} network with channels {:?} (kernel {}, batch norm {}, skips {}, transposed {}, {} convolution(s) per level{})",
+            "{} network with channels {:?} (kernel {}, batch norm {}, skips {}, transposed {}, {} convolution(s) per level{}{})",
             self.architecture,
             g.channels,
             g.kernel_size,
@@ -456,6 +501,10 @@ impl std::fmt::Display for ModelConfig {
             match g.instance_norm_levels {
                 0 => String::new(),
                 n => format!(", instance norm in the first {n} encoder level(s)"),
+            },
+            match self.image_cr {
+                ImageCr::Network => "",
+                ImageCr::CannyGated => ", the image CR gating the image's Canny edges",
             }
         )
     }
@@ -832,6 +881,17 @@ impl TrainConfig {
                     _ => "data.local_map.own_scan",
                 },
                 why,
+            );
+        }
+        if self.model.image_cr != ImageCr::Network
+            && self.model.architecture != Architecture::CommonEdges
+        {
+            return bad(
+                "model.image_cr",
+                format!(
+                    "`{}` applies to `common_edges` networks only",
+                    self.model.image_cr.key()
+                ),
             );
         }
         let a = &self.data.augment;

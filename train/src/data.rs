@@ -269,6 +269,9 @@ pub struct EdgeBatch {
     pub depth: Vec<f32>,
     /// Edge targets.
     pub edges: Vec<f32>,
+    /// The gates of a Canny-gated image CR, one per sample (`image_gate`); empty when the
+    /// image CR is the network's output alone.
+    pub image_gate: Vec<f32>,
     /// Samples in the batch.
     pub size: usize,
 }
@@ -347,6 +350,7 @@ pub fn edge_batch(
         image: Vec::new(),
         depth: Vec::new(),
         edges: Vec::new(),
+        image_gate: Vec::new(),
         size: batch,
     };
     for _ in 0..batch {

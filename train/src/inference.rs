@@ -15,6 +15,7 @@ use crate::backend::Backend;
 use crate::checkpoint;
 use crate::config::TrainConfig;
 use crate::error::{Result, TrainError};
+use crate::image_gate::ImageGate;
 use crate::network::Network;
 use crate::training::CONFIG_FILE;
 
@@ -37,6 +38,8 @@ pub struct Run {
     members: Vec<Network>,
     /// Average each CR with the mirrored CR of the mirrored input (test-time flip averaging).
     flip_average: bool,
+    /// The gate of a Canny-gated image CR (`model.image_cr`), which multiplies the image CRs.
+    image_gate: Option<ImageGate>,
 }
 
 /// Whether two runs prepare their networks' inputs alike, so that their CRs of one frame can be
@@ -78,6 +81,7 @@ impl Run {
         let template = Network::init(&config.model, &device);
         let (network, _) = checkpoint::load_network(&dir, &config.model, template)?;
         Ok(Run {
+            image_gate: ImageGate::of(&config),
             config,
             network: network.valid(),
             device,
@@ -97,6 +101,16 @@ impl Run {
                 path: run_dir.to_path_buf(),
                 message: format!(
                     "cannot join the ensemble: its {key} is {theirs}, the first run's is {mine}"
+                ),
+            });
+        }
+        if other.config.model.image_cr != self.config.model.image_cr {
+            return Err(TrainError::Checkpoint {
+                path: run_dir.to_path_buf(),
+                message: format!(
+                    "cannot join the ensemble: its model.image_cr is {}, the first run's is {}",
+                    other.config.model.image_cr.key(),
+                    self.config.model.image_cr.key()
                 ),
             });
         }
@@ -166,6 +180,13 @@ impl Run {
         let x = self.input_tensor(inputs)?;
         let [_, _, h, w] = x.dims();
         let pixels = h * w;
+        let gate = match (&self.image_gate, image_side) {
+            (Some(gate), true) => {
+                let gates: Vec<ImageF32> = inputs.iter().map(|i| gate.of_image(i)).collect();
+                Some(self.input_tensor(&gates.iter().collect::<Vec<_>>())?)
+            }
+            _ => None,
+        };
         let passes = self.ensemble_size() * if self.flip_average { 2 } else { 1 };
         let data = self.backend.run(|| {
             let cr_of = |network: &Network| {
@@ -182,9 +203,13 @@ impl Run {
                 .members
                 .iter()
                 .fold(cr_of(&self.network), |total, member| total + cr_of(member));
-            (total / passes as f32)
-                .try_into_vec_as::<f32>()
-                .map_err(|e| TrainError::Model(format!("{e:?}")))
+            let mean = total / passes as f32;
+            match gate {
+                Some(gate) => mean * gate,
+                None => mean,
+            }
+            .try_into_vec_as::<f32>()
+            .map_err(|e| TrainError::Model(format!("{e:?}")))
         })?;
         data.chunks_exact(pixels)
             .map(|one| Ok(ImageF32::from_vec(w as u32, h as u32, one.to_vec())?))

@@ -13,6 +13,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod error;
+pub mod image_gate;
 pub mod inference;
 pub mod network;
 pub mod plot;

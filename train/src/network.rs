@@ -188,6 +188,11 @@ impl Network {
                     images(&b.image, n, h, w, device),
                     images(&b.depth, n, h, w, device),
                 );
+                let k1 = if b.image_gate.is_empty() {
+                    k1
+                } else {
+                    k1 * images(&b.image_gate, n, h, w, device)
+                };
                 let l = common_edges_loss_with(
                     k1,
                     k2,

@@ -14,6 +14,7 @@ use crate::checkpoint::{self, CheckpointState};
 use crate::config::TrainConfig;
 use crate::data::{edge_batch, pair_batch, prepare_splits, TRAIN_STREAM, VALIDATION_STREAM};
 use crate::error::{Result, TrainError};
+use crate::image_gate::ImageGate;
 use crate::network::{Batch, Network};
 use crate::progress::{StepRecord, StepReporter};
 use crate::run_folder::{self, RunFolder};
@@ -152,7 +153,7 @@ pub fn batch(
     Ok(if config.model.architecture == Architecture::CommonEdges {
         let augment = (stream == TRAIN_STREAM && config.data.augment.is_active())
             .then_some(&config.data.augment);
-        Batch::Edges(edge_batch(
+        let mut b = edge_batch(
             frames,
             size,
             config.training.seed,
@@ -160,7 +161,17 @@ pub fn batch(
             stream,
             augment,
             !config.data.densify,
-        )?)
+        )?;
+        if let Some(gate) = ImageGate::of(config) {
+            // Made from the sample the network sees (cropped, zoomed, jittered), as inference
+            // makes it from the network's input.
+            let (h, w) = match augment {
+                Some(_) => config.train_size(),
+                None => (config.data.height as usize, config.data.width as usize),
+            };
+            b.image_gate = gate.of_samples(&b.image, w, h)?;
+        }
+        Batch::Edges(b)
     } else {
         let sampler = s.pair_sampler(stream == VALIDATION_STREAM);
         Batch::Pairs(pair_batch(

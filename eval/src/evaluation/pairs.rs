@@ -5,7 +5,7 @@ use image::GrayImage;
 use nalgebra::{Isometry3, Point2};
 
 use commonrep_data::preprocess::{canny_edges, CannyParams};
-use commonrep_data::targets::{edge_target, EdgeTarget, EdgeTargetParams};
+use commonrep_data::targets::{edge_target, soft_canny, EdgeTarget, EdgeTargetParams};
 use commonrep_data::{Camera, DepthMap, ImageF32};
 
 use rayon::prelude::*;
@@ -182,11 +182,13 @@ pub fn one_sensor_edges(
     canny: &CannyParams,
     target: &EdgeTargetParams,
 ) -> (ImageF32, ImageF32) {
-    let image_canny = canny_edges(grey, canny);
-    let only = |kind| EdgeTargetParams { kind, ..*target };
+    let depth_only = EdgeTargetParams {
+        kind: EdgeTarget::Depth,
+        ..*target
+    };
     (
-        edge_target(&image_canny, depth, &only(EdgeTarget::Canny)),
-        edge_target(&image_canny, depth, &only(EdgeTarget::Depth)),
+        soft_canny(grey, canny, target.soft_sigma),
+        edge_target(&ImageF32::new(grey.width, grey.height), depth, &depth_only),
     )
 }
 
