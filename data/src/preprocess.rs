@@ -54,6 +54,32 @@ pub fn encode_depth(depth: &DepthMap, encoding: DepthEncoding, range: &DepthRang
     }
 }
 
+/// The metric depth of an encoded depth map: the inverse of [`encode_depth`] for every depth
+/// within `range` (clamped ones come back at the range's end); 0 stays empty. Resampled inputs
+/// (a crop, a rendered map) decode the same way, so a CR made from depth edges needs no
+/// metric depth beside the network's input.
+pub fn decode_depth(encoded: &ImageF32, encoding: DepthEncoding, range: &DepthRange) -> DepthMap {
+    let data = encoded
+        .data
+        .iter()
+        .map(|&v| {
+            if v <= 0.0 {
+                0.0
+            } else {
+                match encoding {
+                    DepthEncoding::Linear => v * range.max_depth,
+                    DepthEncoding::Inverse => range.min_depth / v,
+                }
+            }
+        })
+        .collect();
+    ImageF32 {
+        width: encoded.width,
+        height: encoded.height,
+        data,
+    }
+}
+
 /// Canny parameters; thresholds in grey levels (0-255) on the 3x3 Sobel L1 gradient magnitude,
 /// as OpenCV's `Canny(img, low, high, 3, false)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -333,6 +359,12 @@ mod tests {
             encode_depth(&d, DepthEncoding::Inverse, &r).data,
             vec![0.0, 0.5, 0.025]
         );
+        // Decoding gives back every depth in range; the empty pixel stays empty.
+        for encoding in [DepthEncoding::Linear, DepthEncoding::Inverse] {
+            let back = decode_depth(&encode_depth(&d, encoding, &r), encoding, &r);
+            assert_eq!(back.data[0], 0.0);
+            assert!((back.data[1] - 2.0).abs() < 1e-5 && (back.data[2] - 40.0).abs() < 1e-4);
+        }
         use serde::de::{value::StrDeserializer, Deserialize};
         let name =
             |s| DepthEncoding::deserialize(StrDeserializer::<serde::de::value::Error>::new(s));

@@ -165,6 +165,13 @@ pub fn soft_canny(grey: &ImageF32, canny: &CannyParams, soft_sigma: f32) -> Imag
     soften(&canny_edges(grey, canny), soft_sigma)
 }
 
+/// The depth discontinuities of `depth` softened as the target is: the depth's own edges, made
+/// from the depth alone (the one-side-fixed rows of the evaluation, and the depth CR of a run
+/// whose depth CR is its depth edges).
+pub fn soft_depth_edges(depth: &DepthMap, depth_step: f32, soft_sigma: f32) -> ImageF32 {
+    soften(&depth_discontinuities(depth, depth_step), soft_sigma)
+}
+
 /// The share of pixels on an edge (the mean of the target).
 pub fn edge_share(target: &ImageF32) -> f32 {
     target.data.iter().sum::<f32>() / target.data.len().max(1) as f32
@@ -209,6 +216,19 @@ mod tests {
         let beside = soft.get(last_x + 2, 5);
         assert!(beside > 0.05 && beside < 0.5, "{beside}");
         assert!(soft.get(2, 5) < 1e-6 && soft.get(18, 5) < 1e-6);
+    }
+
+    #[test]
+    fn soft_depth_edges_are_the_discontinuities_with_the_targets_profile() {
+        let depth = step();
+        assert_eq!(
+            soft_depth_edges(&depth, 0.15, 0.0),
+            depth_discontinuities(&depth, 0.15)
+        );
+        let soft = soft_depth_edges(&depth, 0.15, 1.0);
+        assert!((soft.get(8, 5) - 1.0).abs() < 1e-3 && (soft.get(11, 5) - 1.0).abs() < 1e-3);
+        assert!(soft.get(5, 5) > 0.0 && soft.get(5, 5) < 0.05);
+        assert!(soft.get(0, 5) < 1e-6 && soft.get(19, 5) < 1e-6);
     }
 
     #[test]

@@ -3,7 +3,7 @@
 
 use burn::prelude::*;
 
-use commonrep_train::config::{Architecture, GeneratorConfig, ImageCr, ModelConfig};
+use commonrep_train::config::{Architecture, DepthCr, GeneratorConfig, ImageCr, ModelConfig};
 use commonrep_train::{Backend, Network};
 
 use crate::helpers::max_difference;
@@ -12,6 +12,7 @@ fn model(batch_norm: bool, skip: bool) -> ModelConfig {
     ModelConfig {
         architecture: Architecture::DoubleSiamese,
         image_cr: ImageCr::Network,
+        depth_cr: DepthCr::Network,
         generator: GeneratorConfig {
             batch_norm,
             skip_connections: skip,

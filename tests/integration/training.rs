@@ -1020,6 +1020,52 @@ fn a_canny_gated_image_cr_is_the_networks_cr_times_the_images_soft_edges() {
 }
 
 #[test]
+fn a_depth_cr_of_depth_edges_is_the_inputs_soft_discontinuities_without_a_network() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir.path(), "common_edges", 2);
+    let run_dir = dir.path().join("edges");
+    assert_ok(&train_cli(
+        &config,
+        &run_dir,
+        &[
+            "--set",
+            "model.depth_cr=\"depth_edges\"",
+            "--set",
+            "data.target.soft_sigma=1.0",
+        ],
+    ));
+    let run = Run::open(&run_dir, Backend::Flex).unwrap();
+    let described = run.config.model.to_string();
+    assert!(
+        described.contains("the depth CR the depth's own edges"),
+        "{described}"
+    );
+    // A box 5 m away (columns 30..46) before a wall at 20 m, encoded as the run encodes depth.
+    let d = &run.config.data;
+    let range = commonrep_data::DepthRange::new(d.min_depth, d.max_depth).unwrap();
+    let mut metric = commonrep_data::ImageF32::new(64, 32);
+    for y in 0..32 {
+        for x in 0..64 {
+            metric.set(x, y, if (30..46).contains(&x) { 5.0 } else { 20.0 });
+        }
+    }
+    let input = commonrep_data::preprocess::encode_depth(&metric, d.depth_encoding, &range);
+    let cr = run.generate(&input, false).unwrap();
+    // The box's outline (its nearer side: columns 30 and 45) at the softened peak of 1,
+    // nothing far from it.
+    for y in [0, 16, 31] {
+        assert!((cr.get(30, y) - 1.0).abs() < 1e-3 && (cr.get(45, y) - 1.0).abs() < 1e-3);
+        assert!(cr.get(10, y) < 1e-6 && cr.get(38, y) < 1e-6 && cr.get(60, y) < 1e-6);
+    }
+    let expected = commonrep_data::targets::soft_depth_edges(&metric, d.target.depth_step, 1.0);
+    assert!(max_difference(&cr.data, &expected.data) < 1e-5);
+    // The image side is still the image network's, trained.
+    let image_cr = run.generate(&box_input(64, 32), true).unwrap();
+    assert!(image_cr.data.iter().all(|v| v.is_finite()));
+    assert!(max_difference(&image_cr.data, &vec![image_cr.data[0]; 64 * 32]) > 1e-4);
+}
+
+#[test]
 fn flip_averaging_is_mirror_equivariant_and_the_mean_of_both_passes() {
     // The shipped weights: a tiny run's CR after a few steps can be constant, which no mirror
     // changes.

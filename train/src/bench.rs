@@ -68,9 +68,10 @@ pub fn random_batch(config: &TrainConfig) -> Batch {
             image: random(n, 1),
             depth: random(n, 2),
             edges: random(n, 3),
-            // The gate of a Canny-gated image CR is made with the batch on the CPU; the
+            // CRs made from a sensor's own edges are made with the batch on the CPU; the
             // benchmark times the networks.
             image_gate: Vec::new(),
+            depth_cr: Vec::new(),
             size: b,
         })
     } else {

@@ -418,6 +418,10 @@ pub struct ModelConfig {
     /// with a gate from weights trained without one.
     #[serde(default, skip_serializing_if = "ImageCr::is_network")]
     pub image_cr: ImageCr,
+    /// What the depth CR is: the depth network's output (the paper), or the depth's own
+    /// discontinuities, softened as the target is, with no network at all.
+    #[serde(default, skip_serializing_if = "DepthCr::is_network")]
+    pub depth_cr: DepthCr,
     /// The generator's settings: every other key of `[model]`.
     #[serde(flatten)]
     pub generator: GeneratorConfig,
@@ -425,7 +429,7 @@ pub struct ModelConfig {
 
 impl ModelConfig {
     /// Whether weights trained for `other` fit these networks: the same architecture and
-    /// generators (the image CR's gate has no weights).
+    /// generators (how the CRs are made from the generators' outputs has no weights).
     pub fn same_networks(&self, other: &ModelConfig) -> bool {
         self.architecture == other.architecture && self.generator == other.generator
     }
@@ -460,14 +464,45 @@ impl ImageCr {
     }
 }
 
+/// How the depth CR is formed (`model.depth_cr`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DepthCr {
+    /// The depth network's output (the paper).
+    #[default]
+    Network,
+    /// The depth discontinuities of the network's depth input (`data.target.depth_step`;
+    /// densified when `data.densify` is on), softened by `data.target.soft_sigma`: no network.
+    /// A depth network draws the discontinuities of a densified depth almost exactly
+    /// (docs/results.md), so it is computed instead, and the image CR is trained to meet it
+    /// (through the target and the cross term). Common Edges only.
+    DepthEdges,
+}
+
+impl DepthCr {
+    fn is_network(&self) -> bool {
+        *self == DepthCr::Network
+    }
+
+    /// The config's name.
+    pub fn key(&self) -> &'static str {
+        match self {
+            DepthCr::Network => "network",
+            DepthCr::DepthEdges => "depth_edges",
+        }
+    }
+}
+
 /// serde cannot reject unknown keys of a struct with a flattened member, so the table is read
-/// in two steps: `architecture` and `image_cr` (an error names `model.architecture`), then
+/// in two steps: `architecture`, `image_cr` and `depth_cr` (an error names the key), then
 /// every other key as the generator's, which rejects unknown ones.
 #[derive(Deserialize)]
 struct ModelTable {
     architecture: Architecture,
     #[serde(default)]
     image_cr: ImageCr,
+    #[serde(default)]
+    depth_cr: DepthCr,
     #[serde(flatten)]
     generator: toml::Table,
 }
@@ -480,6 +515,7 @@ impl TryFrom<ModelTable> for ModelConfig {
         Ok(ModelConfig {
             architecture: table.architecture,
             image_cr: table.image_cr,
+            depth_cr: table.depth_cr,
             generator,
         })
     }
@@ -490,7 +526,7 @@ impl std::fmt::Display for ModelConfig {
         let g = &self.generator;
         write!(
             f,
-            "{} network with channels {:?} (kernel {}, batch norm {}, skips {}, transposed {}, {} convolution(s) per level{}{})",
+            "{} network with channels {:?} (kernel {}, batch norm {}, skips {}, transposed {}, {} convolution(s) per level{}{}{})",
             self.architecture,
             g.channels,
             g.kernel_size,
@@ -505,6 +541,10 @@ impl std::fmt::Display for ModelConfig {
             match self.image_cr {
                 ImageCr::Network => "",
                 ImageCr::CannyGated => ", the image CR gating the image's Canny edges",
+            },
+            match self.depth_cr {
+                DepthCr::Network => "",
+                DepthCr::DepthEdges => ", the depth CR the depth's own edges",
             }
         )
     }
@@ -883,16 +923,24 @@ impl TrainConfig {
                 why,
             );
         }
-        if self.model.image_cr != ImageCr::Network
-            && self.model.architecture != Architecture::CommonEdges
-        {
-            return bad(
+        for (key, name, made_otherwise) in [
+            (
                 "model.image_cr",
-                format!(
-                    "`{}` applies to `common_edges` networks only",
-                    self.model.image_cr.key()
-                ),
-            );
+                self.model.image_cr.key(),
+                self.model.image_cr != ImageCr::Network,
+            ),
+            (
+                "model.depth_cr",
+                self.model.depth_cr.key(),
+                self.model.depth_cr != DepthCr::Network,
+            ),
+        ] {
+            if made_otherwise && self.model.architecture != Architecture::CommonEdges {
+                return bad(
+                    key,
+                    format!("`{name}` applies to `common_edges` networks only"),
+                );
+            }
         }
         let a = &self.data.augment;
         if a.is_active() && self.model.architecture != Architecture::CommonEdges {

@@ -272,6 +272,9 @@ pub struct EdgeBatch {
     /// The gates of a Canny-gated image CR, one per sample (`image_gate`); empty when the
     /// image CR is the network's output alone.
     pub image_gate: Vec<f32>,
+    /// The depth CRs when they are the depth's own edges (`model.depth_cr`), one per sample;
+    /// empty when the depth network makes them.
+    pub depth_cr: Vec<f32>,
     /// Samples in the batch.
     pub size: usize,
 }
@@ -351,6 +354,7 @@ pub fn edge_batch(
         depth: Vec::new(),
         edges: Vec::new(),
         image_gate: Vec::new(),
+        depth_cr: Vec::new(),
         size: batch,
     };
     for _ in 0..batch {

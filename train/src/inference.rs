@@ -15,8 +15,8 @@ use crate::backend::Backend;
 use crate::checkpoint;
 use crate::config::TrainConfig;
 use crate::error::{Result, TrainError};
-use crate::image_gate::ImageGate;
 use crate::network::Network;
+use crate::sensor_edges::{DepthEdges, ImageGate};
 use crate::training::CONFIG_FILE;
 
 /// Frames per forward pass where many CRs are computed at once (the evaluation): enough to fill
@@ -40,6 +40,8 @@ pub struct Run {
     flip_average: bool,
     /// The gate of a Canny-gated image CR (`model.image_cr`), which multiplies the image CRs.
     image_gate: Option<ImageGate>,
+    /// The depth CR when it is the depth's own edges (`model.depth_cr`): no network.
+    depth_edges: Option<DepthEdges>,
 }
 
 /// Whether two runs prepare their networks' inputs alike, so that their CRs of one frame can be
@@ -82,6 +84,7 @@ impl Run {
         let (network, _) = checkpoint::load_network(&dir, &config.model, template)?;
         Ok(Run {
             image_gate: ImageGate::of(&config),
+            depth_edges: DepthEdges::of(&config)?,
             config,
             network: network.valid(),
             device,
@@ -104,15 +107,19 @@ impl Run {
                 ),
             });
         }
-        if other.config.model.image_cr != self.config.model.image_cr {
-            return Err(TrainError::Checkpoint {
-                path: run_dir.to_path_buf(),
-                message: format!(
-                    "cannot join the ensemble: its model.image_cr is {}, the first run's is {}",
-                    other.config.model.image_cr.key(),
-                    self.config.model.image_cr.key()
-                ),
-            });
+        let (mine, theirs) = (&self.config.model, &other.config.model);
+        for (key, a, b) in [
+            ("model.image_cr", mine.image_cr.key(), theirs.image_cr.key()),
+            ("model.depth_cr", mine.depth_cr.key(), theirs.depth_cr.key()),
+        ] {
+            if a != b {
+                return Err(TrainError::Checkpoint {
+                    path: run_dir.to_path_buf(),
+                    message: format!(
+                        "cannot join the ensemble: its {key} is {b}, the first run's is {a}"
+                    ),
+                });
+            }
         }
         if other.size_multiple() != self.size_multiple() {
             return Err(TrainError::Checkpoint {
@@ -178,6 +185,9 @@ impl Run {
             return Ok(Vec::new());
         }
         let x = self.input_tensor(inputs)?;
+        if let (Some(edges), false) = (&self.depth_edges, image_side) {
+            return Ok(inputs.iter().map(|d| edges.of_depth(d)).collect());
+        }
         let [_, _, h, w] = x.dims();
         let pixels = h * w;
         let gate = match (&self.image_gate, image_side) {

@@ -13,12 +13,12 @@ pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod error;
-pub mod image_gate;
 pub mod inference;
 pub mod network;
 pub mod plot;
 pub mod progress;
 pub mod run_folder;
+pub mod sensor_edges;
 pub mod training;
 
 pub use backend::Backend;

@@ -14,10 +14,10 @@ use crate::checkpoint::{self, CheckpointState};
 use crate::config::TrainConfig;
 use crate::data::{edge_batch, pair_batch, prepare_splits, TRAIN_STREAM, VALIDATION_STREAM};
 use crate::error::{Result, TrainError};
-use crate::image_gate::ImageGate;
 use crate::network::{Batch, Network};
 use crate::progress::{StepRecord, StepReporter};
 use crate::run_folder::{self, RunFolder};
+use crate::sensor_edges::{DepthEdges, ImageGate};
 use commonrep_model::Architecture;
 
 pub use crate::run_folder::{CONFIG_FILE, CURVE_FILE, LOG_FILE, METRICS_FILE};
@@ -162,14 +162,17 @@ pub fn batch(
             augment,
             !config.data.densify,
         )?;
+        // Made from the samples the networks see (cropped, zoomed, jittered), as inference
+        // makes them from the networks' inputs.
+        let (h, w) = match augment {
+            Some(_) => config.train_size(),
+            None => (config.data.height as usize, config.data.width as usize),
+        };
         if let Some(gate) = ImageGate::of(config) {
-            // Made from the sample the network sees (cropped, zoomed, jittered), as inference
-            // makes it from the network's input.
-            let (h, w) = match augment {
-                Some(_) => config.train_size(),
-                None => (config.data.height as usize, config.data.width as usize),
-            };
             b.image_gate = gate.of_samples(&b.image, w, h)?;
+        }
+        if let Some(edges) = DepthEdges::of(config)? {
+            b.depth_cr = edges.of_samples(&b.depth, w, h)?;
         }
         Batch::Edges(b)
     } else {

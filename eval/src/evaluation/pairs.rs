@@ -5,7 +5,7 @@ use image::GrayImage;
 use nalgebra::{Isometry3, Point2};
 
 use commonrep_data::preprocess::{canny_edges, CannyParams};
-use commonrep_data::targets::{edge_target, soft_canny, EdgeTarget, EdgeTargetParams};
+use commonrep_data::targets::{soft_canny, soft_depth_edges, EdgeTargetParams};
 use commonrep_data::{Camera, DepthMap, ImageF32};
 
 use rayon::prelude::*;
@@ -182,13 +182,9 @@ pub fn one_sensor_edges(
     canny: &CannyParams,
     target: &EdgeTargetParams,
 ) -> (ImageF32, ImageF32) {
-    let depth_only = EdgeTargetParams {
-        kind: EdgeTarget::Depth,
-        ..*target
-    };
     (
         soft_canny(grey, canny, target.soft_sigma),
-        edge_target(&ImageF32::new(grey.width, grey.height), depth, &depth_only),
+        soft_depth_edges(depth, target.depth_step, target.soft_sigma),
     )
 }
 
