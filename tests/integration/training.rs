@@ -1063,6 +1063,14 @@ fn a_depth_cr_of_depth_edges_is_the_inputs_soft_discontinuities_without_a_networ
     let image_cr = run.generate(&box_input(64, 32), true).unwrap();
     assert!(image_cr.data.iter().all(|v| v.is_finite()));
     assert!(max_difference(&image_cr.data, &vec![image_cr.data[0]; 64 * 32]) > 1e-4);
+    // The evaluation runs on it and says how its depth CR is made.
+    let out = dir.path().join("report");
+    assert_ok(&report_cli("eval", &run_dir, &out, &["--pairs", "2"]));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains("the depth CR is the depth input's own soft discontinuities, no network"),
+        "{md}"
+    );
 }
 
 #[test]

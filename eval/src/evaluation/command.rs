@@ -9,7 +9,7 @@ use opencv::prelude::*;
 use commonrep_data::image_io::{check_new_folder, colorize_depth, save_rgb, write_folder_atomic};
 use commonrep_data::view::network_depth;
 use commonrep_data::{FrameRange, ImageF32};
-use commonrep_train::config::{DataSource, ImageCr, LocalMapConfig};
+use commonrep_train::config::{DataSource, DepthCr, ImageCr, LocalMapConfig, ModelConfig};
 use commonrep_train::data::{network_camera, open_source, prepare};
 use commonrep_train::inference::{Run, INFER_BATCH};
 use commonrep_train::plot::{captioned_grid, titled};
@@ -188,7 +188,7 @@ fn match_drawing(
 
 /// The report's words on how each CR is made: the run's networks alone, or averaged over an
 /// ensemble and/or mirrored inputs.
-fn cr_sentence(ensemble: &[String], flip_average: bool, image_cr: ImageCr) -> String {
+fn cr_sentence(ensemble: &[String], flip_average: bool, model: &ModelConfig) -> String {
     let mut how = if ensemble.is_empty() {
         "CRs: the run's networks".to_string()
     } else {
@@ -201,8 +201,13 @@ fn cr_sentence(ensemble: &[String], flip_average: bool, image_cr: ImageCr) -> St
     if flip_average {
         how.push_str(", each averaged with its mirrored input's mirrored CR");
     }
-    if image_cr == ImageCr::CannyGated {
+    if model.image_cr == ImageCr::CannyGated {
         how.push_str("; the image CR gates the image's own soft Canny edges (`model.image_cr`)");
+    }
+    if model.depth_cr == DepthCr::DepthEdges {
+        how.push_str(
+            "; the depth CR is the depth input's own soft discontinuities, no network (`model.depth_cr`)",
+        );
     }
     how
 }
@@ -302,7 +307,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         .iter()
         .map(|p| p.display().to_string())
         .collect();
-    let crs_made = cr_sentence(&ensemble, options.flip_average, run.config.model.image_cr);
+    let crs_made = cr_sentence(&ensemble, options.flip_average, &run.config.model);
     let canny = data.canny.params();
     let target = data.target.params();
     let mut frames = Vec::with_capacity(prepared.len());
