@@ -62,6 +62,14 @@ fn config_errors_name_the_key() {
             &["model.convolutions_per_level", "1 to 4"][..],
         ),
         ("model.kernel_sise=5", &["model", "kernel_sise"][..]),
+        (
+            "model.image_cr=\"gated\"",
+            &["model.image_cr", "gated", "network", "canny_gated"][..],
+        ),
+        (
+            "model.depth_cr=\"edges\"",
+            &["model.depth_cr", "edges", "network", "depth_edges"][..],
+        ),
     ] {
         let e = TrainConfig::load(&path, &[set.into()])
             .unwrap_err()

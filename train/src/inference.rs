@@ -184,16 +184,17 @@ impl Run {
         if inputs.is_empty() {
             return Ok(Vec::new());
         }
-        let x = self.input_tensor(inputs)?;
+        let (w, h) = self.check_inputs(inputs)?;
         if let (Some(edges), false) = (&self.depth_edges, image_side) {
             return Ok(inputs.iter().map(|d| edges.of_depth(d)).collect());
         }
-        let [_, _, h, w] = x.dims();
+        let x = self.stack(inputs);
+        let (w, h) = (w as usize, h as usize);
         let pixels = h * w;
         let gate = match (&self.image_gate, image_side) {
             (Some(gate), true) => {
                 let gates: Vec<ImageF32> = inputs.iter().map(|i| gate.of_image(i)).collect();
-                Some(self.input_tensor(&gates.iter().collect::<Vec<_>>())?)
+                Some(self.stack(&gates.iter().collect::<Vec<_>>()))
             }
             _ => None,
         };
@@ -257,6 +258,13 @@ impl Run {
 
     /// Inputs of one size, at least one, as one `[n, 1, h, w]` tensor on the run's device.
     fn input_tensor(&self, inputs: &[&ImageF32]) -> Result<Tensor<4>> {
+        self.check_inputs(inputs)?;
+        Ok(self.stack(inputs))
+    }
+
+    /// The common size (width, height) of inputs the networks can take: at least one, all of
+    /// one size, sides multiples of 2^levels.
+    fn check_inputs(&self, inputs: &[&ImageF32]) -> Result<(u32, u32)> {
         let Some(first) = inputs.first() else {
             return Err(TrainError::Model("an empty batch of CR inputs".into()));
         };
@@ -275,15 +283,18 @@ impl Run {
                 other.width, other.height
             )));
         }
-        let pixels = (w * h) as usize;
-        let mut data = Vec::with_capacity(pixels * inputs.len());
-        for input in inputs {
-            data.extend_from_slice(&input.data);
+        Ok((w, h))
+    }
+
+    /// Images of one size, at least one (as [`check_inputs`](Self::check_inputs) ensures), as
+    /// one `[n, 1, h, w]` tensor on the run's device.
+    fn stack(&self, images: &[&ImageF32]) -> Tensor<4> {
+        let (w, h) = (images[0].width as usize, images[0].height as usize);
+        let mut data = Vec::with_capacity(w * h * images.len());
+        for image in images {
+            data.extend_from_slice(&image.data);
         }
-        Ok(Tensor::<4>::from_data(
-            TensorData::new(data, [inputs.len(), 1, h as usize, w as usize]),
-            &self.device,
-        ))
+        Tensor::<4>::from_data(TensorData::new(data, [images.len(), 1, h, w]), &self.device)
     }
 
     /// Inputs of one size as tensors of at most [`INFER_BATCH`] samples.

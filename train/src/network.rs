@@ -185,16 +185,16 @@ impl Network {
             (Network::CommonEdges(m), Batch::Edges(b)) => {
                 let n = b.size;
                 let k1 = m.image.forward(images(&b.image, n, h, w, device));
+                let k1 = if b.image_gate.is_empty() {
+                    k1
+                } else {
+                    k1 * images(&b.image_gate, n, h, w, device)
+                };
                 // A depth CR made of the depth's own edges has no network to run or train.
                 let k2 = if b.depth_cr.is_empty() {
                     m.depth.forward(images(&b.depth, n, h, w, device))
                 } else {
                     images(&b.depth_cr, n, h, w, device)
-                };
-                let k1 = if b.image_gate.is_empty() {
-                    k1
-                } else {
-                    k1 * images(&b.image_gate, n, h, w, device)
                 };
                 let l = common_edges_loss_with(
                     k1,
