@@ -4,7 +4,7 @@
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::generator::{Generator, GeneratorConfig};
+use crate::generator::{Generator, GeneratorConfig, ImageBackbone};
 
 /// Which of the paper's two architectures a network is (config `model.architecture`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -72,8 +72,17 @@ pub struct SiameseOutput {
 impl DoubleSiameseConfig {
     /// The network on `device`, its two generators initialised independently.
     pub fn init(&self, device: &Device) -> DoubleSiamese {
+        self.init_with_image_backbone(None, device)
+    }
+
+    /// The network with `backbone` as the image generator's encoder-decoder.
+    pub fn init_with_image_backbone(
+        &self,
+        backbone: Option<ImageBackbone>,
+        device: &Device,
+    ) -> DoubleSiamese {
         DoubleSiamese {
-            image: self.generator.init(device),
+            image: self.generator.with_backbone(backbone).init(device),
             depth: self.generator.init(device),
         }
     }
@@ -121,8 +130,18 @@ pub struct CommonEdges {
 impl CommonEdgesConfig {
     /// The network on `device`, its two generators initialised independently.
     pub fn init(&self, device: &Device) -> CommonEdges {
+        self.init_with_image_backbone(None, device)
+    }
+
+    /// The network with `backbone` as the image generator's encoder-decoder (the depth
+    /// generator keeps the configured levels).
+    pub fn init_with_image_backbone(
+        &self,
+        backbone: Option<ImageBackbone>,
+        device: &Device,
+    ) -> CommonEdges {
         CommonEdges {
-            image: self.generator.init(device),
+            image: self.generator.with_backbone(backbone).init(device),
             depth: self.generator.init(device),
         }
     }

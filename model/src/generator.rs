@@ -15,6 +15,8 @@ use burn::prelude::*;
 use burn::tensor::activation::{relu, sigmoid};
 use serde::{Deserialize, Serialize};
 
+use crate::backbone::{MobileNetUNet, BACKBONE_OUTPUT_CHANNELS, BACKBONE_SIZE_MULTIPLE};
+
 /// The generator's settings, read straight from a config's `[model]` table: a serde struct
 /// rather than Burn's `Config` derive, because Burn's derived `Deserialize` requires every field
 /// while configs and checkpoints written before a field existed must keep loading with its
@@ -48,6 +50,21 @@ pub struct GeneratorConfig {
     /// drive and another) where a network sees them first. 0: the paper's networks.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub instance_norm_levels: usize,
+    /// A pretrainable encoder-decoder in place of the levels above (the image generator only:
+    /// set from `model.image_backbone`, never read from `[model]` itself, which configures both
+    /// generators).
+    #[serde(skip)]
+    pub backbone: Option<ImageBackbone>,
+}
+
+/// An encoder-decoder with published ImageNet weights, for the image generator
+/// (`model.image_backbone`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImageBackbone {
+    /// MobileNetV2's first 13 blocks with a U-Net decoder ([`MobileNetUNet`]).
+    #[serde(rename = "mobilenet_v2")]
+    MobileNetV2,
 }
 
 fn is_zero(v: &usize) -> bool {
@@ -179,6 +196,8 @@ pub struct Generator {
     pool: MaxPool2d,
     nearest: Interpolate2d,
     skip_connections: bool,
+    /// Present instead of `encoder` and `decoder` when the config names a backbone.
+    backbone: Option<MobileNetUNet>,
 }
 
 impl GeneratorConfig {
@@ -193,6 +212,7 @@ impl GeneratorConfig {
             transposed_convolution: false,
             convolutions_per_level: 1,
             instance_norm_levels: 0,
+            backbone: None,
         }
     }
 
@@ -229,11 +249,36 @@ impl GeneratorConfig {
 
     /// Input sizes must be multiples of this.
     pub fn size_multiple(&self) -> usize {
-        1 << self.levels()
+        match self.backbone {
+            Some(ImageBackbone::MobileNetV2) => BACKBONE_SIZE_MULTIPLE,
+            None => 1 << self.levels(),
+        }
+    }
+
+    /// The same settings with `backbone` in place of the levels.
+    pub fn with_backbone(&self, backbone: Option<ImageBackbone>) -> Self {
+        GeneratorConfig {
+            backbone,
+            ..self.clone()
+        }
     }
 
     /// A generator of these settings on `device`, freshly initialised.
     pub fn init(&self, device: &Device) -> Generator {
+        if let Some(ImageBackbone::MobileNetV2) = self.backbone {
+            return Generator {
+                encoder: Vec::new(),
+                decoder: Vec::new(),
+                head: Conv2dConfig::new([BACKBONE_OUTPUT_CHANNELS, 1], [1, 1]).init(device),
+                pool: MaxPool2dConfig::new([2, 2]).init(),
+                nearest: Interpolate2dConfig::new()
+                    .with_scale_factor(Some([2.0, 2.0]))
+                    .with_mode(InterpolateMode::Nearest)
+                    .init(),
+                skip_connections: false,
+                backbone: Some(MobileNetUNet::new(device)),
+            };
+        }
         let ch = &self.channels;
         let encoder = (0..ch.len())
             .map(|i| self.block(if i == 0 { 1 } else { ch[i - 1] }, ch[i], Some(i), device))
@@ -269,6 +314,7 @@ impl GeneratorConfig {
                 .with_mode(InterpolateMode::Nearest)
                 .init(),
             skip_connections: self.skip_connections,
+            backbone: None,
         }
     }
 }
@@ -276,6 +322,9 @@ impl GeneratorConfig {
 impl Generator {
     /// `[batch, 1, H, W]` in, `[batch, 1, H, W]` CR in [0, 1] out.
     pub fn forward(&self, input: Tensor<4>) -> Tensor<4> {
+        if let Some(backbone) = &self.backbone {
+            return sigmoid(self.head.forward(backbone.forward(input)));
+        }
         let mut x = input;
         let mut skips = Vec::with_capacity(self.encoder.len());
         for block in &self.encoder {
@@ -310,16 +359,31 @@ impl Generator {
             norms.extend(block.norm.as_mut());
             norms.extend(block.more.iter_mut().filter_map(|l| l.norm.as_mut()));
         }
+        if let Some(b) = &mut self.backbone {
+            norms.extend(b.batch_norms_mut());
+        }
         norms
+    }
+
+    /// The pretrainable encoder-decoder, when the generator has one.
+    pub fn backbone(&self) -> Option<&MobileNetUNet> {
+        self.backbone.as_ref()
+    }
+
+    /// See [`backbone`](Self::backbone).
+    pub fn backbone_mut(&mut self) -> Option<&mut MobileNetUNet> {
+        self.backbone.as_mut()
     }
 
     /// Whether the generator has batch norm layers, whose statistics
     /// [`recalibrate_batch_norm`](Self::recalibrate_batch_norm) can replace.
     pub fn has_batch_norm(&self) -> bool {
-        self.encoder
-            .iter()
-            .chain(self.decoder.iter().map(|d| &d.block))
-            .any(|b| b.norm.is_some() || b.more.iter().any(|l| l.norm.is_some()))
+        self.backbone.is_some()
+            || self
+                .encoder
+                .iter()
+                .chain(self.decoder.iter().map(|d| &d.block))
+                .any(|b| b.norm.is_some() || b.more.iter().any(|l| l.norm.is_some()))
     }
 
     /// The same weights with every batch norm's running statistics replaced by the mean over

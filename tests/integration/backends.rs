@@ -13,6 +13,7 @@ fn model(batch_norm: bool, skip: bool) -> ModelConfig {
         architecture: Architecture::DoubleSiamese,
         image_cr: ImageCr::Network,
         depth_cr: DepthCr::Network,
+        image_backbone: None,
         generator: GeneratorConfig {
             batch_norm,
             skip_connections: skip,

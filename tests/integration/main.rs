@@ -12,5 +12,6 @@ mod localization;
 mod manifest;
 mod odometry;
 mod opencv_reference;
+mod pretrained;
 mod synth;
 mod training;

@@ -45,7 +45,7 @@ fn bench(c: &mut Criterion) {
                 let (next, terms) = net
                     .take()
                     .expect("network")
-                    .step(&batch, (h, w), norm, 1e-3, &mut optim, &device)
+                    .step(&batch, (h, w), norm, 1e-3, 1.0, &mut optim, &device)
                     .expect("a training step on random data");
                 net = Some(next);
                 terms.total

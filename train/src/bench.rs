@@ -112,6 +112,7 @@ fn bench_on_this_thread(
             (h, w),
             norm,
             config.optimizer.learning_rate,
+            config.model.backbone_lr_factor(),
             &mut optim,
             &device,
         )?;

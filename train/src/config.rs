@@ -11,7 +11,9 @@ pub use commonrep_data::preprocess::DepthEncoding;
 pub use commonrep_data::synth::Appearance;
 pub use commonrep_data::targets::EdgeTarget;
 pub use commonrep_data::FrameRange;
-pub use commonrep_model::{Architecture, CrossDirection, EdgeLoss, GeneratorConfig, Norm};
+pub use commonrep_model::{
+    Architecture, CrossDirection, EdgeLoss, GeneratorConfig, ImageBackbone, Norm,
+};
 
 use crate::error::{Result, TrainError};
 
@@ -422,16 +424,63 @@ pub struct ModelConfig {
     /// discontinuities, softened as the target is, with no network at all.
     #[serde(default, skip_serializing_if = "DepthCr::is_network")]
     pub depth_cr: DepthCr,
+    /// `[model.image_backbone]`: a pretrainable encoder-decoder for the image generator in
+    /// place of the levels (the depth generator keeps them); none in the paper.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image_backbone: Option<ImageBackboneConfig>,
     /// The generator's settings: every other key of `[model]`.
     #[serde(flatten)]
     pub generator: GeneratorConfig,
+}
+
+/// The `[model.image_backbone]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImageBackboneConfig {
+    /// The encoder-decoder: `mobilenet_v2`.
+    pub kind: ImageBackbone,
+    /// The encoder's pretrained weights, loaded when a run starts afresh (neither resumed nor
+    /// `training.init_from`): a PyTorch state dict of MobileNetV2 (`features.N...` keys, as
+    /// torchvision and most ports write them). Without it the encoder starts from random
+    /// weights.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<PathBuf>,
+    /// The encoder's learning rate as a fraction of the schedule's (default 0.1), so that
+    /// fine-tuning keeps what the pretrained weights know; the decoder and head take the full
+    /// rate.
+    #[serde(default = "default_backbone_lr_factor")]
+    pub learning_rate_factor: f64,
+}
+
+fn default_backbone_lr_factor() -> f64 {
+    0.1
 }
 
 impl ModelConfig {
     /// Whether weights trained for `other` fit these networks: the same architecture and
     /// generators (how the CRs are made from the generators' outputs has no weights).
     pub fn same_networks(&self, other: &ModelConfig) -> bool {
-        self.architecture == other.architecture && self.generator == other.generator
+        self.architecture == other.architecture
+            && self.generator == other.generator
+            && self.image_backbone_kind() == other.image_backbone_kind()
+    }
+
+    /// The image generator's backbone, if any.
+    pub fn image_backbone_kind(&self) -> Option<ImageBackbone> {
+        self.image_backbone.as_ref().map(|b| b.kind)
+    }
+
+    /// The learning rate of the image backbone's encoder as a fraction of the schedule's (1
+    /// without a backbone).
+    pub fn backbone_lr_factor(&self) -> f64 {
+        self.image_backbone
+            .as_ref()
+            .map_or(1.0, |b| b.learning_rate_factor)
+    }
+
+    /// The image generator's settings: the generator's, with the backbone when there is one.
+    pub fn image_generator(&self) -> GeneratorConfig {
+        self.generator.with_backbone(self.image_backbone_kind())
     }
 }
 
@@ -503,6 +552,8 @@ struct ModelTable {
     image_cr: ImageCr,
     #[serde(default)]
     depth_cr: DepthCr,
+    #[serde(default)]
+    image_backbone: Option<ImageBackboneConfig>,
     #[serde(flatten)]
     generator: toml::Table,
 }
@@ -516,6 +567,7 @@ impl TryFrom<ModelTable> for ModelConfig {
             architecture: table.architecture,
             image_cr: table.image_cr,
             depth_cr: table.depth_cr,
+            image_backbone: table.image_backbone,
             generator,
         })
     }
@@ -526,7 +578,7 @@ impl std::fmt::Display for ModelConfig {
         let g = &self.generator;
         write!(
             f,
-            "{} network with channels {:?} (kernel {}, batch norm {}, skips {}, transposed {}, {} convolution(s) per level{}{}{})",
+            "{} network with channels {:?} (kernel {}, batch norm {}, skips {}, transposed {}, {} convolution(s) per level{}{}{}{})",
             self.architecture,
             g.channels,
             g.kernel_size,
@@ -545,6 +597,12 @@ impl std::fmt::Display for ModelConfig {
             match self.depth_cr {
                 DepthCr::Network => "",
                 DepthCr::DepthEdges => ", the depth CR the depth's own edges",
+            },
+            match self.image_backbone_kind() {
+                None => "",
+                Some(ImageBackbone::MobileNetV2) => {
+                    ", the image generator MobileNetV2 with a U-Net decoder"
+                }
             }
         )
     }
@@ -818,6 +876,14 @@ impl TrainConfig {
                     m.channels.len()
                 ),
             );
+        }
+        if let Some(b) = &self.model.image_backbone {
+            if !(b.learning_rate_factor > 0.0 && b.learning_rate_factor <= 10.0) {
+                return bad(
+                    "model.image_backbone.learning_rate_factor",
+                    format!("{} is not in (0, 10]", b.learning_rate_factor),
+                );
+            }
         }
         if m.kernel_size.is_multiple_of(2) {
             return bad(

@@ -16,6 +16,7 @@ pub mod error;
 pub mod inference;
 pub mod network;
 pub mod plot;
+pub mod pretrained;
 pub mod progress;
 pub mod run_folder;
 pub mod sensor_edges;

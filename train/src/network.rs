@@ -78,13 +78,14 @@ impl Network {
     /// A fresh network of the config's architecture, its weights drawn now from the device's seed.
     pub fn init(m: &ModelConfig, device: &Device) -> Network {
         let g = m.generator.clone();
+        let backbone = m.image_backbone_kind();
         let net = match m.architecture {
-            Architecture::CommonEdges => {
-                Network::CommonEdges(CommonEdgesConfig::new(g).init(device))
-            }
-            Architecture::DoubleSiamese => {
-                Network::DoubleSiamese(DoubleSiameseConfig::new(g).init(device))
-            }
+            Architecture::CommonEdges => Network::CommonEdges(
+                CommonEdgesConfig::new(g).init_with_image_backbone(backbone, device),
+            ),
+            Architecture::DoubleSiamese => Network::DoubleSiamese(
+                DoubleSiameseConfig::new(g).init_with_image_backbone(backbone, device),
+            ),
         };
         // Parameters initialise lazily at first use; draw them now, in a fixed order, so the
         // seed alone decides the weights.
@@ -146,6 +147,20 @@ impl Network {
                 Network::CommonEdges(m)
             }
         }
+    }
+
+    /// The network with the image generator's backbone encoder read from the PyTorch file
+    /// `weights` (a network without a backbone is an error).
+    pub fn with_image_encoder_weights(mut self, weights: &std::path::Path) -> Result<Network> {
+        let image = match &mut self {
+            Network::DoubleSiamese(m) => &mut m.image,
+            Network::CommonEdges(m) => &mut m.image,
+        };
+        let backbone = image.backbone_mut().ok_or_else(|| {
+            TrainError::Config("`model.image_backbone.weights` without a backbone".into())
+        })?;
+        crate::pretrained::load_mobilenet_v2(&mut backbone.encoder, weights)?;
+        Ok(self)
     }
 
     /// The image and depth generators.
@@ -228,26 +243,44 @@ impl Network {
         Ok(self.loss(batch, size, loss, device)?.1)
     }
 
-    /// One optimiser step on a batch.
+    /// One optimiser step on a batch; the image generator's pretrainable encoder, when there
+    /// is one, steps at `lr * backbone_lr_factor`.
+    #[allow(clippy::too_many_arguments)]
     pub fn step(
         self,
         batch: &Batch,
         size: (usize, usize),
         loss: LossConfig,
         lr: f64,
+        backbone_lr_factor: f64,
         optim: &mut ModuleOptimizer,
         device: &Device,
     ) -> Result<(Network, LossTerms)> {
         let (loss, terms) = self.loss(batch, size, loss, device)?;
-        let grads = loss.backward();
+        let mut grads = loss.backward();
+        // Adam's steps do not scale with the gradient, so a slower encoder needs a step of its
+        // own: its gradients are taken out first, the rest step at the full rate.
+        let encoder = self
+            .generators()
+            .0
+            .backbone()
+            .map(|b| GradientsParams::from_module(&mut grads, &b.encoder));
         let net = match self {
             Network::DoubleSiamese(m) => {
                 let g = GradientsParams::from_grads(grads, &m);
-                Network::DoubleSiamese(optim.step(lr, m, g))
+                let m = optim.step(lr, m, g);
+                Network::DoubleSiamese(match encoder {
+                    Some(e) => optim.step(lr * backbone_lr_factor, m, e),
+                    None => m,
+                })
             }
             Network::CommonEdges(m) => {
                 let g = GradientsParams::from_grads(grads, &m);
-                Network::CommonEdges(optim.step(lr, m, g))
+                let m = optim.step(lr, m, g);
+                Network::CommonEdges(match encoder {
+                    Some(e) => optim.step(lr * backbone_lr_factor, m, e),
+                    None => m,
+                })
             }
         };
         Ok((net, terms))

@@ -231,6 +231,15 @@ fn starting_point(
         return Ok((net, optim, state.step));
     }
     let Some(source) = &config.training.init_from else {
+        let weights = config
+            .model
+            .image_backbone
+            .as_ref()
+            .and_then(|b| b.weights.as_ref());
+        let net = match weights {
+            Some(path) => net.with_image_encoder_weights(path)?,
+            None => net,
+        };
         return Ok((net, optim, 0));
     };
     let dir = checkpoint::find(source).ok_or_else(|| TrainError::ConfigFile {
@@ -329,7 +338,15 @@ fn train_on_this_thread(
         let b = batch(config, &prepared.train, step as u64, TRAIN_STREAM, bs)?;
         batch_seconds += t0.elapsed().as_secs_f64();
         let lr = config.learning_rate(step);
-        let (next, terms) = net.step(&b, (h, w), config.loss, lr, &mut optim, &device)?;
+        let (next, terms) = net.step(
+            &b,
+            (h, w),
+            config.loss,
+            lr,
+            config.model.backbone_lr_factor(),
+            &mut optim,
+            &device,
+        )?;
         net = next;
         let pairs_per_second = bs as f64 / t0.elapsed().as_secs_f64();
         let done = step + 1;
