@@ -1131,3 +1131,102 @@ fn choice_names_are_the_config_names() {
         assert_eq!(serde_name(serde_json::to_value(e).unwrap()), e.to_string());
     }
 }
+
+/// Batch norm's running statistics, and the MobileNetV2 image generator, whose encoder steps
+/// with an optimiser step of its own (a learning rate of its own): a killed and resumed run
+/// still equals the uninterrupted one.
+#[test]
+fn resume_with_batch_norm_and_the_image_backbone_equals_an_uninterrupted_run() {
+    for (name, extra) in [
+        ("batch_norm", ""),
+        (
+            "backbone",
+            "[model.image_backbone]\nkind = \"mobilenet_v2\"\nlearning_rate_factor = 0.5\n",
+        ),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let config = tiny_config(dir.path(), "common_edges", 6);
+        let text = std::fs::read_to_string(&config)
+            .unwrap()
+            .replace("channels = [4, 8]", "channels = [4, 8]\nbatch_norm = true")
+            + extra;
+        std::fs::write(&config, text).unwrap();
+        let straight = dir.path().join("straight");
+        assert_ok(&train_cli(&config, &straight, &[]));
+        let killed = dir.path().join("killed");
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_commonrep"))
+            .args(["train", "--config", config.to_str().unwrap()])
+            .args(["--out", killed.to_str().unwrap()])
+            .env(commonrep_train::training::ABORT_ENV, "5")
+            .output()
+            .unwrap();
+        assert!(!o.status.success());
+        let o = train_cli(&killed.join("config.toml"), &killed, &["--resume"]);
+        assert_ok(&o);
+        assert!(stdout(&o).contains("trained steps 4..6"), "{}", stdout(&o));
+        let (a, b) = (
+            Run::open(&straight, Backend::Flex).unwrap(),
+            Run::open(&killed, Backend::Flex).unwrap(),
+        );
+        let image = image::RgbImage::from_fn(64, 32, |x, y| {
+            image::Rgb([(x * 4) as u8, (y * 8) as u8, 90])
+        });
+        let (ca, cb) = (
+            a.image_cr(&image).unwrap().data,
+            b.image_cr(&image).unwrap().data,
+        );
+        assert!(
+            ca == cb,
+            "{name}: image generators differ by {}",
+            max_difference(&ca, &cb)
+        );
+        let (ma, mb) = (metrics(&straight), metrics(&killed));
+        for (ra, rb) in ma.iter().zip(&mb).skip(1) {
+            // All but the throughput, the last column.
+            let n = ra.len() - 1;
+            assert_eq!(ra[..n], rb[..n], "{name}: metrics rows differ");
+        }
+    }
+}
+
+/// `training.init_only = "depth"` takes the depth generator of a run without a backbone into a
+/// run with one; a depth generator of other settings is refused with both networks named.
+#[test]
+fn init_only_depth_takes_the_depth_generator_into_a_backbone_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let source = tiny_run(dir.path(), "common_edges", 2);
+    let config = tiny_config(dir.path(), "common_edges", 1);
+    let base = std::fs::read_to_string(&config).unwrap();
+    // One step at a vanishing rate: Adam moves every weight by about the rate, so the depth
+    // CR stays the source's to far below the tolerance.
+    let text = base.replace("learning_rate = 0.01", "learning_rate = 1e-12")
+        + &format!(
+            "init_from = \"{}\"\ninit_only = \"depth\"\n[model.image_backbone]\nkind = \"mobilenet_v2\"\n",
+            source.display()
+        );
+    std::fs::write(&config, &text).unwrap();
+    let tuned = dir.path().join("tuned");
+    assert_ok(&train_cli(&config, &tuned, &[]));
+    let (a, b) = (
+        Run::open(&source, Backend::Flex).unwrap(),
+        Run::open(&tuned, Backend::Flex).unwrap(),
+    );
+    assert!(b.network.generators().0.backbone().is_some());
+    let depth =
+        commonrep_data::ImageF32::from_vec(64, 32, (0..64 * 32).map(|i| (i % 50) as f32).collect())
+            .unwrap();
+    let (da, db) = (
+        a.depth_cr(&depth).unwrap().data,
+        b.depth_cr(&depth).unwrap().data,
+    );
+    assert!(
+        max_difference(&da, &db) < 1e-4,
+        "{}",
+        max_difference(&da, &db)
+    );
+
+    let other = text.replace("channels = [4, 8]", "channels = [4, 8, 16]");
+    std::fs::write(&config, other).unwrap();
+    let o = train_cli(&config, &dir.path().join("refused"), &[]);
+    assert_fails_with(&o, &["init_only", "[4, 8]", "[4, 8, 16]"]);
+}

@@ -52,7 +52,11 @@ pub fn save(
     }
     std::fs::create_dir_all(&new).map_err(io(&new))?;
     let model = new.join(MODEL_FILE);
-    let bytes = net.to_bytes().map_err(|e| TrainError::Checkpoint {
+    // Batch norm's running statistics hold the last step's update pending until the next
+    // forward or an explicit sync (Burn's `RunningState`), and a record reads the synced value
+    // only: `valid()` syncs them (into the training network too, whose state it shares), so
+    // the checkpoint holds the statistics of every step it covers and a resume is exact.
+    let bytes = net.valid().to_bytes().map_err(|e| TrainError::Checkpoint {
         path: model.clone(),
         message: e.to_string(),
     })?;

@@ -687,6 +687,20 @@ pub struct TrainingConfig {
     /// from its own checkpoint.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init_from: Option<PathBuf>,
+    /// Take only this generator's weights from `init_from` (`"depth"`); the other starts as a
+    /// fresh run's would, its backbone's pretrained weights included. The source's generator
+    /// must have this config's settings; the rest of its `[model]` may differ (a run with an
+    /// ImageNet image backbone can take the depth generator of a run without one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_only: Option<InitOnly>,
+}
+
+/// Which generator `training.init_only` takes from `training.init_from`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum InitOnly {
+    /// The depth generator.
+    Depth,
 }
 
 fn default_min_depth() -> f32 {
@@ -875,6 +889,12 @@ impl TrainConfig {
                     m.instance_norm_levels,
                     m.channels.len()
                 ),
+            );
+        }
+        if self.training.init_only.is_some() && self.training.init_from.is_none() {
+            return bad(
+                "training.init_only",
+                "needs `training.init_from`, the run to take the generator from".into(),
             );
         }
         if let Some(b) = &self.model.image_backbone {

@@ -163,6 +163,24 @@ impl Network {
         Ok(self)
     }
 
+    /// The network with `source`'s depth generator in place of its own (both of one
+    /// architecture; the generators' settings are the caller's to check).
+    pub fn with_depth_generator_of(self, source: Network) -> Result<Network> {
+        match (self, source) {
+            (Network::DoubleSiamese(mut m), Network::DoubleSiamese(s)) => {
+                m.depth = s.depth;
+                Ok(Network::DoubleSiamese(m))
+            }
+            (Network::CommonEdges(mut m), Network::CommonEdges(s)) => {
+                m.depth = s.depth;
+                Ok(Network::CommonEdges(m))
+            }
+            _ => Err(TrainError::Model(
+                "the depth generator of the other architecture".into(),
+            )),
+        }
+    }
+
     /// The image and depth generators.
     pub fn generators(&self) -> (&commonrep_model::Generator, &commonrep_model::Generator) {
         match self {

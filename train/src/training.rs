@@ -11,7 +11,7 @@ use burn::prelude::Device;
 use crate::backend::Backend;
 use crate::cache::FrameSet;
 use crate::checkpoint::{self, CheckpointState};
-use crate::config::TrainConfig;
+use crate::config::{InitOnly, TrainConfig};
 use crate::data::{edge_batch, pair_batch, prepare_splits, TRAIN_STREAM, VALIDATION_STREAM};
 use crate::error::{Result, TrainError};
 use crate::network::{Batch, Network};
@@ -230,27 +230,50 @@ fn starting_point(
         let optim = checkpoint::load_optimizer(dir, optim)?;
         return Ok((net, optim, state.step));
     }
+    let weights = config
+        .model
+        .image_backbone
+        .as_ref()
+        .and_then(|b| b.weights.as_ref());
+    let fresh = |net: Network| match weights {
+        Some(path) => net.with_image_encoder_weights(path),
+        None => Ok(net),
+    };
     let Some(source) = &config.training.init_from else {
-        let weights = config
-            .model
-            .image_backbone
-            .as_ref()
-            .and_then(|b| b.weights.as_ref());
-        let net = match weights {
-            Some(path) => net.with_image_encoder_weights(path)?,
-            None => net,
-        };
-        return Ok((net, optim, 0));
+        return Ok((fresh(net)?, optim, 0));
     };
     let dir = checkpoint::find(source).ok_or_else(|| TrainError::ConfigFile {
         path: source.clone(),
         message: "`training.init_from`: no complete checkpoint in this run folder".into(),
     })?;
-    let (net, _) =
-        checkpoint::load_network(&dir, &config.model, net).map_err(|e| TrainError::ConfigFile {
-            path: source.clone(),
-            message: format!("`training.init_from`: {e}"),
-        })?;
+    let init_error = |e: TrainError| TrainError::ConfigFile {
+        path: source.clone(),
+        message: format!("`training.init_from`: {e}"),
+    };
+    let net = match config.training.init_only {
+        None => {
+            checkpoint::load_network(&dir, &config.model, net)
+                .map_err(init_error)?
+                .0
+        }
+        Some(InitOnly::Depth) => {
+            let state = checkpoint::read_state(&dir).map_err(init_error)?;
+            let (theirs, ours) = (&state.model, &config.model);
+            if theirs.architecture != ours.architecture || theirs.generator != ours.generator {
+                return Err(TrainError::ConfigFile {
+                    path: source.clone(),
+                    message: format!(
+                        "`training.init_only = \"depth\"`: the checkpoint's depth generator is \
+                         of a {theirs}; the config asks for a {ours}"
+                    ),
+                });
+            }
+            let template = Network::init(theirs, device);
+            let (source_net, _) =
+                checkpoint::load_network(&dir, theirs, template).map_err(init_error)?;
+            fresh(net)?.with_depth_generator_of(source_net)?
+        }
+    };
     Ok((net, optim, 0))
 }
 
