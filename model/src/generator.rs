@@ -6,6 +6,9 @@
 //! With `transposed_convolution` a learnable 2x2 stride-2 transposed convolution replaces the
 //! nearest-neighbour upsampling; the convolution after it stays, so U-Net skips join the same way
 //! in both variants.
+//!
+//! With a backbone (the image generator under `model.image_backbone`, see `backbone`) a
+//! MobileNetV2 encoder and its decoder replace the levels; the 1x1 head and sigmoid stay.
 
 use burn::nn::conv::{Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig};
 use burn::nn::interpolate::{Interpolate2d, Interpolate2dConfig, InterpolateMode};
@@ -271,10 +274,7 @@ impl GeneratorConfig {
                 decoder: Vec::new(),
                 head: Conv2dConfig::new([BACKBONE_OUTPUT_CHANNELS, 1], [1, 1]).init(device),
                 pool: MaxPool2dConfig::new([2, 2]).init(),
-                nearest: Interpolate2dConfig::new()
-                    .with_scale_factor(Some([2.0, 2.0]))
-                    .with_mode(InterpolateMode::Nearest)
-                    .init(),
+                nearest: nearest_x2(),
                 skip_connections: false,
                 backbone: Some(MobileNetUNet::new(device)),
             };
@@ -309,14 +309,18 @@ impl GeneratorConfig {
             decoder,
             head: Conv2dConfig::new([ch[0], 1], [1, 1]).init(device),
             pool: MaxPool2dConfig::new([2, 2]).init(),
-            nearest: Interpolate2dConfig::new()
-                .with_scale_factor(Some([2.0, 2.0]))
-                .with_mode(InterpolateMode::Nearest)
-                .init(),
+            nearest: nearest_x2(),
             skip_connections: self.skip_connections,
             backbone: None,
         }
     }
+}
+
+fn nearest_x2() -> Interpolate2d {
+    Interpolate2dConfig::new()
+        .with_scale_factor(Some([2.0, 2.0]))
+        .with_mode(InterpolateMode::Nearest)
+        .init()
 }
 
 impl Generator {
