@@ -195,6 +195,18 @@ fn common_edges_trains_and_infers() {
     assert_fails_with(&o, &["config.toml"]);
 }
 
+/// Trains `config` into `run` with the process aborted (as `kill -9` would) right after `step`
+/// steps are logged; the run must fail.
+fn train_killed_after(config: &Path, run: &Path, step: usize) {
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_commonrep"))
+        .args(["train", "--config", config.to_str().unwrap()])
+        .args(["--out", run.to_str().unwrap()])
+        .env(commonrep_train::training::ABORT_ENV, step.to_string())
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+}
+
 #[test]
 fn resume_after_kill_equals_an_uninterrupted_run() {
     let dir = tempfile::tempdir().unwrap();
@@ -204,18 +216,7 @@ fn resume_after_kill_equals_an_uninterrupted_run() {
     // Killed (abort, no clean-up) after step 6: the checkpoint holds step 4, rows 5-6 are
     // logged but belong to work the resumed run redoes.
     let killed = dir.path().join("killed");
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_commonrep"))
-        .args([
-            "train",
-            "--config",
-            config.to_str().unwrap(),
-            "--out",
-            killed.to_str().unwrap(),
-        ])
-        .env(commonrep_train::training::ABORT_ENV, "6")
-        .output()
-        .unwrap();
-    assert!(!o.status.success());
+    train_killed_after(&config, &killed, 6);
     assert_eq!(
         checkpoint::read_state(&killed.join("checkpoint"))
             .unwrap()
@@ -1154,13 +1155,7 @@ fn resume_with_batch_norm_and_the_image_backbone_equals_an_uninterrupted_run() {
         let straight = dir.path().join("straight");
         assert_ok(&train_cli(&config, &straight, &[]));
         let killed = dir.path().join("killed");
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_commonrep"))
-            .args(["train", "--config", config.to_str().unwrap()])
-            .args(["--out", killed.to_str().unwrap()])
-            .env(commonrep_train::training::ABORT_ENV, "5")
-            .output()
-            .unwrap();
-        assert!(!o.status.success());
+        train_killed_after(&config, &killed, 5);
         let o = train_cli(&killed.join("config.toml"), &killed, &["--resume"]);
         assert_ok(&o);
         assert!(stdout(&o).contains("trained steps 4..6"), "{}", stdout(&o));

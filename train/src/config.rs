@@ -460,9 +460,13 @@ impl ModelConfig {
     /// Whether weights trained for `other` fit these networks: the same architecture and
     /// generators (how the CRs are made from the generators' outputs has no weights).
     pub fn same_networks(&self, other: &ModelConfig) -> bool {
-        self.architecture == other.architecture
-            && self.generator == other.generator
-            && self.image_backbone_kind() == other.image_backbone_kind()
+        self.same_depth_network(other) && self.image_backbone_kind() == other.image_backbone_kind()
+    }
+
+    /// Whether a depth generator trained for `other` fits this config's (`training.init_only
+    /// = "depth"`): the same architecture and generator settings, whatever the image backbone.
+    pub fn same_depth_network(&self, other: &ModelConfig) -> bool {
+        self.architecture == other.architecture && self.generator == other.generator
     }
 
     /// The image generator's backbone, if any.
@@ -476,11 +480,6 @@ impl ModelConfig {
         self.image_backbone
             .as_ref()
             .map_or(1.0, |b| b.learning_rate_factor)
-    }
-
-    /// The image generator's settings: the generator's, with the backbone when there is one.
-    pub fn image_generator(&self) -> GeneratorConfig {
-        self.generator.with_backbone(self.image_backbone_kind())
     }
 }
 

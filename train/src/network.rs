@@ -283,24 +283,33 @@ impl Network {
             .0
             .backbone()
             .map(|b| GradientsParams::from_module(&mut grads, &b.encoder));
+        let encoder_lr = lr * backbone_lr_factor;
         let net = match self {
             Network::DoubleSiamese(m) => {
-                let g = GradientsParams::from_grads(grads, &m);
-                let m = optim.step(lr, m, g);
-                Network::DoubleSiamese(match encoder {
-                    Some(e) => optim.step(lr * backbone_lr_factor, m, e),
-                    None => m,
-                })
+                Network::DoubleSiamese(step_module(optim, m, grads, lr, encoder, encoder_lr))
             }
             Network::CommonEdges(m) => {
-                let g = GradientsParams::from_grads(grads, &m);
-                let m = optim.step(lr, m, g);
-                Network::CommonEdges(match encoder {
-                    Some(e) => optim.step(lr * backbone_lr_factor, m, e),
-                    None => m,
-                })
+                Network::CommonEdges(step_module(optim, m, grads, lr, encoder, encoder_lr))
             }
         };
         Ok((net, terms))
+    }
+}
+
+/// Steps `m` on `grads` at `lr`, then the encoder's gradients (already taken out of `grads`)
+/// at `encoder_lr`.
+fn step_module<M: Module>(
+    optim: &mut ModuleOptimizer,
+    m: M,
+    grads: burn::tensor::Gradients,
+    lr: f64,
+    encoder: Option<GradientsParams>,
+    encoder_lr: f64,
+) -> M {
+    let g = GradientsParams::from_grads(grads, &m);
+    let m = optim.step(lr, m, g);
+    match encoder {
+        Some(e) => optim.step(encoder_lr, m, e),
+        None => m,
     }
 }

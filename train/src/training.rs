@@ -259,7 +259,7 @@ fn starting_point(
         Some(InitOnly::Depth) => {
             let state = checkpoint::read_state(&dir).map_err(init_error)?;
             let (theirs, ours) = (&state.model, &config.model);
-            if theirs.architecture != ours.architecture || theirs.generator != ours.generator {
+            if !ours.same_depth_network(theirs) {
                 return Err(TrainError::ConfigFile {
                     path: source.clone(),
                     message: format!(
