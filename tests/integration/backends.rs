@@ -132,7 +132,8 @@ fn flex_convolutions_and_their_gradients_match_ndarray() {
     // direct multiply-adds of few input channels, the stacked panel of up to 32 channels, one
     // product per tap beyond, asymmetric and even-kernel padding, and the cases left to
     // burn-flex and Burn's defaults (stride, dilation, groups, padding of a kernel's size or
-    // more).
+    // more; their weight gradients of at most 64 weights per output channel on the direct
+    // weight gradient).
     let same = ConvOptions::new([1, 1], [1, 1], [1, 1], 1);
     const SMALL: [usize; 2] = [9, 11];
     let cases = [
@@ -182,6 +183,27 @@ fn flex_convolutions_and_their_gradients_match_ndarray() {
             [4, 6],
             [3, 3],
             ConvOptions::new([1, 1], [1, 1], [1, 1], 2),
+            SMALL,
+        ),
+        // Depthwise (MobileNetV2), with rows of more than one 8-lane chunk of the direct
+        // weight gradient: stride 1, and stride 2 with asymmetric padding.
+        (
+            [8, 8],
+            [3, 3],
+            ConvOptions::new([1, 1], [1, 1], [1, 1], 8),
+            [19, 37],
+        ),
+        (
+            [6, 6],
+            [3, 3],
+            ConvOptions::new_with_padding([2, 1], [(1, 0), (1, 1)], [1, 1], 6),
+            [20, 23],
+        ),
+        // A 1x1 convolution over 600 channels (MobileNetV2 expands to 576).
+        (
+            [600, 5],
+            [1, 1],
+            ConvOptions::new([1, 1], [0, 0], [1, 1], 1),
             SMALL,
         ),
     ];
@@ -403,12 +425,19 @@ fn flex_convolutions_do_not_depend_on_the_thread_count() {
     use burn::tensor::ops::ConvOptions;
     // Grids large enough for several blocks of the patched kernels, whose partial weight
     // gradients are summed: the same bits on one thread and on three, so that a run resumes
-    // exactly on a machine with another core count.
-    for channels in [[24, 40], [40, 24]] {
+    // exactly on a machine with another core count; and a depthwise convolution of stride 2,
+    // whose direct weight gradient runs over output channels in parallel.
+    let same = ConvOptions::new([1, 1], [1, 1], [1, 1], 1);
+    let depthwise = ConvOptions::new([2, 2], [1, 1], [1, 1], 32);
+    for (channels, options) in [
+        ([24, 40], same.clone()),
+        ([40, 24], same),
+        ([32, 32], depthwise),
+    ] {
         let case = ConvCase {
             channels,
             kernel: [3, 3],
-            options: ConvOptions::new([1, 1], [1, 1], [1, 1], 1),
+            options,
             size: [40, 48],
         };
         let on = |threads: usize| {

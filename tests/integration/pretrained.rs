@@ -3,7 +3,8 @@
 //! one residual) with random weights and batch-norm statistics in PyTorch's legacy
 //! serialization, and `mobilenet_v2_head_features.f32` the features PyTorch 2.16 computed from
 //! them in eval mode for the input of [`fixture_input`] (docs/results.md, "ImageNet features",
-//! says how they were made).
+//! says how they were made); `mobilenet_v2_stem_wrong_shape.pt` its stem with one tensor of
+//! another shape.
 
 use std::path::{Path, PathBuf};
 
@@ -82,6 +83,24 @@ fn a_file_without_every_layer_is_an_error_naming_it() {
         .to_string();
     assert!(message.contains("mobilenet_v2_head.pt"), "{message}");
     assert!(message.contains("blocks.3"), "{message}");
+}
+
+#[test]
+fn a_tensor_of_another_shape_is_an_error_naming_the_file_and_the_tensor() {
+    // `mobilenet_v2_stem_wrong_shape.pt`: the stem of the fixture above (legacy serialization,
+    // PyTorch 2.16) with its convolution's weight replaced by one of 5x5 taps.
+    let device = Device::flex();
+    let path = fixture("mobilenet_v2_stem_wrong_shape.pt");
+    let mut encoder = MobileNetV2::new(0, &device);
+    let message = load_mobilenet_v2(&mut encoder, &path)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        message.contains("mobilenet_v2_stem_wrong_shape.pt"),
+        "{message}"
+    );
+    assert!(message.contains("do not fit"), "{message}");
+    assert!(message.contains("stem.conv"), "{message}");
 }
 
 #[test]
@@ -185,6 +204,27 @@ fn a_bad_backbone_learning_rate_factor_is_rejected_with_its_key() {
         message.contains("model.image_backbone.learning_rate_factor"),
         "{message}"
     );
+}
+
+#[test]
+fn the_backbone_is_refused_on_ndarray_before_training_starts() {
+    // burn-ndarray has no backward pass of bilinear upsampling and panics mid-step; the check
+    // names the key before anything is prepared or written.
+    let config = backbone_config("").unwrap();
+    let message = commonrep_train::Backend::Ndarray
+        .check_trains(&config.model)
+        .unwrap_err()
+        .to_string();
+    assert!(message.contains("model.image_backbone"), "{message}");
+    assert!(message.contains("ndarray"), "{message}");
+    commonrep_train::Backend::Flex
+        .check_trains(&config.model)
+        .unwrap();
+    let mut plain = config.model.clone();
+    plain.image_backbone = None;
+    commonrep_train::Backend::Ndarray
+        .check_trains(&plain)
+        .unwrap();
 }
 
 /// The ImageNet weights of `make imagenet-weights`, when fetched: every layer of the image

@@ -67,6 +67,9 @@ pub fn load_mobilenet_v2(encoder: &mut MobileNetV2, path: &Path) -> Result<()> {
     std::fs::metadata(path).map_err(|e| TrainError::io(path, e))?;
     let mut store = PytorchStore::from_file(path)
         .map_indices_contiguous(false)
+        // Shape errors and missing tensors come back in the result, so that they are reported
+        // as one line each below rather than as the reader's boxed summary.
+        .validate(false)
         .allow_partial(true);
     for (from, to) in renamings(encoder.blocks.len()) {
         store = store.with_key_remapping(from, to);
