@@ -207,16 +207,18 @@ fn a_bad_backbone_learning_rate_factor_is_rejected_with_its_key() {
 }
 
 #[test]
-fn the_backbone_is_refused_on_ndarray_before_training_starts() {
-    // burn-ndarray has no backward pass of bilinear upsampling and panics mid-step; the check
+fn the_backbone_is_refused_on_ndarray_and_wgpu_before_training_starts() {
+    // Neither has a backward pass of bilinear upsampling (both panic mid-step); the check
     // names the key before anything is prepared or written.
     let config = backbone_config("").unwrap();
-    let message = commonrep_train::Backend::Ndarray
-        .check_trains(&config.model)
-        .unwrap_err()
-        .to_string();
-    assert!(message.contains("model.image_backbone"), "{message}");
-    assert!(message.contains("ndarray"), "{message}");
+    for (backend, name) in [
+        (commonrep_train::Backend::Ndarray, "ndarray"),
+        (commonrep_train::Backend::Wgpu, "wgpu"),
+    ] {
+        let message = backend.check_trains(&config.model).unwrap_err().to_string();
+        assert!(message.contains("model.image_backbone"), "{message}");
+        assert!(message.contains(name), "{message}");
+    }
     commonrep_train::Backend::Flex
         .check_trains(&config.model)
         .unwrap();

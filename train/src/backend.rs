@@ -43,17 +43,16 @@ impl std::fmt::Display for Backend {
 }
 
 impl Backend {
-    /// Whether this backend can train `model`: burn-ndarray 0.22 has no backward pass of the
-    /// bilinear upsampling the MobileNetV2 image network uses (it panics there), so that pair
-    /// is refused up front, naming the key.
+    /// Whether this backend can train `model`: neither burn-ndarray 0.22 nor Burn's wgpu
+    /// kernels have a backward pass of the bilinear upsampling the MobileNetV2 image network
+    /// uses (they panic there, mid-step), so those pairs are refused up front, naming the key.
     pub fn check_trains(&self, model: &crate::config::ModelConfig) -> Result<()> {
-        if *self == Backend::Ndarray && model.image_backbone_kind().is_some() {
-            return Err(TrainError::Config(
-                "model.image_backbone: the MobileNetV2 image network cannot train on the ndarray \
-                 backend (burn-ndarray has no backward pass of bilinear upsampling); use \
-                 --backend flex or wgpu"
-                    .into(),
-            ));
+        if *self != Backend::Flex && model.image_backbone_kind().is_some() {
+            return Err(TrainError::Config(format!(
+                "model.image_backbone: the MobileNetV2 image network cannot train on the {self} \
+                 backend (Burn 0.22 has no backward pass of bilinear upsampling there); use \
+                 --backend flex"
+            )));
         }
         Ok(())
     }
