@@ -16,8 +16,6 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::prelude::*;
 use burn::tensor::activation::{relu, relu6};
-use burn::tensor::module::interpolate;
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 
 /// MobileNetV2's inverted-residual settings (expansion `t`, channels `c`, repeats `n`, stride
 /// `s` of the first repeat), paper table 2.
@@ -40,6 +38,8 @@ pub const MOBILENET_V2_BLOCKS: usize = 13;
 
 /// How many times the grey image is upsampled before the encoder.
 pub const INPUT_UPSAMPLING: usize = 2;
+// The upsampling is [`upsample2x_bilinear`], by exactly 2.
+const _: () = assert!(INPUT_UPSAMPLING == 2);
 
 /// ImageNet's per-channel mean and standard deviation (RGB), which the weights expect.
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
@@ -223,13 +223,32 @@ pub struct MobileNetUNet {
 /// Input sizes must be multiples of this: the encoder's stride 16 over the upsampled input.
 pub const BACKBONE_SIZE_MULTIPLE: usize = 16 / INPUT_UPSAMPLING;
 
-fn bilinear(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
-    interpolate(
-        x,
-        InterpolateOptions::new(InterpolateMode::Bilinear)
-            .with_align_corners(false)
-            .with_output_size(size),
-    )
+/// Bilinear upsampling by exactly 2 with half-pixel centres (`interpolate`'s bilinear mode
+/// with `align_corners = false`: each output pixel is 3/4 of its nearer and 1/4 of its farther
+/// input neighbour, the border repeated), made of slices, concatenations and weighted sums,
+/// which every backend differentiates: Burn 0.22's ndarray and wgpu backends have no backward
+/// pass of `interpolate`'s bilinear mode. Every upsampling of the network is by 2 (sizes are
+/// multiples of [`BACKBONE_SIZE_MULTIPLE`]).
+pub fn upsample2x_bilinear(x: Tensor<4>) -> Tensor<4> {
+    upsample2x_along(upsample2x_along(x, 2), 3)
+}
+
+fn upsample2x_along(x: Tensor<4>, dim: usize) -> Tensor<4> {
+    let dims = x.dims();
+    let len = dims[dim];
+    if len < 2 {
+        return Tensor::cat(vec![x.clone(), x], dim);
+    }
+    let first = x.clone().narrow(dim, 0, 1);
+    let last = x.clone().narrow(dim, len - 1, 1);
+    let previous = Tensor::cat(vec![first, x.clone().narrow(dim, 0, len - 1)], dim);
+    let next = Tensor::cat(vec![x.clone().narrow(dim, 1, len - 1), last], dim);
+    let even = x.clone() * 0.75 + previous * 0.25;
+    let odd = x * 0.75 + next * 0.25;
+    let mut size = dims;
+    size[dim] = 2 * len;
+    // Output pixel 2i is input i's even value, 2i + 1 its odd one.
+    Tensor::stack::<5>(vec![even, odd], dim + 1).reshape(size)
 }
 
 fn block_channels(block: usize) -> usize {
@@ -259,14 +278,14 @@ impl MobileNetUNet {
         let device = grey.device();
         let mean = Tensor::<1>::from_floats(IMAGENET_MEAN, &device).reshape([1, 3, 1, 1]);
         let std = Tensor::<1>::from_floats(IMAGENET_STD, &device).reshape([1, 3, 1, 1]);
-        let rgb = (grey.expand([n, 3, h, w]) - mean) / std;
-        let up = INPUT_UPSAMPLING;
-        let features = self.encoder.features(bilinear(rgb, [h * up, w * up]));
+        // Upsampled before the channels are made: the same values, a third of the work.
+        let grey = upsample2x_bilinear(grey);
+        let rgb = (grey.expand([n, 3, INPUT_UPSAMPLING * h, INPUT_UPSAMPLING * w]) - mean) / std;
+        let features = self.encoder.features(rgb);
         let [s2, s4, s8, s16] = SKIP_BLOCKS.map(|b| features[b].clone());
         let mut x = self.decoder[0].forward(s16);
         for (layer, skip) in self.decoder[1..].iter().zip([s8, s4, s2]) {
-            let [_, _, sh, sw] = skip.dims();
-            x = layer.forward(Tensor::cat(vec![bilinear(x, [sh, sw]), skip], 1));
+            x = layer.forward(Tensor::cat(vec![upsample2x_bilinear(x), skip], 1));
         }
         // Stride 2 of the upsampled input is the input's own size.
         x

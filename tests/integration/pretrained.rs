@@ -207,26 +207,123 @@ fn a_bad_backbone_learning_rate_factor_is_rejected_with_its_key() {
 }
 
 #[test]
-fn the_backbone_is_refused_on_ndarray_and_wgpu_before_training_starts() {
-    // Neither has a backward pass of bilinear upsampling (both panic mid-step); the check
-    // names the key before anything is prepared or written.
-    let config = backbone_config("").unwrap();
-    for (backend, name) in [
-        (commonrep_train::Backend::Ndarray, "ndarray"),
-        (commonrep_train::Backend::Wgpu, "wgpu"),
-    ] {
-        let message = backend.check_trains(&config.model).unwrap_err().to_string();
-        assert!(message.contains("model.image_backbone"), "{message}");
-        assert!(message.contains(name), "{message}");
+fn the_backbones_upsampling_is_burns_bilinear_interpolation() {
+    use burn::tensor::module::interpolate;
+    use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+    use commonrep_model::backbone::upsample2x_bilinear;
+    let device = Device::flex();
+    for [n, c, h, w] in [[2, 3, 5, 7], [1, 2, 1, 4], [1, 1, 6, 1], [2, 4, 8, 16]] {
+        let values: Vec<f32> = (0..n * c * h * w)
+            .map(|i| ((i * 37) % 101) as f32 / 50.0 - 1.0)
+            .collect();
+        let x = Tensor::<4>::from_data(TensorData::new(values, [n, c, h, w]), &device);
+        let ours = upsample2x_bilinear(x.clone());
+        let burns = interpolate(
+            x,
+            InterpolateOptions::new(InterpolateMode::Bilinear)
+                .with_align_corners(false)
+                .with_output_size([2 * h, 2 * w]),
+        );
+        assert_eq!(ours.dims(), [n, c, 2 * h, 2 * w]);
+        let d = max_difference(
+            &ours.try_into_vec_as::<f32>().unwrap(),
+            &burns.try_into_vec_as::<f32>().unwrap(),
+        );
+        assert!(d < 1e-6, "{:?}: {d}", [n, c, h, w]);
     }
-    commonrep_train::Backend::Flex
-        .check_trains(&config.model)
-        .unwrap();
-    let mut plain = config.model.clone();
-    plain.image_backbone = None;
-    commonrep_train::Backend::Ndarray
-        .check_trains(&plain)
-        .unwrap();
+}
+
+#[test]
+fn the_backbones_upsampling_has_the_same_gradient_on_every_backend() {
+    // Burn's bilinear `interpolate` has no backward pass on ndarray and wgpu; this one is made
+    // of operations that every backend differentiates. Its gradient is fixed by its weights
+    // (3/4 and 1/4, borders repeated), here checked against a hand sum on flex too.
+    use commonrep_model::backbone::upsample2x_bilinear;
+    use commonrep_train::Backend;
+    let (h, w) = (3, 4);
+    let gradient = |backend: Backend| {
+        let device = backend.device().autodiff();
+        let values: Vec<f32> = (0..h * w).map(|i| i as f32).collect();
+        let x =
+            Tensor::<4>::from_data(TensorData::new(values, [1, 1, h, w]), &device).require_grad();
+        let r: Vec<f32> = (0..4 * h * w).map(|i| (i % 5) as f32 - 2.0).collect();
+        let r = Tensor::<4>::from_data(TensorData::new(r, [1, 1, 2 * h, 2 * w]), &device);
+        let grads = (upsample2x_bilinear(x.clone()) * r).sum().backward();
+        x.grad(&grads).unwrap().try_into_vec_as::<f32>().unwrap()
+    };
+    // By hand: output (2i + a, 2j + b) takes input row i + (a ? 1 : -1) and column likewise at
+    // a quarter, clamped to the border.
+    let weight = |o: usize, len: usize, i: usize| -> f32 {
+        let (near, far) = (
+            o / 2,
+            if o % 2 == 1 {
+                (o / 2 + 1).min(len - 1)
+            } else {
+                (o / 2).saturating_sub(1)
+            },
+        );
+        0.75 * f32::from(u8::from(near == i)) + 0.25 * f32::from(u8::from(far == i))
+    };
+    let mut by_hand = vec![0.0f32; h * w];
+    for (k, g) in by_hand.iter_mut().enumerate() {
+        let (i, j) = (k / w, k % w);
+        for oy in 0..2 * h {
+            for ox in 0..2 * w {
+                let r = ((oy * 2 * w + ox) % 5) as f32 - 2.0;
+                *g += r * weight(oy, h, i) * weight(ox, w, j);
+            }
+        }
+    }
+    for backend in [Backend::Flex, Backend::Ndarray, Backend::Wgpu] {
+        let d = max_difference(&gradient(backend), &by_hand);
+        assert!(d < 1e-5, "{backend}: {d}");
+    }
+}
+
+#[test]
+fn the_backbone_trains_on_flex_ndarray_and_wgpu_alike() {
+    // One training step from the same weights on the same batch: the loss before it agrees to
+    // float rounding, the loss after it closely. (Input gradients of the whole network differ
+    // by about 1 % between backends where a ReLU6 input lies within rounding of its kink and
+    // backends take either side; every operation alone agrees to 1e-5.)
+    use commonrep_train::bench::random_batch;
+    use commonrep_train::training::optimizer;
+    use commonrep_train::Backend;
+    let config = backbone_config("").unwrap();
+    let init = Backend::Flex.device();
+    init.seed(7);
+    let bytes = Network::init(&config.model, &init).to_bytes().unwrap();
+    let batch = random_batch(&config);
+    let size = config.train_size();
+    let losses = |backend: Backend| -> [f32; 2] {
+        let device = backend.device().autodiff();
+        let mut net = Network::init(&config.model, &device)
+            .load_bytes(bytes.clone())
+            .unwrap();
+        let mut optim = optimizer(&config);
+        let mut out = [0.0; 2];
+        for loss in &mut out {
+            let (next, terms) = net
+                .step(&batch, size, config.loss, 1e-3, 0.1, &mut optim, &device)
+                .unwrap();
+            net = next;
+            *loss = terms.total;
+        }
+        out
+    };
+    let flex = losses(Backend::Flex);
+    assert!(flex.iter().all(|l| l.is_finite()) && flex[1] != flex[0]);
+    for backend in [Backend::Ndarray, Backend::Wgpu] {
+        let other = losses(backend);
+        assert!(
+            (other[0] - flex[0]).abs() < 1e-4,
+            "{backend}: {other:?} against flex {flex:?}"
+        );
+        assert!(
+            (other[1] - flex[1]).abs() < 1e-2 * flex[1].abs(),
+            "{backend}: {other:?} against flex {flex:?}"
+        );
+    }
 }
 
 /// The ImageNet weights of `make imagenet-weights`, when fetched: every layer of the image

@@ -43,20 +43,6 @@ impl std::fmt::Display for Backend {
 }
 
 impl Backend {
-    /// Whether this backend can train `model`: neither burn-ndarray 0.22 nor Burn's wgpu
-    /// kernels have a backward pass of the bilinear upsampling the MobileNetV2 image network
-    /// uses (they panic there, mid-step), so those pairs are refused up front, naming the key.
-    pub fn check_trains(&self, model: &crate::config::ModelConfig) -> Result<()> {
-        if *self != Backend::Flex && model.image_backbone_kind().is_some() {
-            return Err(TrainError::Config(format!(
-                "model.image_backbone: the MobileNetV2 image network cannot train on the {self} \
-                 backend (Burn 0.22 has no backward pass of bilinear upsampling there); use \
-                 --backend flex"
-            )));
-        }
-        Ok(())
-    }
-
     /// The device, without autodiff.
     pub fn device(&self) -> Device {
         match self {

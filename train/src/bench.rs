@@ -89,7 +89,6 @@ pub fn random_batch(config: &TrainConfig) -> Batch {
 /// Times `steps` training steps and as many image-generator inferences on random inputs, each
 /// after two untimed warm-up runs.
 pub fn bench(config: &TrainConfig, backend: Backend, steps: usize) -> Result<BenchResult> {
-    backend.check_trains(&config.model)?;
     backend.run(|| bench_on_this_thread(config, backend, steps))
 }
 

@@ -306,7 +306,6 @@ fn save_checkpoint(
 
 /// Trains per `config` into `run_dir` (created; with `resume`, continued from its checkpoint).
 pub fn train(config: &TrainConfig, run_dir: &Path, options: &TrainOptions) -> Result<TrainSummary> {
-    options.backend.check_trains(&config.model)?;
     options
         .backend
         .run(|| train_on_this_thread(config, run_dir, options))
