@@ -283,9 +283,11 @@ fn the_backbones_upsampling_has_the_same_gradient_on_every_backend() {
 #[test]
 fn the_backbone_trains_on_flex_ndarray_and_wgpu_alike() {
     // One training step from the same weights on the same batch: the loss before it agrees to
-    // float rounding, the loss after it closely. (Input gradients of the whole network differ
-    // by about 1 % between backends where a ReLU6 input lies within rounding of its kink and
-    // backends take either side; every operation alone agrees to 1e-5.)
+    // float rounding, the loss after it closely. (The whole network's input gradient differs
+    // by about 1 % (relative L2) between flex and ndarray at 64x128, while every operation
+    // alone agrees to 1e-5 and the encoder's agrees to 1e-5 up to its 12th block: rounding
+    // carried through 13 batch-normalised blocks in training mode, or ReLU6 kinks taken on
+    // either side; not pinned down further.)
     use commonrep_train::bench::random_batch;
     use commonrep_train::training::optimizer;
     use commonrep_train::Backend;
