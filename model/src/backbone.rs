@@ -274,13 +274,13 @@ impl MobileNetUNet {
 
     /// `[batch, 1, H, W]` grey in [0, 1] in, `[batch, BACKBONE_OUTPUT_CHANNELS, H, W]` out.
     pub fn forward(&self, grey: Tensor<4>) -> Tensor<4> {
-        let [n, _, h, w] = grey.dims();
         let device = grey.device();
         let mean = Tensor::<1>::from_floats(IMAGENET_MEAN, &device).reshape([1, 3, 1, 1]);
         let std = Tensor::<1>::from_floats(IMAGENET_STD, &device).reshape([1, 3, 1, 1]);
         // Upsampled before the channels are made: the same values, a third of the work.
         let grey = upsample2x_bilinear(grey);
-        let rgb = (grey.expand([n, 3, INPUT_UPSAMPLING * h, INPUT_UPSAMPLING * w]) - mean) / std;
+        let [n, _, h, w] = grey.dims();
+        let rgb = (grey.expand([n, 3, h, w]) - mean) / std;
         let features = self.encoder.features(rgb);
         let [s2, s4, s8, s16] = SKIP_BLOCKS.map(|b| features[b].clone());
         let mut x = self.decoder[0].forward(s16);
