@@ -79,6 +79,16 @@ impl ImageF32 {
         let raw = self.data.iter().map(|&v| unit_to_u8(v)).collect();
         GrayImage::from_raw(self.width, self.height, raw).expect("size matches by construction")
     }
+
+    /// The red, green and blue planes of an 8-bit colour image, each scaled to [0, 1] as
+    /// [`from_gray8`](Self::from_gray8) scales grey (so 8-bit values round-trip exactly).
+    pub fn planes_of_rgb8(image: &RgbImage) -> [ImageF32; 3] {
+        std::array::from_fn(|c| ImageF32 {
+            width: image.width(),
+            height: image.height(),
+            data: image.pixels().map(|p| p.0[c] as f32 / 255.0).collect(),
+        })
+    }
 }
 
 #[inline]

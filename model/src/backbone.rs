@@ -272,15 +272,22 @@ impl MobileNetUNet {
         }
     }
 
-    /// `[batch, 1, H, W]` grey in [0, 1] in, `[batch, BACKBONE_OUTPUT_CHANNELS, H, W]` out.
-    pub fn forward(&self, grey: Tensor<4>) -> Tensor<4> {
-        let device = grey.device();
+    /// `[batch, 1, H, W]` grey or `[batch, 3, H, W]` colour (red, green, blue) in [0, 1] in,
+    /// `[batch, BACKBONE_OUTPUT_CHANNELS, H, W]` out. Grey goes to all three of the encoder's
+    /// input channels.
+    pub fn forward(&self, image: Tensor<4>) -> Tensor<4> {
+        let device = image.device();
         let mean = Tensor::<1>::from_floats(IMAGENET_MEAN, &device).reshape([1, 3, 1, 1]);
         let std = Tensor::<1>::from_floats(IMAGENET_STD, &device).reshape([1, 3, 1, 1]);
-        // Upsampled before the channels are made: the same values, a third of the work.
-        let grey = upsample2x_bilinear(grey);
-        let [n, _, h, w] = grey.dims();
-        let rgb = (grey.expand([n, 3, h, w]) - mean) / std;
+        // Grey is upsampled before its channels are made: the same values, a third of the work.
+        let image = upsample2x_bilinear(image);
+        let [n, c, h, w] = image.dims();
+        let rgb = if c == 1 {
+            image.expand([n, 3, h, w])
+        } else {
+            image
+        };
+        let rgb = (rgb - mean) / std;
         let features = self.encoder.features(rgb);
         let [s2, s4, s8, s16] = SKIP_BLOCKS.map(|b| features[b].clone());
         let mut x = self.decoder[0].forward(s16);

@@ -344,3 +344,124 @@ fn the_imagenet_weights_cover_the_image_generators_encoder_when_fetched() {
     let loaded = fresh.with_image_encoder_weights(&path).unwrap();
     assert_ne!(loaded.to_bytes().unwrap(), before);
 }
+
+#[test]
+fn colour_is_refused_where_no_network_takes_it_with_its_key() {
+    let colour = |model: &str| {
+        let text = backbone_config("").unwrap();
+        let mut config = text.clone();
+        config.data.colour = true;
+        match model {
+            "plain" => config.model.image_backbone = None,
+            "gated" => config.model.image_cr = commonrep_train::config::ImageCr::CannyGated,
+            _ => {}
+        }
+        config.validate()
+    };
+    assert!(colour("backbone").is_ok());
+    for model in ["plain", "gated"] {
+        let message = colour(model).unwrap_err().to_string();
+        assert!(message.contains("`data.colour`"), "{model}: {message}");
+    }
+}
+
+#[test]
+fn three_equal_colour_planes_give_the_grey_images_cr_and_colour_changes_it() {
+    let config = backbone_config("").unwrap();
+    let device = Device::flex();
+    device.seed(5);
+    let net = Network::init(&config.model, &device);
+    let (image, _) = net.generators();
+    let (h, w) = (32, 64);
+    let grey: Vec<f32> = (0..h * w)
+        .map(|i| ((i * 37) % 101) as f32 / 100.0)
+        .collect();
+    let grey_input = Tensor::<4>::from_data(TensorData::new(grey.clone(), [1, 1, h, w]), &device);
+    let planes = [grey.clone(), grey.clone(), grey.clone()].concat();
+    let equal = Tensor::<4>::from_data(TensorData::new(planes, [1, 3, h, w]), &device);
+    let of_grey = image
+        .forward(grey_input)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    let of_equal = image.forward(equal).into_data().try_to_vec::<f32>().unwrap();
+    let worst = max_difference(&of_grey, &of_equal);
+    assert!(worst < 1e-6, "off by {worst}");
+    let tinted: Vec<f32> = [
+        grey.clone(),
+        grey.iter().map(|v| 1.0 - v).collect(),
+        grey.clone(),
+    ]
+    .concat();
+    let tinted = Tensor::<4>::from_data(TensorData::new(tinted, [1, 3, h, w]), &device);
+    let of_tinted = image.forward(tinted).into_data().try_to_vec::<f32>().unwrap();
+    assert!(max_difference(&of_grey, &of_tinted) > 1e-3);
+}
+
+#[test]
+fn a_colour_run_prepares_trains_evaluates_and_infers_in_colour() {
+    use crate::helpers::{assert_ok, report_cli, tiny_config, train_cli};
+    use commonrep_data::image_io::rgb_to_gray;
+    use commonrep_data::ImageF32;
+    use commonrep_train::inference::Run;
+    use commonrep_train::Backend;
+    let dir = tempfile::tempdir().unwrap();
+    let config = tiny_config(dir.path(), "common_edges", 2);
+    let mut text = std::fs::read_to_string(&config).unwrap();
+    text += "\n[model.image_backbone]\nkind = \"mobilenet_v2\"\n";
+    let text = text.replacen("[data]\n", "[data]\ncolour = true\n", 1);
+    std::fs::write(&config, &text).unwrap();
+
+    // Prepared frames carry the fitted colour image, and their grey image is made from it.
+    let parsed = TrainConfig::load(&config, &[]).unwrap();
+    let source = parsed.data.train_splits()[0].source.clone();
+    let seq = commonrep_train::data::open_source(&source).unwrap();
+    let frames = commonrep_train::data::prepare(
+        &seq,
+        &parsed.data,
+        &source,
+        commonrep_data::FrameRange {
+            start: 0,
+            end: Some(2),
+        },
+    )
+    .unwrap();
+    for f in &frames {
+        let planes = f.colour.as_ref().expect("colour planes");
+        let rgb = image::RgbImage::from_fn(64, 32, |x, y| {
+            let i = (y * 64 + x) as usize;
+            image::Rgb(std::array::from_fn(|c| {
+                (planes[c].data[i] * 255.0).round() as u8
+            }))
+        });
+        assert_eq!(ImageF32::from_gray8(&rgb_to_gray(&rgb)), f.image);
+        assert!(
+            planes[0].data != planes[2].data,
+            "a synthetic street has colour"
+        );
+    }
+
+    let run = dir.path().join("colour");
+    assert_ok(&train_cli(&config, &run, &[]));
+    assert_ok(&report_cli(
+        "eval",
+        &run,
+        &dir.path().join("eval"),
+        &["--pairs", "2"],
+    ));
+    let opened = Run::open(&run, Backend::Flex).unwrap();
+    assert!(opened.takes_colour());
+    let cr = opened.generate(frames[0].camera_input(), true).unwrap();
+    assert_eq!((cr.width, cr.height), (64, 32));
+    let message = opened
+        .generate(&frames[0].image, true)
+        .unwrap_err()
+        .to_string();
+    assert!(message.contains("three colour planes"), "{message}");
+    // A camera image of another size is fitted in colour as training prepares it.
+    let camera = image::RgbImage::from_fn(128, 64, |x, y| {
+        image::Rgb([(2 * x) as u8, (4 * y) as u8, 90])
+    });
+    let of_camera = opened.image_cr(&camera).unwrap();
+    assert_eq!((of_camera.width, of_camera.height), (64, 32));
+}

@@ -871,7 +871,8 @@ fn a_batch_of_inputs_gives_the_crs_of_one_input_at_a_time() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("mixes 496x144 and 256x144"), "{e}");
-    assert!(run.generate_batch(&[], true).unwrap().is_empty());
+    let none: [&commonrep_data::ImageF32; 0] = [];
+    assert!(run.generate_batch(&none, true).unwrap().is_empty());
 }
 
 /// An input with structure in both directions, so that a mirror changes it.

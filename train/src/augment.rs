@@ -242,9 +242,24 @@ impl Augmentation {
     /// before the camera's response), gamma, then gain and offset, then noise, clamped to
     /// [0, 1].
     pub fn cut_image(&self, grey: &ImageF32, out: &mut Vec<f32>) -> Result<()> {
+        self.cut_jittered(grey, out, self.noise_seed)
+    }
+
+    /// Appends the samples of a colour image's red, green and blue planes, jittered as
+    /// [`cut_image`](Self::cut_image) jitters grey: one geometry, shadow, gamma, gain and offset
+    /// for the three (a change of light, not of hue), sensor noise of its own in each.
+    pub fn cut_colour(&self, planes: &[ImageF32; 3], out: &mut Vec<f32>) -> Result<()> {
+        for (c, plane) in planes.iter().enumerate() {
+            let seed = self.noise_seed ^ (c as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            self.cut_jittered(plane, out, seed)?;
+        }
+        Ok(())
+    }
+
+    fn cut_jittered(&self, grey: &ImageF32, out: &mut Vec<f32>, noise_seed: u64) -> Result<()> {
         let start = out.len();
         self.cut(grey, out, Resample::Bilinear)?;
-        let mut noise = (self.noise > 0.0).then(|| SplitMix64::new(self.noise_seed));
+        let mut noise = (self.noise > 0.0).then(|| SplitMix64::new(noise_seed));
         for (i, v) in out[start..].iter_mut().enumerate() {
             let mut x = *v;
             if let Some(shadow) = &self.shadow {
@@ -419,6 +434,60 @@ mod tests {
         }
         assert!(gammas.iter().all(|g| (0.5..=2.0).contains(g)));
         assert!(gammas.iter().any(|&g| g < 0.9) && gammas.iter().any(|&g| g > 1.1));
+    }
+
+    #[test]
+    fn colour_planes_share_the_grey_geometry_and_light_with_noise_of_their_own() {
+        let frame = coordinates(48, 20);
+        let scaled = |k: f32| {
+            ImageF32::from_vec(
+                48,
+                20,
+                frame.data.iter().map(|v| v * k / 20_000.0).collect(),
+            )
+            .unwrap()
+        };
+        let planes = [scaled(1.0), scaled(0.5), scaled(0.25)];
+        let geometry = AugmentConfig {
+            zoom: Some([1.0, 1.5]),
+            brightness: 0.3,
+            shadows: 1.0,
+            ..crop_config(None)
+        };
+        let noisy = AugmentConfig {
+            noise: 0.1,
+            ..geometry.clone()
+        };
+        let mut r = SplitMix64::new(11);
+        for _ in 0..20 {
+            let a = Augmentation::draw(&mut r, &geometry, 48, 20);
+            let mut colour = Vec::new();
+            a.cut_colour(&planes, &mut colour).unwrap();
+            assert_eq!(colour.len(), 3 * 16 * 8);
+            for (c, plane) in planes.iter().enumerate() {
+                let mut alone = Vec::new();
+                a.cut_image(plane, &mut alone).unwrap();
+                assert_eq!(&colour[c * 128..(c + 1) * 128], &alone[..], "plane {c}");
+            }
+            let a = Augmentation::draw(&mut r, &noisy, 48, 20);
+            let (mut colour, mut again) = (Vec::new(), Vec::new());
+            a.cut_colour(
+                &[planes[0].clone(), planes[0].clone(), planes[0].clone()],
+                &mut colour,
+            )
+            .unwrap();
+            a.cut_colour(
+                &[planes[0].clone(), planes[0].clone(), planes[0].clone()],
+                &mut again,
+            )
+            .unwrap();
+            assert_eq!(colour, again, "reproducible");
+            assert_ne!(
+                colour[..128],
+                colour[128..256],
+                "each plane draws its own noise"
+            );
+        }
     }
 
     #[test]

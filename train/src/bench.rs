@@ -66,6 +66,11 @@ pub fn random_batch(config: &TrainConfig) -> Batch {
     if config.model.architecture == commonrep_model::Architecture::CommonEdges {
         Batch::Edges(EdgeBatch {
             image: random(n, 1),
+            colour: if config.data.colour {
+                random(3 * n, 6)
+            } else {
+                Vec::new()
+            },
             depth: random(n, 2),
             edges: random(n, 3),
             // CRs made from a sensor's own edges are made with the batch on the CPU; the

@@ -22,9 +22,10 @@ use crate::error::{Result, TrainError};
 const MAGIC: &[u8; 4] = b"CRPF";
 /// Bump when preparation or the file layout changes: old files then stop matching.
 /// Layout: magic, version, key length, key, edge share (f32), width, height, four images
-/// (f32), pose flag and pose. The header up to the edge share is all that a freshness check
-/// and the edge-share log read.
-const FORMAT_VERSION: u32 = 2;
+/// (f32), pose flag and pose, colour flag and for a colour frame (`data.colour`) the red, green
+/// and blue planes as 8-bit values (the fitted camera image's own, so exact). The
+/// header up to the edge share is all that a freshness check and the edge-share log read.
+const FORMAT_VERSION: u32 = 3;
 /// Bounds what a damaged header can make a reader allocate.
 const MAX_KEY_BYTES: usize = 1 << 16;
 const MAX_SIDE: u32 = 1 << 14;
@@ -250,6 +251,15 @@ fn encode(key: &str, f: &PreparedFrame) -> Vec<u8> {
         }
         None => out.push(0),
     }
+    out.push(f.colour.is_some() as u8);
+    for plane in f.colour.iter().flatten() {
+        out.extend(
+            plane
+                .data
+                .iter()
+                .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8),
+        );
+    }
     out
 }
 
@@ -350,6 +360,22 @@ fn decode(bytes: &[u8]) -> Option<(String, PreparedFrame)> {
         }
         _ => return None,
     };
+    let colour = match r.take(1)?[0] {
+        0 => None,
+        1 => {
+            let n = w as usize * h as usize;
+            let bytes = r.take(3 * n)?;
+            Some(std::array::from_fn(|c| ImageF32 {
+                width: w,
+                height: h,
+                data: bytes[c * n..(c + 1) * n]
+                    .iter()
+                    .map(|&v| v as f32 / 255.0)
+                    .collect(),
+            }))
+        }
+        _ => return None,
+    };
     if !r.bytes.is_empty() {
         return None;
     }
@@ -357,6 +383,7 @@ fn decode(bytes: &[u8]) -> Option<(String, PreparedFrame)> {
         key,
         PreparedFrame {
             image,
+            colour,
             depth,
             edges,
             metric_depth,
@@ -369,10 +396,18 @@ fn decode(bytes: &[u8]) -> Option<(String, PreparedFrame)> {
 mod tests {
     use super::*;
 
-    fn frame(v: f32, pose: bool) -> PreparedFrame {
+    fn frame(v: f32, pose: bool, colour: bool) -> PreparedFrame {
         let img = |k: f32| ImageF32::from_vec(3, 2, (0..6).map(|i| v + k + i as f32).collect());
+        let eighths = |c: usize| {
+            ImageF32::from_vec(
+                3,
+                2,
+                (0..6).map(|i| ((i + c) * 36) as f32 / 255.0).collect(),
+            )
+        };
         PreparedFrame {
             image: img(0.0).unwrap(),
+            colour: colour.then(|| std::array::from_fn(|c| eighths(c).unwrap())),
             depth: img(10.0).unwrap(),
             edges: img(20.0).unwrap(),
             metric_depth: img(30.0).unwrap(),
@@ -387,8 +422,8 @@ mod tests {
 
     #[test]
     fn frames_round_trip_and_damage_is_detected() {
-        for pose in [false, true] {
-            let f = frame(0.5, pose);
+        for (pose, colour) in [(false, false), (true, false), (false, true), (true, true)] {
+            let f = frame(0.5, pose, colour);
             let bytes = encode("key", &f);
             let (k, g) = decode(&bytes).unwrap();
             assert_eq!(k, "key");
@@ -396,6 +431,7 @@ mod tests {
             assert_eq!((hk.as_str(), share), ("key", edge_share(&f.edges)));
             assert_eq!(g.image, f.image);
             assert_eq!(g.metric_depth, f.metric_depth);
+            assert_eq!(g.colour, f.colour, "colour planes round-trip exactly");
             match (g.world_from_camera, f.world_from_camera) {
                 (Some(a), Some(b)) => {
                     assert!((a.to_homogeneous() - b.to_homogeneous()).abs().max() < 1e-12)

@@ -74,6 +74,11 @@ pub struct DataConfig {
     /// evaluation and localisation alike.
     #[serde(default)]
     pub densify: bool,
+    /// Give the image network the colour image (three channels) instead of the grey one. Only
+    /// an image backbone takes it (its ImageNet weights were trained on colour); the Canny
+    /// edges of the target, the gates and the baselines stay grey.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub colour: bool,
     /// The Common Edges target.
     #[serde(default)]
     pub target: TargetConfig,
@@ -902,6 +907,20 @@ impl TrainConfig {
                     "model.image_backbone.learning_rate_factor",
                     format!("{} is not in (0, 10]", b.learning_rate_factor),
                 );
+            }
+        }
+        if self.data.colour {
+            let why = if self.model.image_backbone.is_none() {
+                Some("only an image backbone (`[model.image_backbone]`) takes colour; the paper's generator takes grey")
+            } else if self.model.architecture != Architecture::CommonEdges {
+                Some("colour is built for the Common Edges architecture only")
+            } else if self.model.image_cr == ImageCr::CannyGated {
+                Some("a Canny-gated image CR gates grey edges; use `model.image_cr = \"network\"` with colour")
+            } else {
+                None
+            };
+            if let Some(why) = why {
+                return bad("data.colour", why.into());
             }
         }
         if m.kernel_size.is_multiple_of(2) {

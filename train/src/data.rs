@@ -21,12 +21,16 @@ use crate::augment::{Augmentation, Resample};
 use crate::cache::{prepare_cached, FrameSet};
 use crate::config::{Appearance, AugmentConfig, DataConfig, DataSource, SourceSplit};
 use crate::error::{Result, TrainError};
+use crate::inference::NetworkInput;
 
 /// One frame as the networks see it.
 #[derive(Debug, Clone)]
 pub struct PreparedFrame {
     /// The grey camera image at the network size, in [0, 1].
     pub image: ImageF32,
+    /// The colour camera image at the network size, red, green and blue planes in [0, 1], when
+    /// the image network takes colour (`data.colour`); the grey image is made from it.
+    pub colour: Option<[ImageF32; 3]>,
     /// The network's depth input (encoded).
     pub depth: ImageF32,
     /// The Common Edges target (the paper: the image's Canny edges).
@@ -36,6 +40,17 @@ pub struct PreparedFrame {
     pub metric_depth: commonrep_data::DepthMap,
     /// The camera's pose in the world, where the source has poses.
     pub world_from_camera: Option<nalgebra::Isometry3<f64>>,
+}
+
+impl PreparedFrame {
+    /// What the image network takes of this frame: its colour planes when it was prepared
+    /// with colour (`data.colour`), else its grey image.
+    pub fn camera_input(&self) -> &dyn NetworkInput {
+        match &self.colour {
+            Some(planes) => planes,
+            None => &self.image,
+        }
+    }
 }
 
 /// Opens the configured data source (generating synthetic data into its cache when missing);
@@ -147,8 +162,10 @@ fn preparation_settings(config: &DataConfig, source: &DataSource) -> String {
     } else {
         format!(" local map radius {} own scan {}", map.radius, map.own_scan)
     };
+    // Colour is appended only when on, so that grey caches stay valid.
+    let colour = if config.colour { " colour" } else { "" };
     format!(
-        "{}x{} depth {} {}..{} m densify {} canny {:?} target {} undistort {}{local_map}",
+        "{}x{} depth {} {}..{} m densify {} canny {:?} target {} undistort {}{local_map}{colour}",
         config.width,
         config.height,
         config.depth_encoding,
@@ -176,8 +193,11 @@ fn preparer(
     let target = config.target.params();
     let densify = config.densify;
     let map = config.local_map.clone();
+    let colour = config.colour;
     Ok(move |split: &Sequence, i: usize| -> Result<PreparedFrame> {
-        let image = ImageF32::from_gray8(&rgb_to_gray(&view.image(&split.load_image(i)?)?));
+        let rgb = view.image(&split.load_image(i)?)?;
+        let image = ImageF32::from_gray8(&rgb_to_gray(&rgb));
+        let colour = colour.then(|| ImageF32::planes_of_rgb8(&rgb));
         // Radius 0 with the own scan is the frame's own scans through their mounts exactly.
         let clouds = split.local_map_clouds(i, map.radius, map.own_scan)?;
         let scans: Vec<LidarScan> = clouds
@@ -193,6 +213,7 @@ fn preparer(
         let edges = edge_target(&canny_edges(&image, &canny), &seen, &target);
         Ok(PreparedFrame {
             image,
+            colour,
             depth,
             edges,
             metric_depth: projection.depth,
@@ -265,6 +286,9 @@ pub struct PairBatch {
 pub struct EdgeBatch {
     /// Grey images (brightness-jittered when augmenting).
     pub image: Vec<f32>,
+    /// The colour images as `[batch, 3, H, W]` when the image network takes colour
+    /// (`data.colour`; jittered as the grey ones are), else empty.
+    pub colour: Vec<f32>,
     /// Encoded depth maps.
     pub depth: Vec<f32>,
     /// Edge targets.
@@ -351,6 +375,7 @@ pub fn edge_batch(
     }
     let mut b = EdgeBatch {
         image: Vec::new(),
+        colour: Vec::new(),
         depth: Vec::new(),
         edges: Vec::new(),
         image_gate: Vec::new(),
@@ -362,6 +387,9 @@ pub fn edge_batch(
         match augment {
             None => {
                 b.image.extend_from_slice(&f.image.data);
+                for plane in f.colour.iter().flatten() {
+                    b.colour.extend_from_slice(&plane.data);
+                }
                 b.depth.extend_from_slice(&f.depth.data);
                 b.edges.extend_from_slice(&f.edges.data);
             }
@@ -369,6 +397,9 @@ pub fn edge_batch(
                 let (w, h) = (f.image.width as usize, f.image.height as usize);
                 let a = Augmentation::draw(&mut r, augment, w, h);
                 a.cut_image(&f.image, &mut b.image)?;
+                if let Some(colour) = &f.colour {
+                    a.cut_colour(colour, &mut b.colour)?;
+                }
                 let depth = if sparse_depth {
                     Resample::Scatter
                 } else {

@@ -8,7 +8,7 @@ use image::RgbImage;
 
 use commonrep_data::image_io::rgb_to_gray;
 use commonrep_data::preprocess::encode_depth;
-use commonrep_data::raster::fit_gray;
+use commonrep_data::raster::{fit_gray, fit_rgb};
 use commonrep_data::{DepthMap, DepthRange, FitToSize, ImageF32};
 
 use crate::backend::Backend;
@@ -23,6 +23,25 @@ use crate::training::CONFIG_FILE;
 /// both cores on the networks' deep, small levels, few enough that a 496x144 batch's
 /// activations stay in the low hundreds of MB (335 MB peak for a whole evaluation).
 pub const INFER_BATCH: usize = 8;
+
+/// One sample of a network input, all planes of one size: a grey image or an encoded depth
+/// map (one plane), or a colour image's red, green and blue planes (`data.colour`).
+pub trait NetworkInput {
+    /// The sample's planes, in channel order.
+    fn planes(&self) -> &[ImageF32];
+}
+
+impl NetworkInput for ImageF32 {
+    fn planes(&self) -> &[ImageF32] {
+        std::slice::from_ref(self)
+    }
+}
+
+impl NetworkInput for [ImageF32; 3] {
+    fn planes(&self) -> &[ImageF32] {
+        self
+    }
+}
 
 /// A trained run opened for inference on one backend.
 pub struct Run {
@@ -48,7 +67,7 @@ pub struct Run {
 /// averaged: the first setting they differ in, with both values.
 fn input_mismatch(a: &TrainConfig, b: &TrainConfig) -> Option<(&'static str, String, String)> {
     let (a, b) = (&a.data, &b.data);
-    let keys: [(&'static str, String, String); 6] = [
+    let keys: [(&'static str, String, String); 7] = [
         ("data.width", a.width.to_string(), b.width.to_string()),
         ("data.height", a.height.to_string(), b.height.to_string()),
         (
@@ -67,6 +86,7 @@ fn input_mismatch(a: &TrainConfig, b: &TrainConfig) -> Option<(&'static str, Str
             b.max_depth.to_string(),
         ),
         ("data.densify", a.densify.to_string(), b.densify.to_string()),
+        ("data.colour", a.colour.to_string(), b.colour.to_string()),
     ];
     keys.into_iter().find(|(_, x, y)| x != y)
 }
@@ -166,12 +186,22 @@ impl Run {
         self.config.model.generator.size_multiple() as u32
     }
 
-    /// The CR of an input: a grey image (`image_side`) or an encoded depth map.
+    /// Whether the image network takes colour images (`data.colour`) rather than grey ones.
+    pub fn takes_colour(&self) -> bool {
+        self.config.data.colour
+    }
+
+    /// The CR of an input: a camera image (`image_side`: grey, or colour planes for a run
+    /// that [takes colour](Self::takes_colour)) or an encoded depth map.
     ///
     /// The networks are fully convolutional, so any size whose sides are multiples of
     /// 2^levels runs (localisation renders a map wider than the view); the training size is
     /// the one the weights were fitted at.
-    pub fn generate(&self, input: &ImageF32, image_side: bool) -> Result<ImageF32> {
+    pub fn generate<I: NetworkInput + ?Sized>(
+        &self,
+        input: &I,
+        image_side: bool,
+    ) -> Result<ImageF32> {
         let mut crs = self.generate_batch(&[input], image_side)?;
         crs.pop()
             .ok_or_else(|| TrainError::Model("the network gave no CR".into()))
@@ -180,20 +210,31 @@ impl Run {
     /// The CRs of several inputs of one size in one forward pass (the evaluation's frames):
     /// the same CRs as one `generate` each, as the networks in inference mode treat every
     /// sample on its own, in fewer and larger products.
-    pub fn generate_batch(&self, inputs: &[&ImageF32], image_side: bool) -> Result<Vec<ImageF32>> {
+    pub fn generate_batch<I: NetworkInput + ?Sized>(
+        &self,
+        inputs: &[&I],
+        image_side: bool,
+    ) -> Result<Vec<ImageF32>> {
         if inputs.is_empty() {
             return Ok(Vec::new());
         }
-        let (w, h) = self.check_inputs(inputs)?;
+        let (w, h) = self.check_inputs(inputs, image_side)?;
         if let (Some(edges), false) = (&self.depth_edges, image_side) {
-            return Ok(inputs.iter().map(|d| edges.of_depth(d)).collect());
+            return Ok(inputs
+                .iter()
+                .map(|d| edges.of_depth(&d.planes()[0]))
+                .collect());
         }
         let x = self.stack(inputs);
         let (w, h) = (w as usize, h as usize);
         let pixels = h * w;
         let gate = match (&self.image_gate, image_side) {
             (Some(gate), true) => {
-                let gates: Vec<ImageF32> = inputs.iter().map(|i| gate.of_image(i)).collect();
+                // One plane, as `check_inputs` ensures: the config gates grey images only.
+                let gates: Vec<ImageF32> = inputs
+                    .iter()
+                    .map(|i| gate.of_image(&i.planes()[0]))
+                    .collect();
                 Some(self.stack(&gates.iter().collect::<Vec<_>>()))
             }
             _ => None,
@@ -232,9 +273,9 @@ impl Run {
     /// for the depth network, each list of one size (test-time adaptation to new data; no
     /// weight changes, and the two sensors' inputs are not paired). An error if the networks
     /// have no batch norm or a list is empty.
-    pub fn recalibrate_batch_norm(
+    pub fn recalibrate_batch_norm<I: NetworkInput + ?Sized>(
         &mut self,
-        images: &[&ImageF32],
+        images: &[&I],
         depths: &[&ImageF32],
     ) -> Result<()> {
         if !self.has_batch_norm() {
@@ -243,8 +284,8 @@ impl Run {
                     .into(),
             ));
         }
-        let image_batches = self.input_batches(images)?;
-        let depth_batches = self.input_batches(depths)?;
+        let image_batches = self.input_batches(images, true)?;
+        let depth_batches = self.input_batches(depths, false)?;
         let (network, members) = (self.network.clone(), std::mem::take(&mut self.members));
         let recalibrated = self.backend.run(|| {
             let recalibrate =
@@ -256,18 +297,48 @@ impl Run {
         Ok(())
     }
 
-    /// Inputs of one size, at least one, as one `[n, 1, h, w]` tensor on the run's device.
-    fn input_tensor(&self, inputs: &[&ImageF32]) -> Result<Tensor<4>> {
-        self.check_inputs(inputs)?;
+    /// Inputs of one size, at least one, as one `[n, planes, h, w]` tensor on the run's device.
+    fn input_tensor<I: NetworkInput + ?Sized>(
+        &self,
+        inputs: &[&I],
+        image_side: bool,
+    ) -> Result<Tensor<4>> {
+        self.check_inputs(inputs, image_side)?;
         Ok(self.stack(inputs))
     }
 
     /// The common size (width, height) of inputs the networks can take: at least one, all of
-    /// one size, sides multiples of 2^levels.
-    fn check_inputs(&self, inputs: &[&ImageF32]) -> Result<(u32, u32)> {
-        let Some(first) = inputs.first() else {
+    /// one size, sides multiples of 2^levels, with the planes the side's network takes (three
+    /// for the image side of a run that takes colour, else one).
+    fn check_inputs<I: NetworkInput + ?Sized>(
+        &self,
+        inputs: &[&I],
+        image_side: bool,
+    ) -> Result<(u32, u32)> {
+        if inputs.is_empty() {
             return Err(TrainError::Model("an empty batch of CR inputs".into()));
+        }
+        let wanted = if image_side && self.takes_colour() {
+            3
+        } else {
+            1
         };
+        let what = |n: usize| match n {
+            1 => "one plane (grey or depth)",
+            3 => "three colour planes",
+            _ => "another number of planes",
+        };
+        if let Some(bad) = inputs.iter().find(|i| i.planes().len() != wanted) {
+            return Err(TrainError::Model(format!(
+                "the {} network takes {} (`data.colour = {}`), the input has {}",
+                if image_side { "image" } else { "depth" },
+                what(wanted),
+                self.takes_colour(),
+                what(bad.planes().len())
+            )));
+        }
+        let planes: Vec<&ImageF32> = inputs.iter().flat_map(|i| i.planes()).collect();
+        let first = planes[0];
         let (w, h) = (first.width, first.height);
         let multiple = self.size_multiple();
         if w == 0 || h == 0 || w % multiple != 0 || h % multiple != 0 {
@@ -277,7 +348,7 @@ impl Run {
                  (the network was trained at {tw}x{th})"
             )));
         }
-        if let Some(other) = inputs.iter().find(|i| (i.width, i.height) != (w, h)) {
+        if let Some(other) = planes.iter().find(|i| (i.width, i.height) != (w, h)) {
             return Err(TrainError::Model(format!(
                 "a batch of CR inputs mixes {w}x{h} and {}x{}",
                 other.width, other.height
@@ -286,19 +357,26 @@ impl Run {
         Ok((w, h))
     }
 
-    /// Images of one size, at least one (as [`check_inputs`](Self::check_inputs) ensures), as
-    /// one `[n, 1, h, w]` tensor on the run's device.
-    fn stack(&self, images: &[&ImageF32]) -> Tensor<4> {
-        let (w, h) = (images[0].width as usize, images[0].height as usize);
-        let mut data = Vec::with_capacity(w * h * images.len());
-        for image in images {
-            data.extend_from_slice(&image.data);
+    /// Inputs of one size and plane count, at least one (as
+    /// [`check_inputs`](Self::check_inputs) ensures), as one `[n, planes, h, w]` tensor on the
+    /// run's device.
+    fn stack<I: NetworkInput + ?Sized>(&self, inputs: &[&I]) -> Tensor<4> {
+        let first = &inputs[0].planes()[0];
+        let (w, h) = (first.width as usize, first.height as usize);
+        let c = inputs[0].planes().len();
+        let mut data = Vec::with_capacity(w * h * c * inputs.len());
+        for plane in inputs.iter().flat_map(|i| i.planes()) {
+            data.extend_from_slice(&plane.data);
         }
-        Tensor::<4>::from_data(TensorData::new(data, [images.len(), 1, h, w]), &self.device)
+        Tensor::<4>::from_data(TensorData::new(data, [inputs.len(), c, h, w]), &self.device)
     }
 
     /// Inputs of one size as tensors of at most [`INFER_BATCH`] samples.
-    fn input_batches(&self, inputs: &[&ImageF32]) -> Result<Vec<Tensor<4>>> {
+    fn input_batches<I: NetworkInput + ?Sized>(
+        &self,
+        inputs: &[&I],
+        image_side: bool,
+    ) -> Result<Vec<Tensor<4>>> {
         if inputs.is_empty() {
             return Err(TrainError::Model(
                 "no inputs to compute statistics from".into(),
@@ -306,14 +384,18 @@ impl Run {
         }
         inputs
             .chunks(INFER_BATCH)
-            .map(|chunk| self.input_tensor(chunk))
+            .map(|chunk| self.input_tensor(chunk, image_side))
             .collect()
     }
 
-    /// The CR of a camera image of any size (grey, fitted to the network size).
+    /// The CR of a camera image of any size (grey, or colour for a run that takes colour,
+    /// fitted to the network size; colour as training prepares it).
     pub fn image_cr(&self, image: &RgbImage) -> Result<ImageF32> {
         let (w, h) = self.size();
         let fit = FitToSize::new(image.width(), image.height(), w, h)?;
+        if self.takes_colour() {
+            return self.generate(&ImageF32::planes_of_rgb8(&fit_rgb(image, &fit)?), true);
+        }
         let grey = fit_gray(&ImageF32::from_gray8(&rgb_to_gray(image)), &fit)?;
         self.generate(&grey, true)
     }

@@ -217,7 +217,13 @@ impl Network {
             }
             (Network::CommonEdges(m), Batch::Edges(b)) => {
                 let n = b.size;
-                let k1 = m.image.forward(images(&b.image, n, h, w, device));
+                let image_input = if b.colour.is_empty() {
+                    images(&b.image, n, h, w, device)
+                } else {
+                    let planes = TensorData::new(b.colour.clone(), [n, 3, h, w]);
+                    Tensor::<4>::from_data(planes, device)
+                };
+                let k1 = m.image.forward(image_input);
                 let k1 = if b.image_gate.is_empty() {
                     k1
                 } else {

@@ -292,7 +292,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         });
     }
     let batch_norm = if options.adapt_batch_norm {
-        let images: Vec<&ImageF32> = prepared.iter().map(|p| &p.image).collect();
+        let images: Vec<_> = prepared.iter().map(|p| p.camera_input()).collect();
         let depths: Vec<&ImageF32> = prepared.iter().map(|p| &p.depth).collect();
         run.recalibrate_batch_norm(&images, &depths)?;
         format!(
@@ -314,7 +314,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     let mut prepared = prepared.into_iter().peekable();
     while prepared.peek().is_some() {
         let chunk: Vec<_> = prepared.by_ref().take(INFER_BATCH).collect();
-        let images: Vec<&ImageF32> = chunk.iter().map(|p| &p.image).collect();
+        let images: Vec<_> = chunk.iter().map(|p| p.camera_input()).collect();
         let depths: Vec<&ImageF32> = chunk.iter().map(|p| &p.depth).collect();
         let crs = run
             .generate_batch(&images, true)?

@@ -565,10 +565,11 @@ fn localize_job(
     job: &FrameJob,
 ) -> Result<(FrameResult, Option<RgbImage>)> {
     let options = shared.options;
-    let grey = &shared.prepared[job.position].image;
+    let frame = &shared.prepared[job.position];
+    let grey = &frame.image;
     let map = &job.map;
     let generate_depth = |d: &ImageF32| -> Result<ImageF32> { Ok(run.generate(d, false)?) };
-    let cr_image = run.generate(grey, true)?;
+    let cr_image = run.generate(frame.camera_input(), true)?;
     let input = LocalizeInput {
         camera: shared.camera,
         grey,
