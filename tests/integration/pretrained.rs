@@ -384,7 +384,11 @@ fn three_equal_colour_planes_give_the_grey_images_cr_and_colour_changes_it() {
         .into_data()
         .try_to_vec::<f32>()
         .unwrap();
-    let of_equal = image.forward(equal).into_data().try_to_vec::<f32>().unwrap();
+    let of_equal = image
+        .forward(equal)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
     let worst = max_difference(&of_grey, &of_equal);
     assert!(worst < 1e-6, "off by {worst}");
     let tinted: Vec<f32> = [
@@ -394,7 +398,11 @@ fn three_equal_colour_planes_give_the_grey_images_cr_and_colour_changes_it() {
     ]
     .concat();
     let tinted = Tensor::<4>::from_data(TensorData::new(tinted, [1, 3, h, w]), &device);
-    let of_tinted = image.forward(tinted).into_data().try_to_vec::<f32>().unwrap();
+    let of_tinted = image
+        .forward(tinted)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
     assert!(max_difference(&of_grey, &of_tinted) > 1e-3);
 }
 

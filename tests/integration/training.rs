@@ -703,6 +703,8 @@ fn init_from_starts_from_another_runs_weights_and_rejects_another_network() {
         ],
     );
     assert_fails_with(&o, &["init_from", "no complete checkpoint"]);
+    // Found before any frame is prepared.
+    assert!(!stderr(&o).contains("preparing"), "{}", stderr(&o));
 }
 
 fn toml_string(p: &Path) -> String {

@@ -317,14 +317,17 @@ fn train_on_this_thread(
     options: &TrainOptions,
 ) -> Result<TrainSummary> {
     let resume_from = run_folder::check(run_dir, config, options.resume)?;
+    // The starting weights before the data, so that a missing `init_from` run or weights file
+    // stops the run before minutes of preparation (preparation draws no random numbers).
+    let device = options.backend.device().autodiff();
+    device.seed(config.training.seed);
+    let (mut net, mut optim, first_step) = starting_point(config, &device, resume_from.as_deref())?;
+
     let prepare_start = Instant::now();
     let prepared = prepare_data(config, options.progress)?;
     let prepare_seconds = prepare_start.elapsed().as_secs_f64();
     let frames_prepared = prepared.train.len() + prepared.validation.len();
 
-    let device = options.backend.device().autodiff();
-    device.seed(config.training.seed);
-    let (mut net, mut optim, first_step) = starting_point(config, &device, resume_from.as_deref())?;
     let mut folder = RunFolder::open(run_dir, config, resume_from.map(|_| first_step))?;
 
     let steps = config.training.steps;
