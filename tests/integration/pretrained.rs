@@ -457,6 +457,10 @@ fn a_colour_run_prepares_trains_evaluates_and_infers_in_colour() {
         &dir.path().join("eval"),
         &["--pairs", "2"],
     ));
+    let localised = dir.path().join("localize");
+    let args = ["--frames", "1", "--iterations", "1", "--map-radius", "1"];
+    assert_ok(&report_cli("localize", &run, &localised, &args));
+    assert!(localised.join("report.json").is_file());
     let opened = Run::open(&run, Backend::Flex).unwrap();
     assert!(opened.takes_colour());
     let cr = opened.generate(frames[0].camera_input(), true).unwrap();
