@@ -376,19 +376,17 @@ fn three_equal_colour_planes_give_the_grey_images_cr_and_colour_changes_it() {
     let grey: Vec<f32> = (0..h * w)
         .map(|i| ((i * 37) % 101) as f32 / 100.0)
         .collect();
-    let grey_input = Tensor::<4>::from_data(TensorData::new(grey.clone(), [1, 1, h, w]), &device);
-    let planes = [grey.clone(), grey.clone(), grey.clone()].concat();
-    let equal = Tensor::<4>::from_data(TensorData::new(planes, [1, 3, h, w]), &device);
-    let of_grey = image
-        .forward(grey_input)
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap();
-    let of_equal = image
-        .forward(equal)
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap();
+    let cr_of = |planes: Vec<f32>| {
+        let c = planes.len() / (h * w);
+        let input = Tensor::<4>::from_data(TensorData::new(planes, [1, c, h, w]), &device);
+        image
+            .forward(input)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap()
+    };
+    let of_grey = cr_of(grey.clone());
+    let of_equal = cr_of([grey.clone(), grey.clone(), grey.clone()].concat());
     let worst = max_difference(&of_grey, &of_equal);
     assert!(worst < 1e-6, "off by {worst}");
     let tinted: Vec<f32> = [
@@ -397,12 +395,7 @@ fn three_equal_colour_planes_give_the_grey_images_cr_and_colour_changes_it() {
         grey.clone(),
     ]
     .concat();
-    let tinted = Tensor::<4>::from_data(TensorData::new(tinted, [1, 3, h, w]), &device);
-    let of_tinted = image
-        .forward(tinted)
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap();
+    let of_tinted = cr_of(tinted);
     assert!(max_difference(&of_grey, &of_tinted) > 1e-3);
 }
 

@@ -253,12 +253,7 @@ fn encode(key: &str, f: &PreparedFrame) -> Vec<u8> {
     }
     out.push(f.colour.is_some() as u8);
     for plane in f.colour.iter().flatten() {
-        out.extend(
-            plane
-                .data
-                .iter()
-                .map(|&v| (v.clamp(0.0, 1.0) * 255.0).round() as u8),
-        );
+        out.extend_from_slice(plane.to_gray8().as_raw());
     }
     out
 }
@@ -364,15 +359,13 @@ fn decode(bytes: &[u8]) -> Option<(String, PreparedFrame)> {
         0 => None,
         1 => {
             let n = w as usize * h as usize;
-            let bytes = r.take(3 * n)?;
-            Some(std::array::from_fn(|c| ImageF32 {
-                width: w,
-                height: h,
-                data: bytes[c * n..(c + 1) * n]
-                    .iter()
-                    .map(|&v| v as f32 / 255.0)
-                    .collect(),
-            }))
+            let mut plane = || {
+                let bytes = r.take(n)?.to_vec();
+                Some(ImageF32::from_gray8(&image::GrayImage::from_raw(
+                    w, h, bytes,
+                )?))
+            };
+            Some([plane()?, plane()?, plane()?])
         }
         _ => return None,
     };
