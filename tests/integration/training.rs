@@ -517,6 +517,47 @@ fn a_local_map_depth_input_comes_from_the_neighbouring_scans() {
 }
 
 #[test]
+fn a_projected_target_depth_keeps_the_sparse_target_under_a_densified_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(tiny_config(dir.path(), "common_edges", 1)).unwrap();
+    let prepared = |set: &[&str]| {
+        let set: Vec<String> = set.iter().map(|s| s.to_string()).collect();
+        let cfg = TrainConfig::from_toml_str(&text, &set).unwrap();
+        let source = cfg.data.source.clone().unwrap();
+        let seq = commonrep_train::data::open_source(&source).unwrap();
+        commonrep_train::data::prepare(&seq, &cfg.data, &source, "0..2".parse().unwrap()).unwrap()
+    };
+    let common = "data.target.kind=common";
+    let sparse = prepared(&[common]);
+    let dense = prepared(&[common, "data.densify=true"]);
+    let mixed = prepared(&[common, "data.densify=true", "data.target.depth=projected"]);
+    // The network sees the densified depth; the target is the one the scans alone give.
+    assert_ne!(dense[1].depth, sparse[1].depth);
+    assert_eq!(mixed[1].depth, dense[1].depth);
+    assert_ne!(dense[1].edges, sparse[1].edges);
+    assert_eq!(mixed[1].edges, sparse[1].edges);
+    // Without densification the projected scans are the input: nothing changes.
+    let plain = prepared(&[common, "data.target.depth=projected"]);
+    assert_eq!(plain[1].edges, sparse[1].edges);
+    assert_eq!(plain[1].depth, sparse[1].depth);
+    // A run's config keeps the choice.
+    let cfg = TrainConfig::from_toml_str(
+        &text,
+        &[
+            "data.densify=true".into(),
+            "data.target.depth=projected".into(),
+        ],
+    )
+    .unwrap();
+    let again = TrainConfig::from_toml_str(&cfg.to_toml().unwrap(), &[]).unwrap();
+    assert_eq!(again.data.target, cfg.data.target);
+    let e = TrainConfig::from_toml_str(&text, &["data.target.depth=dense".into()])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("depth"), "{e}");
+}
+
+#[test]
 fn source_lists_and_one_source_do_not_mix() {
     let dir = tempfile::tempdir().unwrap();
     let config = tiny_config(dir.path(), "double_siamese", 3);

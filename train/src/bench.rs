@@ -133,9 +133,11 @@ fn bench_on_this_thread(
     let inner = device.without_autodiff();
     let (image, _) = valid.generators();
     let (height, width) = (config.data.height as usize, config.data.width as usize);
+    // A colour run's image network takes the three planes, as in evaluation.
+    let planes = if config.data.colour { 3 } else { 1 };
     let ms_per_image = |images: usize| {
         let x = Tensor::<4>::random(
-            [images, 1, height, width],
+            [images, planes, height, width],
             Distribution::Uniform(0.0, 1.0),
             &inner,
         );

@@ -108,6 +108,31 @@ pub struct TargetConfig {
     pub common_radius: u32,
     /// Gaussian softening of the target (px), 0 for binary.
     pub soft_sigma: f32,
+    /// Which depth the target's discontinuities are found in: the depth network's input
+    /// (`input`, densified when `data.densify` is on) or the projected scans as they are
+    /// (`projected`).
+    #[serde(skip_serializing_if = "TargetDepth::is_input")]
+    pub depth: TargetDepth,
+}
+
+/// Which depth the target's discontinuities are found in (`data.target.depth`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TargetDepth {
+    /// The depth network's input: the densified depth when `data.densify` is on.
+    #[default]
+    Input,
+    /// The projected scans, also when the network's input is densified: a densified input
+    /// with the target the sparse depth gives (the same as `input` without densification).
+    /// Densification moves discontinuities where its fill guesses, and its target holds
+    /// about twice the edges (docs/results.md), so the two are separate choices.
+    Projected,
+}
+
+impl TargetDepth {
+    fn is_input(&self) -> bool {
+        *self == TargetDepth::Input
+    }
 }
 
 impl Default for TargetConfig {
@@ -118,6 +143,7 @@ impl Default for TargetConfig {
             depth_step: d.depth_step,
             common_radius: d.common_radius,
             soft_sigma: d.soft_sigma,
+            depth: TargetDepth::Input,
         }
     }
 }

@@ -19,7 +19,7 @@ use commonrep_data::{
 
 use crate::augment::{Augmentation, Resample};
 use crate::cache::{prepare_cached, FrameSet};
-use crate::config::{Appearance, AugmentConfig, DataConfig, DataSource, SourceSplit};
+use crate::config::{Appearance, AugmentConfig, DataConfig, DataSource, SourceSplit, TargetDepth};
 use crate::error::{Result, TrainError};
 use crate::inference::NetworkInput;
 
@@ -162,10 +162,15 @@ fn preparation_settings(config: &DataConfig, source: &DataSource) -> String {
     } else {
         format!(" local map radius {} own scan {}", map.radius, map.own_scan)
     };
-    // Colour is appended only when on, so that grey caches stay valid.
+    // Colour and the projected target depth are appended only when on, so that older caches
+    // stay valid.
     let colour = if config.colour { " colour" } else { "" };
+    let target_depth = match t.depth {
+        TargetDepth::Input => "",
+        TargetDepth::Projected => " target depth projected",
+    };
     format!(
-        "{}x{} depth {} {}..{} m densify {} canny {:?} target {} undistort {}{local_map}{colour}",
+        "{}x{} depth {} {}..{} m densify {} canny {:?} target {} undistort {}{local_map}{colour}{target_depth}",
         config.width,
         config.height,
         config.depth_encoding,
@@ -191,6 +196,7 @@ fn preparer(
     let encoding = config.depth_encoding;
     let canny = config.canny.params();
     let target = config.target.params();
+    let target_from_projection = config.target.depth == TargetDepth::Projected;
     let densify = config.densify;
     let map = config.local_map.clone();
     let colour = config.colour;
@@ -210,7 +216,12 @@ fn preparer(
         let projection = project_scans(&view.camera, &scans, &depth_range)?;
         let seen = network_depth(&projection.depth, densify);
         let depth = encode_depth(&seen, encoding, &depth_range);
-        let edges = edge_target(&canny_edges(&image, &canny), &seen, &target);
+        let target_depth = if target_from_projection {
+            &projection.depth
+        } else {
+            &seen
+        };
+        let edges = edge_target(&canny_edges(&image, &canny), target_depth, &target);
         Ok(PreparedFrame {
             image,
             colour,
