@@ -554,7 +554,7 @@ fn a_projected_target_depth_keeps_the_sparse_target_under_a_densified_input() {
     let e = TrainConfig::from_toml_str(&text, &["data.target.depth=dense".into()])
         .unwrap_err()
         .to_string();
-    assert!(e.contains("depth"), "{e}");
+    assert!(e.contains("data.target.depth"), "{e}");
 }
 
 #[test]
