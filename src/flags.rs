@@ -326,6 +326,10 @@ pub struct EvalArgs {
     /// Average each CR with the mirrored CR of the mirrored input (test-time flip averaging).
     #[arg(long)]
     pub flip_average: bool,
+    /// Thin each CR to its crests above this fraction of its 99.5th percentile and redraw them
+    /// with the training target's profile before the detectors (every CR row and the control).
+    #[arg(long, value_name = "FRACTION")]
+    pub cr_ridges: Option<f32>,
     #[command(flatten)]
     pub detectors: DetectorArgs,
     #[arg(long, default_value = "flex")]
@@ -376,6 +380,7 @@ impl EvalArgs {
             adapt_batch_norm: self.adapt_batch_norm,
             ensemble: self.ensemble.clone(),
             flip_average: self.flip_average,
+            cr_ridges: self.cr_ridges,
             // The own-scan flag alone still asks for a map, so that it is refused, not ignored.
             local_map: (self.local_map_radius.is_some() || self.local_map_without_own_scan).then(
                 || commonrep_train::config::LocalMapConfig {

@@ -114,8 +114,9 @@ fn dilate(mask: &ImageF32, radius: u32) -> ImageF32 {
 }
 
 /// A binary edge map softened by a Gaussian and rescaled so that a one-pixel line keeps a
-/// peak of 1 (the 1-D kernel's peak is `1 / (sqrt(2 pi) sigma)`).
-fn soften(edges: &ImageF32, sigma: f32) -> ImageF32 {
+/// peak of 1 (the 1-D kernel's peak is `1 / (sqrt(2 pi) sigma)`): the profile of every edge of
+/// the training target.
+pub fn soften(edges: &ImageF32, sigma: f32) -> ImageF32 {
     if sigma <= 0.0 {
         return edges.clone();
     }

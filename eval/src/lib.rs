@@ -9,6 +9,7 @@ pub mod evaluation;
 pub mod localization;
 pub mod matching;
 pub mod report;
+pub mod ridges;
 pub mod run_data;
 
 pub use error::{EvalError, Result};

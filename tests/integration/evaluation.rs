@@ -768,3 +768,47 @@ fn batch_norm_adaptation_is_reported_and_refused_without_batch_norm() {
         .1
         .contains("recomputed from the inputs of these 6 test frames"));
 }
+
+#[test]
+fn cr_ridges_are_reported_and_an_out_of_range_fraction_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path(), "common_edges", 3);
+    let plain = dir.path().join("plain");
+    assert_ok(&report_cli("eval", &run, &plain, &["--pairs", "2"]));
+    assert_eq!(
+        read_json(&plain.join("report.json"))["cr_ridges"],
+        serde_json::Value::Null
+    );
+
+    let thinned = dir.path().join("thinned");
+    assert_ok(&report_cli(
+        "eval",
+        &run,
+        &thinned,
+        &["--pairs", "2", "--cr-ridges", "0.25"],
+    ));
+    let json = read_json(&thinned.join("report.json"));
+    assert_eq!(json["cr_ridges"], 0.25);
+    let md = std::fs::read_to_string(thinned.join("report.md")).unwrap();
+    assert!(
+        md.contains("each CR thinned to its crests above 0.25 of its 0.995 quantile"),
+        "{md}"
+    );
+
+    for bad in ["0", "1.5", "NaN"] {
+        let refused = dir.path().join(format!("refused{bad}"));
+        let o = report_cli(
+            "eval",
+            &run,
+            &refused,
+            &["--pairs", "2", "--cr-ridges", bad],
+        );
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("--cr-ridges") && err.contains("above 0 and below 1"),
+            "{err}"
+        );
+        assert!(!refused.exists());
+    }
+}

@@ -19,6 +19,7 @@ use crate::evaluation::pairs::{evaluate_pairs, one_sensor_edges, EvalFrame, Pair
 use crate::evaluation::report::{json_rows, markdown_table, pairs_csv, summarise, RowSummary};
 use crate::matching::{detect_with, match_features, Detector, DetectorSettings};
 use crate::report::{report_json, run_sentence};
+use crate::ridges::cr_ridges;
 use crate::run_data::{commit, grey_rgb, test_data, TestSplit};
 use crate::{EvalError, Result};
 
@@ -82,6 +83,10 @@ pub struct EvalOptions {
     /// Test-time flip averaging: each CR is the mean of the CR and the mirrored CR of the
     /// mirrored input.
     pub flip_average: bool,
+    /// Each CR thinned to its crests above this fraction of its 99.5th percentile and redrawn
+    /// with the training target's profile before the detectors ([`crate::ridges`]); `None`:
+    /// the CRs as the networks draw them.
+    pub cr_ridges: Option<f32>,
 }
 
 impl Default for EvalOptions {
@@ -101,6 +106,7 @@ impl Default for EvalOptions {
             adapt_batch_norm: false,
             ensemble: Vec::new(),
             flip_average: false,
+            cr_ridges: None,
         }
     }
 }
@@ -233,6 +239,14 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         });
     }
     options.detector_settings.check()?;
+    if let Some(f) = options.cr_ridges {
+        if !(f.is_finite() && f > 0.0 && f < 1.0) {
+            return Err(EvalError::Option {
+                option: "cr_ridges",
+                why: format!("must be above 0 and below 1, got {f}"),
+            });
+        }
+    }
     let mut run = Run::open(run_dir, options.backend)?;
     for member in &options.ensemble {
         run.add_member(member)?;
@@ -307,9 +321,16 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         .iter()
         .map(|p| p.display().to_string())
         .collect();
-    let crs_made = cr_sentence(&ensemble, options.flip_average, &run.config.model);
     let canny = data.canny.params();
     let target = data.target.params();
+    let mut crs_made = cr_sentence(&ensemble, options.flip_average, &run.config.model);
+    if let Some(f) = options.cr_ridges {
+        crs_made.push_str(&format!(
+            "; each CR thinned to its crests above {f} of its {} quantile and redrawn with the target's profile (sigma {} px) before the detectors",
+            crate::ridges::RIDGE_REFERENCE_QUANTILE,
+            target.soft_sigma
+        ));
+    }
     let mut frames = Vec::with_capacity(prepared.len());
     let mut prepared = prepared.into_iter().peekable();
     while prepared.peek().is_some() {
@@ -321,6 +342,13 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             .into_iter()
             .zip(run.generate_batch(&depths, false)?);
         for (p, (cr_image, cr_depth)) in chunk.into_iter().zip(crs) {
+            let (cr_image, cr_depth) = match options.cr_ridges {
+                Some(f) => (
+                    cr_ridges(&cr_image, f, target.soft_sigma),
+                    cr_ridges(&cr_depth, f, target.soft_sigma),
+                ),
+                None => (cr_image, cr_depth),
+            };
             let seen = network_depth(&p.metric_depth, data.densify);
             let (image_edges, depth_edges) = one_sensor_edges(&p.image, &seen, &canny, &target);
             frames.push(EvalFrame {
@@ -393,6 +421,7 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             ("adapt_batch_norm", options.adapt_batch_norm.into()),
             ("ensemble", ensemble.into()),
             ("flip_average", options.flip_average.into()),
+            ("cr_ridges", options.cr_ridges.into()),
             ("orb_features", settings.orb_features.into()),
             ("orb_patch_size", settings.orb_patch_size.into()),
             (
