@@ -193,8 +193,14 @@ fn match_drawing(
 }
 
 /// The report's words on how each CR is made: the run's networks alone, or averaged over an
-/// ensemble and/or mirrored inputs.
-fn cr_sentence(ensemble: &[String], flip_average: bool, model: &ModelConfig) -> String {
+/// ensemble and/or mirrored inputs, and thinned to its ridges (`ridges`: the fraction and the
+/// target's softening sigma).
+fn cr_sentence(
+    ensemble: &[String],
+    flip_average: bool,
+    ridges: Option<(f32, f32)>,
+    model: &ModelConfig,
+) -> String {
     let mut how = if ensemble.is_empty() {
         "CRs: the run's networks".to_string()
     } else {
@@ -214,6 +220,12 @@ fn cr_sentence(ensemble: &[String], flip_average: bool, model: &ModelConfig) -> 
         how.push_str(
             "; the depth CR is the depth input's own soft discontinuities, no network (`model.depth_cr`)",
         );
+    }
+    if let Some((fraction, sigma)) = ridges {
+        how.push_str(&format!(
+            "; each CR thinned to its crests above {fraction} of its {} quantile and redrawn with the target's profile (sigma {sigma} px) before the detectors",
+            crate::ridges::RIDGE_REFERENCE_QUANTILE
+        ));
     }
     how
 }
@@ -323,14 +335,12 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         .collect();
     let canny = data.canny.params();
     let target = data.target.params();
-    let mut crs_made = cr_sentence(&ensemble, options.flip_average, &run.config.model);
-    if let Some(f) = options.cr_ridges {
-        crs_made.push_str(&format!(
-            "; each CR thinned to its crests above {f} of its {} quantile and redrawn with the target's profile (sigma {} px) before the detectors",
-            crate::ridges::RIDGE_REFERENCE_QUANTILE,
-            target.soft_sigma
-        ));
-    }
+    let crs_made = cr_sentence(
+        &ensemble,
+        options.flip_average,
+        options.cr_ridges.map(|f| (f, target.soft_sigma)),
+        &run.config.model,
+    );
     let mut frames = Vec::with_capacity(prepared.len());
     let mut prepared = prepared.into_iter().peekable();
     while prepared.peek().is_some() {
