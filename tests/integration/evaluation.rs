@@ -803,12 +803,7 @@ fn cr_ridges_are_reported_and_an_out_of_range_fraction_is_refused() {
             &refused,
             &["--pairs", "2", "--cr-ridges", bad],
         );
-        assert!(!o.status.success());
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(
-            err.contains("--cr-ridges") && err.contains("above 0 and below 1"),
-            "{err}"
-        );
+        assert_fails_with(&o, &["--cr-ridges", "above 0 and below 1"]);
         assert!(!refused.exists());
     }
 }
