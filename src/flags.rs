@@ -24,6 +24,7 @@ use commonrep_eval::matching::{
 };
 use commonrep_eval::EvalError;
 use commonrep_train::config::DataSource as RunSource;
+use commonrep_train::descriptors::DescriptorTraining;
 use commonrep_train::Backend;
 
 #[derive(Parser)]
@@ -74,6 +75,10 @@ pub enum Command {
         after_help = "Example:\n  commonrep localize --run runs/quickstart --map-radius 1 --out out/localize"
     )]
     Localize(LocalizeArgs),
+    /// Train a learned descriptor head on a run's CRs (the networks fixed), saved into the run
+    /// as `descriptors/`; `eval` then adds a `learned` column to the CR rows.
+    #[command(after_help = "Example:\n  commonrep descriptors --run runs/quickstart --steps 300")]
+    Descriptors(DescriptorArgs),
 }
 
 /// Where the data comes from: at most one source (commands that need one say so when none is
@@ -265,6 +270,68 @@ pub struct InferArgs {
     pub out: PathBuf,
     #[arg(long, default_value = "flex")]
     pub backend: Backend,
+}
+
+#[derive(Args)]
+pub struct DescriptorArgs {
+    /// The trained run whose CRs the head learns to describe (and where it is saved).
+    #[arg(long)]
+    pub run: PathBuf,
+    /// Optimiser steps.
+    #[arg(long, default_value_t = DescriptorTraining::default().steps)]
+    pub steps: usize,
+    /// Crops per step.
+    #[arg(long, default_value_t = DescriptorTraining::default().batch_size)]
+    pub batch_size: usize,
+    /// Side of the square crops, pixels.
+    #[arg(long, default_value_t = DescriptorTraining::default().crop)]
+    pub crop: usize,
+    /// Anchors per crop.
+    #[arg(long, default_value_t = DescriptorTraining::default().anchors)]
+    pub anchors: usize,
+    /// Descriptor length.
+    #[arg(long, default_value_t = DescriptorTraining::default().head.dimension)]
+    pub dimension: usize,
+    /// The dilation of each hidden 3x3 layer of the head (its context is 1 + 2 x their sum
+    /// pixels).
+    #[arg(long, value_delimiter = ',', default_values_t = DescriptorTraining::default().head.dilations)]
+    pub dilations: Vec<usize>,
+    /// InfoNCE temperature.
+    #[arg(long, default_value_t = DescriptorTraining::default().temperature)]
+    pub temperature: f32,
+    /// Adam's learning rate.
+    #[arg(long, default_value_t = DescriptorTraining::default().learning_rate)]
+    pub learning_rate: f64,
+    /// At most this many frames of each training source.
+    #[arg(long, default_value_t = DescriptorTraining::default().max_frames)]
+    pub max_frames: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, default_value = "flex")]
+    pub backend: Backend,
+}
+
+impl DescriptorArgs {
+    /// The training settings these flags ask for.
+    pub fn settings(&self) -> DescriptorTraining {
+        let defaults = DescriptorTraining::default();
+        DescriptorTraining {
+            head: defaults
+                .head
+                .clone()
+                .with_dimension(self.dimension)
+                .with_dilations(self.dilations.clone()),
+            steps: self.steps,
+            batch_size: self.batch_size,
+            crop: self.crop,
+            anchors: self.anchors,
+            temperature: self.temperature,
+            learning_rate: self.learning_rate,
+            max_frames: self.max_frames,
+            seed: self.seed,
+            ..defaults
+        }
+    }
 }
 
 #[derive(Args)]

@@ -29,6 +29,7 @@ fn main() -> Result<()> {
         Command::Bench(args) => bench(&args),
         Command::Eval(args) => eval(&args),
         Command::Localize(args) => localize(&args),
+        Command::Descriptors(args) => descriptors(&args),
     }
 }
 
@@ -219,6 +220,18 @@ fn localize(args: &flags::LocalizeArgs) -> Result<()> {
         report.frames.len(),
         start.elapsed().as_secs_f64(),
         args.out.join("report.md").display()
+    );
+    Ok(())
+}
+
+fn descriptors(args: &flags::DescriptorArgs) -> Result<()> {
+    let record =
+        commonrep_train::descriptors::train_descriptors(&args.run, &args.settings(), args.backend)
+            .with_context(|| format!("training a descriptor head on {}", args.run.display()))?;
+    println!("{record}");
+    println!(
+        "wrote {}",
+        commonrep_train::descriptors::descriptor_dir(&args.run).display()
     );
     Ok(())
 }

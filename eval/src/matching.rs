@@ -24,6 +24,10 @@ pub enum Detector {
     Orb,
     /// SIFT with OpenCV's defaults, float descriptors matched by L2 distance.
     Sift,
+    /// ORB's keypoints (the row's settings) described by a run's learned descriptor head
+    /// (`commonrep descriptors`), matched by mutual nearest neighbour in L2: only the CR rows,
+    /// and only for a run that has a head.
+    Learned,
 }
 
 /// `orb` or `sift`, as the commands take them.
@@ -48,6 +52,7 @@ impl Detector {
         match self {
             Detector::Orb => "ORB",
             Detector::Sift => "SIFT",
+            Detector::Learned => "learned",
         }
     }
 }
@@ -200,6 +205,13 @@ pub fn detect_with(
             let mut sift = SIFT::create(0, 3, settings.sift_contrast_threshold, 10.0, 1.6)?;
             sift.detect_and_compute_def(&mat, &no_mask, &mut keypoints, &mut descriptors)?
         }
+        Detector::Learned => {
+            return Err(crate::EvalError::Option {
+                option: "detector",
+                why: "learned descriptors come from a run's descriptor head, not from an image"
+                    .into(),
+            })
+        }
     }
     Ok(Features {
         keypoints,
@@ -230,7 +242,7 @@ pub fn match_features(
     }
     let norm = match detector {
         Detector::Orb => NORM_HAMMING,
-        Detector::Sift => NORM_L2,
+        Detector::Sift | Detector::Learned => NORM_L2,
     };
     let matcher = BFMatcher::create(norm, true)?;
     let mut dmatches = Vector::<DMatch>::new();
@@ -246,6 +258,43 @@ pub fn match_features(
         });
     }
     Ok((dmatches, matches))
+}
+
+/// Mutual nearest neighbours in L2 between two sets of descriptors of length `dimension`
+/// (row-major): `(i, j, distance)` where row `j` of `second` is the nearest to row `i` of
+/// `first` and the reverse, in the order of `first`; ties go to the lower index, as in
+/// OpenCV's cross-checked brute-force matcher.
+pub fn mutual_nearest(first: &[f32], second: &[f32], dimension: usize) -> Vec<(usize, usize, f32)> {
+    if dimension == 0 {
+        return Vec::new();
+    }
+    let (a, b): (Vec<&[f32]>, Vec<&[f32]>) = (
+        first.chunks_exact(dimension).collect(),
+        second.chunks_exact(dimension).collect(),
+    );
+    if a.is_empty() || b.is_empty() {
+        return Vec::new();
+    }
+    let d2 =
+        |x: &[f32], y: &[f32]| -> f32 { x.iter().zip(y).map(|(p, q)| (p - q) * (p - q)).sum() };
+    let nearest = |x: &[f32], set: &[&[f32]]| -> (usize, f32) {
+        let mut best = (0, f32::INFINITY);
+        for (j, y) in set.iter().enumerate() {
+            let d = d2(x, y);
+            if d < best.1 {
+                best = (j, d);
+            }
+        }
+        best
+    };
+    let back: Vec<usize> = b.iter().map(|y| nearest(y, &a).0).collect();
+    a.iter()
+        .enumerate()
+        .filter_map(|(i, x)| {
+            let (j, d) = nearest(x, &b);
+            (back[j] == i).then(|| (i, j, d.sqrt()))
+        })
+        .collect()
 }
 
 /// The geometric model RANSAC fits.

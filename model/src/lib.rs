@@ -7,9 +7,11 @@
 //! - `backbone`: MobileNetV2's encoder with a U-Net decoder, an image generator that can start
 //!   from ImageNet weights.
 //! - `loss`: both losses, every term returned separately, with the configurable norm.
+//! - `descriptor`: a learned descriptor head over the CRs and its contrastive loss.
 
 pub mod architecture;
 pub mod backbone;
+pub mod descriptor;
 pub mod generator;
 pub mod loss;
 
@@ -17,6 +19,7 @@ pub use architecture::{
     Architecture, CommonEdges, CommonEdgesConfig, DoubleSiamese, DoubleSiameseConfig,
 };
 pub use backbone::{MobileNetUNet, MobileNetV2};
+pub use descriptor::{info_nce_loss, DescriptorHead, DescriptorHeadConfig};
 pub use generator::{Generator, GeneratorConfig, ImageBackbone};
 pub use loss::{
     balanced_bce, common_edges_loss, common_edges_loss_with, dice_loss, double_siamese_loss,

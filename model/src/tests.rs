@@ -523,3 +523,45 @@ fn batch_norm_recalibration_replaces_the_statistics_with_those_of_the_inputs() {
     assert!(!GeneratorConfig::new(vec![4, 8]).init(&dev).has_batch_norm());
     assert!(from_other.has_batch_norm());
 }
+
+fn rows(values: Vec<f32>, n: usize, d: usize, device: &Device) -> Tensor<2> {
+    Tensor::<2>::from_data(TensorData::new(values, [n, d]), device)
+}
+
+#[test]
+fn descriptor_head_keeps_the_size_and_gives_unit_descriptors() {
+    let _draws = random_draws();
+    let dev = device();
+    dev.seed(7);
+    let config = DescriptorHeadConfig::new();
+    assert_eq!(config.receptive_field(), 31);
+    let head = config.init(&dev);
+    let out = head.forward(uniform([2, 1, 20, 24], 1.0, &dev));
+    assert_eq!(out.dims(), [2, 32, 20, 24]);
+    let norms = values(out.square().sum_dim(1).sqrt());
+    assert_eq!(norms.len(), 2 * 20 * 24);
+    for n in norms {
+        assert!((n - 1.0).abs() < 1e-4, "descriptor norm {n}");
+    }
+}
+
+#[test]
+fn info_nce_by_hand() {
+    let dev = device();
+    // Two orthogonal unit descriptors, each side the same: positives have cosine 1, negatives
+    // 0, so each softmax row is (e^(1/t), 1) / (e^(1/t) + 1).
+    let a = rows(vec![1.0, 0.0, 0.0, 1.0], 2, 2, &dev);
+    let none = rows(vec![0.0; 4], 2, 2, &dev);
+    let t = 0.5f32;
+    let expected = ((1.0 / t).exp() + 1.0).ln() - 1.0 / t;
+    let got = scalar(info_nce_loss(a.clone(), a.clone(), none.clone(), t));
+    assert!((got - expected).abs() < 1e-5, "{got} vs {expected}");
+    // Swapped partners: the positives have cosine 0 and the loss grows.
+    let b = rows(vec![0.0, 1.0, 1.0, 0.0], 2, 2, &dev);
+    let swapped = scalar(info_nce_loss(a.clone(), b, none, t));
+    assert!((swapped - (((1.0 / t).exp() + 1.0).ln())).abs() < 1e-5);
+    // Excluding the only negatives leaves the positive alone in each softmax: zero loss.
+    let excluded = rows(vec![1.0, 1.0, 1.0, 1.0], 2, 2, &dev);
+    let alone = scalar(info_nce_loss(a.clone(), a, excluded, t));
+    assert!(alone.abs() < 1e-6, "{alone}");
+}

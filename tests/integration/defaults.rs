@@ -168,10 +168,50 @@ fn localize_with_its_defaults() {
     }
 }
 
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
+
+#[test]
+fn descriptors_with_its_defaults() {
+    // On a copy of the demo run, so that the other commands' reports keep no learned column;
+    // shortened to a few steps as the demo's training is.
+    let run = fresh("descriptors_run");
+    copy_dir(&demo().run, &run);
+    let o = commonrep(&["descriptors", "--run", s(&run), "--steps", "2"]);
+    assert_ok(&o);
+    assert!(
+        stdout(&o).contains("2 steps of 8 crops of 64x64 px"),
+        "{}",
+        stdout(&o)
+    );
+    assert_eq!(
+        files_in(&run.join("descriptors")),
+        ["descriptors.json", "head.bpk", "loss.csv"]
+    );
+}
+
 #[test]
 fn every_command_has_an_example_in_its_help() {
     for command in [
-        "info", "project", "synth", "train", "infer", "bench", "eval", "localize",
+        "info",
+        "project",
+        "synth",
+        "train",
+        "infer",
+        "bench",
+        "eval",
+        "localize",
+        "descriptors",
     ] {
         let o = commonrep(&[command, "--help"]);
         assert_ok(&o);

@@ -8,7 +8,8 @@ use commonrep_data::{project_scans, DepthRange, Sequence};
 use commonrep_eval::evaluation::pairs::{evaluate_pair, gt_errors, EvalFrame, PairResult, Row};
 use commonrep_eval::evaluation::report::summarise;
 use commonrep_eval::matching::{
-    detect, detect_with, match_features, ransac, Detector, DetectorSettings, Geometry,
+    detect, detect_with, match_features, mutual_nearest, ransac, Detector, DetectorSettings,
+    Geometry,
 };
 
 use crate::helpers::*;
@@ -60,6 +61,7 @@ fn detector_settings_reach_opencv_and_spare_the_reference_row() {
                 &mut keypoints,
                 &mut descriptors,
             ),
+            Detector::Learned => unreachable!("ORB and SIFT only"),
         }
         .unwrap();
         let ours = detect_with(detector, &DetectorSettings::default(), &img).unwrap();
@@ -237,6 +239,7 @@ fn eval_frame(seq: &Sequence, f: usize) -> EvalFrame {
         grey: g,
         depth,
         world_from_camera: seq.frames[f].world_from_camera,
+        learned: None,
     }
 }
 
@@ -805,5 +808,138 @@ fn cr_ridges_are_reported_and_an_out_of_range_fraction_is_refused() {
         );
         assert_fails_with(&o, &["--cr-ridges", "above 0 and below 1"]);
         assert!(!refused.exists());
+    }
+}
+
+/// `pairs.csv` as (row, detector, first) -> (keypoints first, keypoints second).
+fn keypoints_by_row(
+    csv: &str,
+) -> std::collections::HashMap<(String, String, String), (String, String)> {
+    csv.lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                (f[2].to_string(), f[3].to_string(), f[0].to_string()),
+                (f[4].to_string(), f[5].to_string()),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_descriptor_head_trains_into_the_run_and_adds_a_learned_column() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path(), "common_edges", 3);
+    let train = |steps: &str| {
+        commonrep(&[
+            "descriptors",
+            "--run",
+            run.to_str().unwrap(),
+            "--steps",
+            steps,
+            "--crop",
+            "16",
+            "--anchors",
+            "32",
+            "--batch-size",
+            "4",
+        ])
+    };
+    assert_ok(&train("150"));
+    let head = run.join("descriptors");
+    assert_eq!(
+        files_in(&head),
+        ["descriptors.json", "head.bpk", "loss.csv"]
+    );
+    let record = read_json(&head.join("descriptors.json"));
+    let (first, last) = (
+        record["first_loss"].as_f64().unwrap(),
+        record["last_loss"].as_f64().unwrap(),
+    );
+    assert!(first.is_finite() && last < first, "loss {first} -> {last}");
+    assert_eq!(record["frames"], 18);
+
+    // A second head is refused and the first stays as it was.
+    let weights = std::fs::read(head.join("head.bpk")).unwrap();
+    assert_fails_with(
+        &train("2"),
+        &["already has a descriptor head", "descriptors"],
+    );
+    assert_eq!(std::fs::read(head.join("head.bpk")).unwrap(), weights);
+
+    let out = dir.path().join("report");
+    assert_ok(&report_cli("eval", &run, &out, &["--pairs", "3"]));
+    let json = read_json(&out.join("report.json"));
+    assert_eq!(json["descriptor_head"]["frames"], 18);
+    let learned_rows: Vec<&str> = json["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["detector"] == "learned")
+        .map(|r| r["row"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        learned_rows,
+        ["cr_vs_cr", "cr_vs_cr_same_frame", "control_far_frame"]
+    );
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("Learned: ORB's keypoints of each CR"), "{md}");
+    // The learned column describes ORB's own keypoints: the same counts on every pair.
+    let csv = keypoints_by_row(&std::fs::read_to_string(out.join("pairs.csv")).unwrap());
+    let learned: Vec<_> = csv.keys().filter(|k| k.1 == "learned").collect();
+    assert_eq!(learned.len(), 3 * learned_rows.len());
+    for (row, _, first) in learned {
+        let key = |d: &str| (row.clone(), d.to_string(), first.clone());
+        assert_eq!(
+            csv[&key("learned")],
+            csv[&key("ORB")],
+            "{row}, pair {first}"
+        );
+    }
+
+    // A damaged head is an error naming its file, and no report is written.
+    std::fs::write(head.join("head.bpk"), &weights[..weights.len() / 2]).unwrap();
+    let refused = dir.path().join("refused");
+    let o = report_cli("eval", &run, &refused, &["--pairs", "3"]);
+    assert_fails_with(&o, &["head.bpk"]);
+    assert!(!refused.exists());
+}
+
+#[test]
+fn mutual_nearest_neighbours_match_opencvs_cross_checked_matcher() {
+    use opencv::core::{DMatch, Vector, NORM_L2};
+    use opencv::features2d::BFMatcher;
+    use opencv::prelude::*;
+
+    let dir = tempfile::tempdir().unwrap();
+    let seq = synthetic(dir.path(), 4);
+    let (a, b) = (
+        detect(Detector::Sift, &grey(&seq, 0)).unwrap(),
+        detect(Detector::Sift, &grey(&seq, 3)).unwrap(),
+    );
+    assert!(
+        a.len() > 20 && b.len() > 20,
+        "{} and {} keypoints",
+        a.len(),
+        b.len()
+    );
+    let mut reference = Vector::<DMatch>::new();
+    BFMatcher::create(NORM_L2, true)
+        .unwrap()
+        .train_match_def(&a.descriptors, &b.descriptors, &mut reference)
+        .unwrap();
+    let rows = |m: &opencv::core::Mat| m.data_typed::<f32>().unwrap().to_vec();
+    let ours = mutual_nearest(&rows(&a.descriptors), &rows(&b.descriptors), 128);
+    assert!(!ours.is_empty());
+    assert_eq!(ours.len(), reference.len());
+    for (m, r) in ours.iter().zip(reference.iter()) {
+        assert_eq!((m.0, m.1), (r.query_idx as usize, r.train_idx as usize));
+        assert!(
+            (m.2 - r.distance).abs() <= 1e-3 * r.distance.max(1.0),
+            "{} vs {}",
+            m.2,
+            r.distance
+        );
     }
 }

@@ -12,6 +12,7 @@ pub mod cache;
 pub mod checkpoint;
 pub mod config;
 pub mod data;
+pub mod descriptors;
 pub mod error;
 pub mod inference;
 pub mod network;

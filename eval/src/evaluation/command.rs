@@ -11,11 +11,14 @@ use commonrep_data::view::network_depth;
 use commonrep_data::{FrameRange, ImageF32};
 use commonrep_train::config::{DataSource, DepthCr, ImageCr, LocalMapConfig, ModelConfig};
 use commonrep_train::data::{network_camera, open_source, prepare};
+use commonrep_train::descriptors::{DescriptorMap, LearnedDescriptors};
 use commonrep_train::inference::{Run, INFER_BATCH};
 use commonrep_train::plot::{captioned_grid, titled};
 use commonrep_train::Backend;
 
-use crate::evaluation::pairs::{evaluate_pairs, one_sensor_edges, EvalFrame, PairResult, Row};
+use crate::evaluation::pairs::{
+    evaluate_pairs, one_sensor_edges, EvalFrame, LearnedFeatures, LearnedSide, PairResult, Row,
+};
 use crate::evaluation::report::{json_rows, markdown_table, pairs_csv, summarise, RowSummary};
 use crate::matching::{detect_with, match_features, Detector, DetectorSettings};
 use crate::report::{report_json, run_sentence};
@@ -230,6 +233,18 @@ fn cr_sentence(
     how
 }
 
+/// The report's sentence on the learned column, empty without a descriptor head.
+fn learned_sentence(head: Option<&LearnedDescriptors>, run_dir: &Path) -> String {
+    match head {
+        None => String::new(),
+        Some(h) => format!(
+            " Learned: ORB's keypoints of each CR (the settings above) described by the run's {} ({}), matched by mutual nearest neighbour in L2; the CR rows and the control only.",
+            h.record,
+            commonrep_train::descriptors::descriptor_dir(run_dir).display()
+        ),
+    }
+}
+
 /// The report's sentence on the detector settings.
 fn settings_sentence(settings: &DetectorSettings) -> String {
     if settings.is_default() {
@@ -239,6 +254,54 @@ fn settings_sentence(settings: &DetectorSettings) -> String {
             "Detectors: {settings} on every CR, baseline and control row; OpenCV's defaults on the image-vs-image row."
         )
     }
+}
+
+/// ORB's keypoints of a CR (the CR rows' settings) with the learned descriptor of each, read
+/// from the CR's descriptor map at the keypoint's pixel.
+fn learned_side(
+    cr: &ImageF32,
+    map: &DescriptorMap,
+    settings: &DetectorSettings,
+) -> Result<LearnedSide> {
+    let features = detect_with(Detector::Orb, settings, &cr.to_gray8())?;
+    let mut keypoints = Vec::with_capacity(features.len());
+    let mut descriptors = Vec::with_capacity(features.len() * map.dimension);
+    for k in features.keypoints.iter() {
+        let p = k.pt();
+        keypoints.push((p.x, p.y));
+        descriptors.extend(map.at(p.x, p.y));
+    }
+    Ok(LearnedSide {
+        keypoints,
+        descriptors,
+        dimension: map.dimension,
+    })
+}
+
+/// The learned features of CR pairs of one size, `None` each without a head.
+fn learned_features(
+    head: Option<&LearnedDescriptors>,
+    crs: &[(ImageF32, ImageF32)],
+    settings: &DetectorSettings,
+) -> Result<Vec<Option<LearnedFeatures>>> {
+    let Some(head) = head else {
+        return Ok(vec![None; crs.len()]);
+    };
+    let images: Vec<&ImageF32> = crs.iter().map(|c| &c.0).collect();
+    let depths: Vec<&ImageF32> = crs.iter().map(|c| &c.1).collect();
+    let maps = head
+        .describe(&images)?
+        .into_iter()
+        .zip(head.describe(&depths)?);
+    crs.iter()
+        .zip(maps)
+        .map(|((image, depth), (image_map, depth_map))| {
+            Ok(Some(LearnedFeatures {
+                image: learned_side(image, &image_map, settings)?,
+                depth: learned_side(depth, &depth_map, settings)?,
+            }))
+        })
+        .collect()
 }
 
 /// Evaluates `run_dir` and writes the report into `out` (which must not exist or be empty).
@@ -341,24 +404,28 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         options.cr_ridges.map(|f| (f, target.soft_sigma)),
         &run.config.model,
     );
+    let head = LearnedDescriptors::open(run_dir, options.backend)?;
+    let settings = &options.detector_settings;
     let mut frames = Vec::with_capacity(prepared.len());
     let mut prepared = prepared.into_iter().peekable();
     while prepared.peek().is_some() {
         let chunk: Vec<_> = prepared.by_ref().take(INFER_BATCH).collect();
         let images: Vec<_> = chunk.iter().map(|p| p.camera_input()).collect();
         let depths: Vec<&ImageF32> = chunk.iter().map(|p| &p.depth).collect();
-        let crs = run
+        let crs: Vec<(ImageF32, ImageF32)> = run
             .generate_batch(&images, true)?
             .into_iter()
-            .zip(run.generate_batch(&depths, false)?);
-        for (p, (cr_image, cr_depth)) in chunk.into_iter().zip(crs) {
-            let (cr_image, cr_depth) = match options.cr_ridges {
+            .zip(run.generate_batch(&depths, false)?)
+            .map(|(cr_image, cr_depth)| match options.cr_ridges {
                 Some(f) => (
                     cr_ridges(&cr_image, f, target.soft_sigma),
                     cr_ridges(&cr_depth, f, target.soft_sigma),
                 ),
                 None => (cr_image, cr_depth),
-            };
+            })
+            .collect();
+        let learned = learned_features(head.as_ref(), &crs, settings)?;
+        for ((p, (cr_image, cr_depth)), learned) in chunk.into_iter().zip(crs).zip(learned) {
             let seen = network_depth(&p.metric_depth, data.densify);
             let (image_edges, depth_edges) = one_sensor_edges(&p.image, &seen, &canny, &target);
             frames.push(EvalFrame {
@@ -372,10 +439,10 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
                 depth_input: p.depth,
                 depth: p.metric_depth,
                 world_from_camera: p.world_from_camera,
+                learned,
             });
         }
     }
-    let settings = &options.detector_settings;
     let mut rows = Row::ALL.to_vec();
     if options.target_checks {
         rows.extend(Row::TARGET_CHECKS);
@@ -405,12 +472,13 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
          Distances are mean descriptor distances of the cross-checked matches divided by the image-vs-image row's (paper table 1). \
          Reprojection error: mean over RANSAC inliers under the fitted model (homography for t vs t, fundamental matrix for t vs t+k), 3 px threshold. \
          Ground-truth error: pixel distance for t vs t; for t vs t+k the depth-side keypoint lifted with its depth, moved with the relative pose and projected (only where poses are known). \
-         Correct: ground-truth error under 3 px. {}\n\nCommit {}.\n",
+         Correct: ground-truth error under 3 px. {}{}\n\nCommit {}.\n",
         run_sentence(run_dir, &run.config),
         options.gap,
         seq.name,
         options.backend,
         settings_sentence(settings),
+        learned_sentence(head.as_ref(), run_dir),
         commit
     );
     let json = report_json(
@@ -437,6 +505,14 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             (
                 "sift_contrast_threshold",
                 settings.sift_contrast_threshold.into(),
+            ),
+            (
+                "descriptor_head",
+                head.as_ref()
+                    .map(|h| serde_json::to_value(&h.record))
+                    .transpose()
+                    .map_err(|e| EvalError::Mat(format!("the descriptor head's record: {e}")))?
+                    .into(),
             ),
             ("rows", json_rows(&rows)),
         ],

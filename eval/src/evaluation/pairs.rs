@@ -11,7 +11,8 @@ use commonrep_data::{Camera, DepthMap, ImageF32};
 use rayon::prelude::*;
 
 use crate::matching::{
-    detect_with, match_features, ransac, Detector, DetectorSettings, Geometry, Match,
+    detect_with, match_features, mutual_nearest, ransac, Detector, DetectorSettings, Geometry,
+    Match,
 };
 use crate::Result;
 
@@ -137,6 +138,29 @@ pub struct EvalFrame {
     pub depth_edges: ImageF32,
     /// The camera's pose, where the data has poses (the t vs t+k ground truth needs it).
     pub world_from_camera: Option<Isometry3<f64>>,
+    /// ORB's keypoints of each CR with the run's learned descriptors, where the run has a
+    /// descriptor head.
+    pub learned: Option<LearnedFeatures>,
+}
+
+/// Keypoints of one CR with a learned descriptor each.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnedSide {
+    /// Keypoint positions, (x, y) pixels.
+    pub keypoints: Vec<(f32, f32)>,
+    /// One descriptor of `dimension` values per keypoint, row-major.
+    pub descriptors: Vec<f32>,
+    /// Length of a descriptor.
+    pub dimension: usize,
+}
+
+/// The learned features of a frame's two CRs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnedFeatures {
+    /// Of the image CR.
+    pub image: LearnedSide,
+    /// Of the depth CR.
+    pub depth: LearnedSide,
 }
 
 /// The metrics of one row and detector on one pair.
@@ -210,6 +234,22 @@ fn sides(row: Row, t: &EvalFrame, tk: &EvalFrame, canny: &CannyParams) -> (GrayI
         Row::DepthCrVsTarget => (to_u8(&t.cr_depth), to_u8(&t.target)),
         Row::ImageEdgesVsDepthCr => (to_u8(&t.image_edges), to_u8(&t.cr_depth)),
         Row::ImageCrVsDepthEdges => (to_u8(&t.cr_image), to_u8(&t.depth_edges)),
+    }
+}
+
+/// The learned features a row compares: the CR rows and the control only (the head describes
+/// CRs), `None` for the others.
+fn learned_sides<'a>(
+    row: Row,
+    t: &'a EvalFrame,
+    tk: &'a EvalFrame,
+) -> Option<(&'a LearnedSide, &'a LearnedSide)> {
+    let (a, b) = (t.learned.as_ref()?, tk.learned.as_ref()?);
+    match row {
+        // `tk` is the far frame for the control (see `evaluate_pairs`).
+        Row::CrVsCr | Row::Control => Some((&a.image, &b.depth)),
+        Row::CrVsCrSameFrame => Some((&a.image, &a.depth)),
+        _ => None,
     }
 }
 
@@ -307,13 +347,32 @@ pub fn evaluate_pair(
     camera: &Camera,
     canny: &CannyParams,
 ) -> Result<PairResult> {
-    let (a, b) = sides(row, t, tk, canny);
-    let settings = row.detector_settings(settings);
-    let (fa, fb) = (
-        detect_with(detector, &settings, &a)?,
-        detect_with(detector, &settings, &b)?,
-    );
-    let (_, matches) = match_features(detector, &fa, &fb)?;
+    let (keypoints, matches) = if detector == Detector::Learned {
+        let (a, b) = learned_sides(row, t, tk).ok_or(crate::EvalError::Option {
+            option: "detector",
+            why: format!(
+                "learned descriptors need a run with a descriptor head and a CR row, not `{}`",
+                row.key()
+            ),
+        })?;
+        let matches = mutual_nearest(&a.descriptors, &b.descriptors, a.dimension)
+            .into_iter()
+            .map(|(i, j, distance)| Match {
+                first: a.keypoints[i],
+                second: b.keypoints[j],
+                distance,
+            })
+            .collect();
+        ((a.keypoints.len(), b.keypoints.len()), matches)
+    } else {
+        let (a, b) = sides(row, t, tk, canny);
+        let settings = row.detector_settings(settings);
+        let (fa, fb) = (
+            detect_with(detector, &settings, &a)?,
+            detect_with(detector, &settings, &b)?,
+        );
+        ((fa.len(), fb.len()), match_features(detector, &fa, &fb)?.1)
+    };
     let geometry = if row.across_frames() {
         Geometry::Fundamental
     } else {
@@ -331,7 +390,7 @@ pub fn evaluate_pair(
         },
         row,
         detector,
-        keypoints: (fa.len(), fb.len()),
+        keypoints,
         matches: matches.len(),
         inliers: r.inliers.iter().filter(|&&i| i).count(),
         mean_descriptor_distance,
@@ -346,7 +405,8 @@ pub fn control_partner(t: usize, n: usize) -> usize {
     (t + n / 2) % n.max(1)
 }
 
-/// Every row of `rows` with ORB and SIFT on the pairs (t, t + gap) for t below `pairs`, in
+/// Every row of `rows` with ORB and SIFT, and the CR rows with the learned descriptors where
+/// the frames have them, on the pairs (t, t + gap) for t below `pairs`, in
 /// that order (pair, detector, row); pairs run in parallel.
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate_pairs(
@@ -364,9 +424,12 @@ pub fn evaluate_pairs(
             let (a, b) = (&frames[t], &frames[t + gap]);
             let far = &frames[control_partner(t, frames.len())];
             let mut out = Vec::with_capacity(2 * rows.len());
-            for detector in [Detector::Orb, Detector::Sift] {
+            for detector in [Detector::Orb, Detector::Sift, Detector::Learned] {
                 for &row in rows {
                     let b = if row == Row::Control { far } else { b };
+                    if detector == Detector::Learned && learned_sides(row, a, b).is_none() {
+                        continue;
+                    }
                     out.push(evaluate_pair(row, detector, settings, a, b, camera, canny)?);
                 }
             }

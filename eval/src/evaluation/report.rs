@@ -44,7 +44,7 @@ pub struct RowSummary {
 pub fn summarise(results: &[PairResult]) -> Vec<RowSummary> {
     let mut out = Vec::new();
     let mut reference: HashMap<Detector, f64> = HashMap::new();
-    for detector in [Detector::Orb, Detector::Sift] {
+    for detector in [Detector::Orb, Detector::Sift, Detector::Learned] {
         for row in Row::every() {
             let rs: Vec<&PairResult> = results
                 .iter()

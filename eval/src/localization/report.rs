@@ -994,5 +994,6 @@ fn detector_text(options: &LocalizeOptions) -> String {
             "SIFT (contrast threshold {})",
             settings.sift_contrast_threshold
         ),
+        crate::matching::Detector::Learned => options.detector.name().to_string(),
     }
 }

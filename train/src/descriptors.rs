@@ -1,0 +1,685 @@
+//! Learned descriptors over a trained run's CRs (issue 11, item 5; docs/manual.md,
+//! "Learned descriptors"): the run's networks stay fixed, a small Siamese head
+//! ([`commonrep_model::DescriptorHead`]) learns a descriptor per CR pixel from the identity
+//! ground truth of same-frame pairs of the run's training frames, and is saved into the run
+//! folder as `descriptors/`, where `commonrep eval` finds it and adds a `learned` column.
+//!
+//! A step draws crops of the image CR and depth CR of training frames (the same window of one
+//! frame for both sides, mirrored together), anchors in each crop where either CR draws
+//! something, and pulls the two sides' descriptors of each anchor together against every other
+//! anchor of the batch (symmetric InfoNCE). Anchors of one frame within a few pixels of each
+//! other are left out of each other's negatives. Every step's crops are a function of (seed,
+//! step) alone.
+
+use std::path::{Path, PathBuf};
+
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use commonrep_data::image_io::write_folder_atomic;
+use commonrep_data::sampler::SplitMix64;
+use commonrep_data::{FrameRange, ImageF32};
+use commonrep_model::{info_nce_loss, DescriptorHead, DescriptorHeadConfig};
+
+use crate::data::{open_source, prepare};
+use crate::error::{Result, TrainError};
+use crate::inference::{Run, INFER_BATCH};
+use crate::Backend;
+
+/// The folder of a run that holds its descriptor head.
+pub const DESCRIPTOR_DIR: &str = "descriptors";
+/// The head's weights (Burn record bytes) in [`DESCRIPTOR_DIR`].
+pub const HEAD_FILE: &str = "head.bpk";
+/// The settings the head was trained with, and what the training did, in [`DESCRIPTOR_DIR`].
+pub const SETTINGS_FILE: &str = "descriptors.json";
+/// The loss of every step, in [`DESCRIPTOR_DIR`].
+pub const LOSS_FILE: &str = "loss.csv";
+
+/// An anchor's weight is this plus the larger of its two CR values: anchors go mostly where
+/// the CRs draw (where the detectors put their keypoints), some anywhere.
+const ANCHOR_FLOOR: f32 = 0.05;
+/// Steps between progress lines.
+const PROGRESS_INTERVAL: usize = 50;
+
+/// How a descriptor head is trained (`commonrep descriptors`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DescriptorTraining {
+    /// The head's layers and descriptor length.
+    pub head: DescriptorHeadConfig,
+    /// Optimiser steps.
+    pub steps: usize,
+    /// Crops per step.
+    pub batch_size: usize,
+    /// Side of the square crops, pixels.
+    pub crop: usize,
+    /// Anchors drawn per crop.
+    pub anchors: usize,
+    /// InfoNCE temperature: cosines are divided by it.
+    pub temperature: f32,
+    /// Adam's learning rate (constant).
+    pub learning_rate: f64,
+    /// Anchors of one frame at most this far apart (pixels) are not each other's negatives.
+    pub exclusion_px: f32,
+    /// At most this many frames of each training source (its first ones).
+    pub max_frames: usize,
+    /// Seed of the head's initial weights and of every step's crops.
+    pub seed: u64,
+}
+
+impl Default for DescriptorTraining {
+    fn default() -> Self {
+        DescriptorTraining {
+            head: DescriptorHeadConfig::new(),
+            steps: 600,
+            batch_size: 8,
+            crop: 64,
+            anchors: 128,
+            temperature: 0.1,
+            learning_rate: 1e-3,
+            exclusion_px: 4.0,
+            max_frames: 200,
+            seed: 0,
+        }
+    }
+}
+
+impl DescriptorTraining {
+    /// Rejects settings that cannot train, naming the setting.
+    pub fn check(&self) -> Result<()> {
+        let bad = |key: &str, why: String| Err(TrainError::Config(format!("`{key}` {why}")));
+        if self.steps == 0 {
+            return bad("steps", "must be at least 1".into());
+        }
+        if self.batch_size == 0 {
+            return bad("batch_size", "must be at least 1".into());
+        }
+        if self.crop < 8 {
+            return bad(
+                "crop",
+                format!("must be at least 8 pixels, got {}", self.crop),
+            );
+        }
+        if !(2..=1024).contains(&self.anchors) {
+            return bad(
+                "anchors",
+                format!("must be between 2 and 1024, got {}", self.anchors),
+            );
+        }
+        if !(self.temperature.is_finite() && self.temperature > 0.0) {
+            return bad(
+                "temperature",
+                format!("must be above 0, got {}", self.temperature),
+            );
+        }
+        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0) {
+            return bad(
+                "learning_rate",
+                format!("must be above 0, got {}", self.learning_rate),
+            );
+        }
+        if !(self.exclusion_px.is_finite() && self.exclusion_px >= 0.0) {
+            return bad(
+                "exclusion_px",
+                format!("must be 0 or more, got {}", self.exclusion_px),
+            );
+        }
+        if self.max_frames == 0 {
+            return bad("max_frames", "must be at least 1".into());
+        }
+        let h = &self.head;
+        if h.channels == 0 || h.dimension == 0 || h.dilations.contains(&0) {
+            return bad(
+                "head",
+                "needs channels, a dimension and dilations of at least 1".into(),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// What `descriptors.json` holds: the settings and what the training did.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DescriptorRecord {
+    /// The settings of the training.
+    pub training: DescriptorTraining,
+    /// The image CR / depth CR pairs it drew from.
+    pub frames: usize,
+    /// The mean loss of the first and of the last [`PROGRESS_INTERVAL`] steps (or fewer).
+    pub first_loss: f32,
+    /// See `first_loss`.
+    pub last_loss: f32,
+    /// Wall-clock seconds of the steps (CRs of the training frames not counted).
+    pub seconds: f64,
+}
+
+impl std::fmt::Display for DescriptorRecord {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let t = &self.training;
+        write!(
+            f,
+            "descriptor head ({} dims, {} px of context): {} steps of {} crops of {}x{} px, {} anchors each, from {} frames; loss {:.4} -> {:.4}; {:.0} s",
+            t.head.dimension,
+            t.head.receptive_field(),
+            t.steps,
+            t.batch_size,
+            t.crop,
+            t.crop,
+            t.anchors,
+            self.frames,
+            self.first_loss,
+            self.last_loss,
+            self.seconds
+        )
+    }
+}
+
+/// The image CR and depth CR of the first `max_frames` frames of each training source of `run`.
+pub fn training_crs(run: &Run, max_frames: usize) -> Result<Vec<(ImageF32, ImageF32)>> {
+    let data = &run.config.data;
+    let mut out = Vec::new();
+    for split in data.train_splits() {
+        let seq = open_source(&split.source)?;
+        let end = split.frames.end.unwrap_or(seq.len()).min(seq.len());
+        let end = end.min(split.frames.start.saturating_add(max_frames));
+        let range = FrameRange {
+            start: split.frames.start,
+            end: Some(end),
+        };
+        let prepared = prepare(&seq, data, &split.source, range)?;
+        for chunk in prepared.chunks(INFER_BATCH) {
+            let images: Vec<_> = chunk.iter().map(|p| p.camera_input()).collect();
+            let depths: Vec<&ImageF32> = chunk.iter().map(|p| &p.depth).collect();
+            let crs = run
+                .generate_batch(&images, true)?
+                .into_iter()
+                .zip(run.generate_batch(&depths, false)?);
+            out.extend(crs);
+        }
+    }
+    Ok(out)
+}
+
+/// One step's crops and anchors.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AnchorBatch {
+    /// Image CR crops, `[batch, 1, crop, crop]` flat.
+    pub image: Vec<f32>,
+    /// Depth CR crops of the same windows.
+    pub depth: Vec<f32>,
+    /// Each anchor's pixel in the flat `[batch, crop, crop]` layout.
+    pub pixels: Vec<i64>,
+    /// Each anchor's frame and pixel in that frame (before the mirroring).
+    pub origins: Vec<(usize, f32, f32)>,
+}
+
+/// The crops and anchors of step `step`: a pure function of the seed, the step and the CRs.
+pub fn anchor_batch(
+    crs: &[(ImageF32, ImageF32)],
+    settings: &DescriptorTraining,
+    step: usize,
+) -> Result<AnchorBatch> {
+    let Some((first, _)) = crs.first() else {
+        return Err(TrainError::Config(
+            "the run's training sources hold no frames to train descriptors on".into(),
+        ));
+    };
+    let (w, h) = (first.width as usize, first.height as usize);
+    let c = settings.crop;
+    if c > w || c > h {
+        return Err(TrainError::Config(format!(
+            "`crop` of {c} px does not fit the run's {w}x{h} frames"
+        )));
+    }
+    let mut r = SplitMix64::new(
+        settings
+            .seed
+            .wrapping_mul(0x2545_F491_4F6C_DD1D)
+            .wrapping_add(step as u64),
+    );
+    let n = settings.batch_size;
+    let mut batch = AnchorBatch {
+        image: Vec::with_capacity(n * c * c),
+        depth: Vec::with_capacity(n * c * c),
+        pixels: Vec::with_capacity(n * settings.anchors),
+        origins: Vec::with_capacity(n * settings.anchors),
+    };
+    let mut weights = vec![0f32; c * c];
+    for b in 0..n {
+        let k = r.below(crs.len());
+        let (x0, y0) = (r.below(w - c + 1), r.below(h - c + 1));
+        let mirrored = r.below(2) == 1;
+        let source_x = |x: usize| if mirrored { x0 + c - 1 - x } else { x0 + x };
+        let (image, depth) = &crs[k];
+        for y in 0..c {
+            for x in 0..c {
+                let (i, d) = (
+                    image.get(source_x(x) as u32, (y0 + y) as u32),
+                    depth.get(source_x(x) as u32, (y0 + y) as u32),
+                );
+                batch.image.push(i);
+                batch.depth.push(d);
+                weights[y * c + x] = ANCHOR_FLOOR + i.max(d).max(0.0);
+            }
+        }
+        let mut cumulative = Vec::with_capacity(c * c);
+        let mut total = 0f64;
+        for &wgt in &weights {
+            total += wgt as f64;
+            cumulative.push(total);
+        }
+        for _ in 0..settings.anchors {
+            let u = r.next_f64() * total;
+            let p = cumulative.partition_point(|&s| s <= u).min(c * c - 1);
+            let (x, y) = (p % c, p / c);
+            batch.pixels.push((b * c * c + p) as i64);
+            batch.origins.push((k, source_x(x) as f32, (y0 + y) as f32));
+        }
+    }
+    Ok(batch)
+}
+
+/// The `[n, n]` exclusion mask of [`info_nce_loss`]: 1 where two anchors lie in one frame
+/// within `radius` pixels.
+pub fn exclusion_mask(origins: &[(usize, f32, f32)], radius: f32) -> Vec<f32> {
+    let r2 = radius * radius;
+    let mut mask = vec![0f32; origins.len() * origins.len()];
+    for (i, a) in origins.iter().enumerate() {
+        for (j, b) in origins.iter().enumerate() {
+            if a.0 == b.0 && (a.1 - b.1).powi(2) + (a.2 - b.2).powi(2) <= r2 {
+                mask[i * origins.len() + j] = 1.0;
+            }
+        }
+    }
+    mask
+}
+
+/// The descriptors of `pixels` (flat `[batch, H, W]` indices) of `[batch, D, H, W]`
+/// descriptors: `[anchors, D]`.
+fn gather(descriptors: Tensor<4>, pixels: &[i64], device: &Device) -> Tensor<2> {
+    let [b, d, h, w] = descriptors.dims();
+    let rows = descriptors.permute([0, 2, 3, 1]).reshape([b * h * w, d]);
+    let index =
+        Tensor::<1, Int>::from_data(TensorData::new(pixels.to_vec(), [pixels.len()]), device);
+    rows.select(0, index)
+}
+
+/// The loss of one batch, as a graph.
+fn batch_loss(
+    head: &DescriptorHead,
+    batch: &AnchorBatch,
+    settings: &DescriptorTraining,
+    device: &Device,
+) -> Tensor<1> {
+    let (n, c) = (settings.batch_size, settings.crop);
+    let crops =
+        |v: &[f32]| Tensor::<4>::from_data(TensorData::new(v.to_vec(), [n, 1, c, c]), device);
+    // One pass for both sides: the head is shared.
+    let both = head.forward(Tensor::cat(
+        vec![crops(&batch.image), crops(&batch.depth)],
+        0,
+    ));
+    let image = both.clone().narrow(0, 0, n);
+    let depth = both.narrow(0, n, n);
+    let m = batch.pixels.len();
+    let excluded = Tensor::<2>::from_data(
+        TensorData::new(
+            exclusion_mask(&batch.origins, settings.exclusion_px),
+            [m, m],
+        ),
+        device,
+    );
+    info_nce_loss(
+        gather(image, &batch.pixels, device),
+        gather(depth, &batch.pixels, device),
+        excluded,
+        settings.temperature,
+    )
+}
+
+/// The descriptor folder of a run.
+pub fn descriptor_dir(run_dir: &Path) -> PathBuf {
+    run_dir.join(DESCRIPTOR_DIR)
+}
+
+/// Trains a descriptor head on `run_dir`'s CRs of its training frames (the networks fixed) and
+/// writes it into `run_dir/descriptors`, which must not exist yet (or be empty); the folder
+/// appears whole or not at all.
+pub fn train_descriptors(
+    run_dir: &Path,
+    settings: &DescriptorTraining,
+    backend: Backend,
+) -> Result<DescriptorRecord> {
+    settings.check()?;
+    let out = descriptor_dir(run_dir);
+    if out.exists()
+        && std::fs::read_dir(&out)
+            .map_err(|e| TrainError::io(&out, e))?
+            .next()
+            .is_some()
+    {
+        return Err(TrainError::ConfigFile {
+            path: out,
+            message: "the run already has a descriptor head; remove this folder to train another"
+                .into(),
+        });
+    }
+    let run = Run::open(run_dir, backend)?;
+    let crs = training_crs(&run, settings.max_frames)?;
+    // Fail on a crop that does not fit before any step.
+    anchor_batch(&crs, settings, 0)?;
+    let device = backend.device().autodiff();
+    device.seed(settings.seed);
+    let head = settings.head.init(&device);
+    let optim = AdamConfig::new().with_epsilon(1e-8).init();
+    let start = std::time::Instant::now();
+    let (head, losses) = backend.run(|| -> Result<(DescriptorHead, Vec<f32>)> {
+        let (mut head, mut optim): (DescriptorHead, ModuleOptimizer) = (head, optim);
+        let mut losses = Vec::with_capacity(settings.steps);
+        for step in 0..settings.steps {
+            let batch = anchor_batch(&crs, settings, step)?;
+            let loss = batch_loss(&head, &batch, settings, &device);
+            let value = loss
+                .clone()
+                .try_into_vec_as::<f32>()
+                .map_err(|e| TrainError::Device(format!("reading the loss back: {e:?}")))?;
+            let value = *value
+                .first()
+                .ok_or_else(|| TrainError::Device("the loss read back holds no value".into()))?;
+            if !value.is_finite() {
+                return Err(TrainError::Model(format!(
+                    "the descriptor loss became {value} at step {step}"
+                )));
+            }
+            losses.push(value);
+            let grads = GradientsParams::from_grads(loss.backward(), &head);
+            head = optim.step(settings.learning_rate, head, grads);
+            if (step + 1) % PROGRESS_INTERVAL == 0 || step + 1 == settings.steps {
+                eprintln!(
+                    "descriptors: step {}/{} loss {value:.4}",
+                    step + 1,
+                    settings.steps
+                );
+            }
+        }
+        Ok((head, losses))
+    })?;
+    let window = PROGRESS_INTERVAL.min(losses.len());
+    let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+    let record = DescriptorRecord {
+        training: settings.clone(),
+        frames: crs.len(),
+        first_loss: mean(&losses[..window]),
+        last_loss: mean(&losses[losses.len() - window..]),
+        seconds: start.elapsed().as_secs_f64(),
+    };
+    let bytes = head
+        .valid()
+        .into_record()
+        .into_bytes()
+        .map_err(|e| TrainError::Checkpoint {
+            path: out.join(HEAD_FILE),
+            message: format!("serialising the descriptor head: {e:?}"),
+        })?;
+    let json = serde_json::to_string_pretty(&record)
+        .map_err(|e| TrainError::Model(format!("writing {SETTINGS_FILE}: {e}")))?;
+    let mut csv = String::from("step,loss\n");
+    for (i, l) in losses.iter().enumerate() {
+        csv += &format!("{},{l}\n", i + 1);
+    }
+    write_folder_atomic(&out, |tmp| -> Result<()> {
+        for (name, content) in [
+            (HEAD_FILE, bytes.to_vec()),
+            (SETTINGS_FILE, json.into_bytes()),
+            (LOSS_FILE, csv.into_bytes()),
+        ] {
+            let path = tmp.join(name);
+            std::fs::write(&path, content).map_err(|e| TrainError::io(&path, e))?;
+        }
+        Ok(())
+    })?;
+    Ok(record)
+}
+
+/// A run's descriptor head, opened for inference.
+pub struct LearnedDescriptors {
+    /// What the head was trained with.
+    pub record: DescriptorRecord,
+    head: DescriptorHead,
+    device: Device,
+    backend: Backend,
+}
+
+/// The descriptors of every pixel of one CR, channel-major (`[dimension, height, width]`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DescriptorMap {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// Length of a descriptor.
+    pub dimension: usize,
+    /// `dimension` planes of `width * height` values.
+    pub data: Vec<f32>,
+}
+
+impl DescriptorMap {
+    /// The descriptor of the pixel nearest to (x, y), clamped into the image.
+    pub fn at(&self, x: f32, y: f32) -> Vec<f32> {
+        let px = (x.round().max(0.0) as usize).min(self.width as usize - 1);
+        let py = (y.round().max(0.0) as usize).min(self.height as usize - 1);
+        let plane = self.width as usize * self.height as usize;
+        let offset = py * self.width as usize + px;
+        (0..self.dimension)
+            .map(|k| self.data[k * plane + offset])
+            .collect()
+    }
+}
+
+impl LearnedDescriptors {
+    /// The descriptor head of `run_dir`, `None` when the run has none.
+    pub fn open(run_dir: &Path, backend: Backend) -> Result<Option<LearnedDescriptors>> {
+        let dir = descriptor_dir(run_dir);
+        if !dir.exists() {
+            return Ok(None);
+        }
+        let settings_path = dir.join(SETTINGS_FILE);
+        let text = std::fs::read_to_string(&settings_path)
+            .map_err(|e| TrainError::io(&settings_path, e))?;
+        let record: DescriptorRecord =
+            serde_json::from_str(&text).map_err(|e| TrainError::ConfigFile {
+                path: settings_path.clone(),
+                message: format!("not a descriptor head's settings: {e}"),
+            })?;
+        record
+            .training
+            .check()
+            .map_err(|e| TrainError::ConfigFile {
+                path: settings_path.clone(),
+                message: e.to_string(),
+            })?;
+        let head_path = dir.join(HEAD_FILE);
+        let bytes = std::fs::read(&head_path).map_err(|e| TrainError::io(&head_path, e))?;
+        let device = backend.device();
+        let template = record.training.head.init(&device);
+        let damaged = |e: burn::store::RecordError| TrainError::Checkpoint {
+            path: head_path.clone(),
+            message: format!("not the weights of the head {SETTINGS_FILE} describes: {e:?}"),
+        };
+        let loaded =
+            burn::store::ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+                .map_err(damaged)?;
+        let head = template.try_load_record(loaded).map_err(damaged)?;
+        Ok(Some(LearnedDescriptors {
+            record,
+            head,
+            device,
+            backend,
+        }))
+    }
+
+    /// The descriptor maps of CRs of one size, in one pass.
+    pub fn describe(&self, crs: &[&ImageF32]) -> Result<Vec<DescriptorMap>> {
+        let Some(first) = crs.first() else {
+            return Ok(Vec::new());
+        };
+        let (w, h) = (first.width, first.height);
+        if let Some(other) = crs.iter().find(|c| (c.width, c.height) != (w, h)) {
+            return Err(TrainError::Model(format!(
+                "CRs of {w}x{h} and {}x{} px in one batch of descriptors",
+                other.width, other.height
+            )));
+        }
+        let mut data = Vec::with_capacity(crs.len() * (w * h) as usize);
+        for c in crs {
+            data.extend_from_slice(&c.data);
+        }
+        let input = TensorData::new(data, [crs.len(), 1, h as usize, w as usize]);
+        let dimension = self.record.training.head.dimension;
+        let values = self.backend.run(|| {
+            self.head
+                .forward(Tensor::<4>::from_data(input, &self.device))
+                .try_into_vec_as::<f32>()
+                .map_err(|e| TrainError::Model(format!("{e:?}")))
+        })?;
+        let per_map = dimension * (w * h) as usize;
+        Ok(values
+            .chunks_exact(per_map)
+            .map(|one| DescriptorMap {
+                width: w,
+                height: h,
+                dimension,
+                data: one.to_vec(),
+            })
+            .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A CR pair whose pixels say where they are: image `x + 1000 y`, depth its negative.
+    fn marked(w: u32, h: u32) -> (ImageF32, ImageF32) {
+        let image: Vec<f32> = (0..w * h)
+            .map(|p| (p % w + 1000 * (p / w)) as f32)
+            .collect();
+        let depth = image.iter().map(|v| -v).collect();
+        (
+            ImageF32::from_vec(w, h, image).unwrap(),
+            ImageF32::from_vec(w, h, depth).unwrap(),
+        )
+    }
+
+    #[test]
+    fn crops_keep_the_two_crs_aligned_and_anchors_point_at_their_pixels() {
+        let crs = vec![marked(40, 20), marked(40, 20)];
+        let settings = DescriptorTraining {
+            batch_size: 6,
+            crop: 12,
+            anchors: 9,
+            ..DescriptorTraining::default()
+        };
+        let mut mirrored = 0;
+        for step in 0..4 {
+            let b = anchor_batch(&crs, &settings, step).unwrap();
+            assert_eq!(b, anchor_batch(&crs, &settings, step).unwrap());
+            assert_eq!(b.image.len(), 6 * 12 * 12);
+            for (i, d) in b.image.iter().zip(&b.depth) {
+                assert_eq!(*d, -i);
+            }
+            for crop in b.image.chunks_exact(12 * 12) {
+                // Along a crop row the x mark moves by one pixel, either way.
+                let step_x = crop[1] - crop[0];
+                assert!(step_x == 1.0 || step_x == -1.0, "{step_x}");
+                mirrored += (step_x < 0.0) as usize;
+                assert_eq!(crop[12] - crop[0], 1000.0);
+            }
+            for (&p, &(k, x, y)) in b.pixels.iter().zip(&b.origins) {
+                assert!(k < 2);
+                assert_eq!(b.image[p as usize], x + 1000.0 * y);
+            }
+        }
+        assert!(
+            mirrored > 0 && mirrored < 24,
+            "{mirrored} of 24 crops mirrored"
+        );
+    }
+
+    #[test]
+    fn a_crop_larger_than_the_frames_is_refused() {
+        let crs = vec![marked(40, 20)];
+        let settings = DescriptorTraining {
+            crop: 24,
+            ..DescriptorTraining::default()
+        };
+        let e = anchor_batch(&crs, &settings, 0).unwrap_err().to_string();
+        assert!(
+            e.contains("`crop` of 24 px does not fit the run's 40x20 frames"),
+            "{e}"
+        );
+        assert!(anchor_batch(&[], &settings, 0).is_err());
+    }
+
+    #[test]
+    fn exclusion_mask_by_hand() {
+        let origins = [(0, 0.0, 0.0), (0, 3.0, 4.0), (1, 0.0, 0.0), (0, 6.0, 8.0)];
+        let mask = exclusion_mask(&origins, 5.0);
+        #[rustfmt::skip]
+        let expected = [
+            1.0, 1.0, 0.0, 0.0,
+            1.0, 1.0, 0.0, 1.0,
+            0.0, 0.0, 1.0, 0.0,
+            0.0, 1.0, 0.0, 1.0,
+        ];
+        assert_eq!(mask, expected);
+    }
+
+    #[test]
+    fn settings_that_cannot_train_are_refused_by_name() {
+        for (bad, key) in [
+            (
+                DescriptorTraining {
+                    steps: 0,
+                    ..DescriptorTraining::default()
+                },
+                "`steps`",
+            ),
+            (
+                DescriptorTraining {
+                    temperature: 0.0,
+                    ..DescriptorTraining::default()
+                },
+                "`temperature`",
+            ),
+            (
+                DescriptorTraining {
+                    anchors: 1,
+                    ..DescriptorTraining::default()
+                },
+                "`anchors`",
+            ),
+        ] {
+            let e = bad.check().unwrap_err().to_string();
+            assert!(e.contains(key), "{e}");
+        }
+        DescriptorTraining::default().check().unwrap();
+    }
+
+    #[test]
+    fn a_descriptor_map_reads_the_nearest_pixel_clamped() {
+        // Two planes of 3x2: plane k holds 10 k + pixel index.
+        let data = (0..2)
+            .flat_map(|k| (0..6).map(move |p| (10 * k + p) as f32))
+            .collect();
+        let map = DescriptorMap {
+            width: 3,
+            height: 2,
+            dimension: 2,
+            data,
+        };
+        assert_eq!(map.at(1.0, 1.0), vec![4.0, 14.0]);
+        assert_eq!(map.at(1.6, 0.4), vec![2.0, 12.0]);
+        assert_eq!(map.at(-3.0, 9.0), vec![3.0, 13.0]);
+    }
+}
