@@ -305,6 +305,9 @@ pub struct DescriptorArgs {
     /// At most this many frames of each training source.
     #[arg(long, default_value_t = DescriptorTraining::default().max_frames)]
     pub max_frames: usize,
+    /// Each CR crop raised to exp(u), u uniform in [-J, J] (0: off).
+    #[arg(long, default_value_t = DescriptorTraining::default().jitter)]
+    pub jitter: f32,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     #[arg(long, default_value = "flex")]
@@ -328,6 +331,7 @@ impl DescriptorArgs {
             temperature: self.temperature,
             learning_rate: self.learning_rate,
             max_frames: self.max_frames,
+            jitter: self.jitter,
             seed: self.seed,
             ..defaults
         }

@@ -63,6 +63,11 @@ pub struct DescriptorTraining {
     pub exclusion_px: f32,
     /// At most this many frames of each training source (its first ones).
     pub max_frames: usize,
+    /// Each crop of each CR is raised to a power of its own, `exp(u)` with `u` uniform in
+    /// `[-jitter, jitter]` (0: off), so that the head does not rely on how bright a line of
+    /// one CR is against the other's.
+    #[serde(default)]
+    pub jitter: f32,
     /// Seed of the head's initial weights and of every step's crops.
     pub seed: u64,
 }
@@ -79,6 +84,7 @@ impl Default for DescriptorTraining {
             learning_rate: 1e-3,
             exclusion_px: 4.0,
             max_frames: 200,
+            jitter: 0.0,
             seed: 0,
         }
     }
@@ -122,6 +128,12 @@ impl DescriptorTraining {
             return bad(
                 "exclusion_px",
                 format!("must be 0 or more, got {}", self.exclusion_px),
+            );
+        }
+        if !(self.jitter.is_finite() && (0.0..=2.0).contains(&self.jitter)) {
+            return bad(
+                "jitter",
+                format!("must be between 0 and 2, got {}", self.jitter),
             );
         }
         if self.max_frames == 0 {
@@ -249,6 +261,13 @@ pub fn anchor_batch(
         let k = r.below(crs.len());
         let (x0, y0) = (r.below(w - c + 1), r.below(h - c + 1));
         let mirrored = r.below(2) == 1;
+        let j = settings.jitter as f64;
+        // Drawn only with jitter on, so that the crops of a run without it stay as they were.
+        let (image_power, depth_power) = if j > 0.0 {
+            (r.uniform(-j, j).exp() as f32, r.uniform(-j, j).exp() as f32)
+        } else {
+            (1.0, 1.0)
+        };
         let source_x = |x: usize| if mirrored { x0 + c - 1 - x } else { x0 + x };
         let (image, depth) = &crs[k];
         for y in 0..c {
@@ -257,9 +276,14 @@ pub fn anchor_batch(
                     image.get(source_x(x) as u32, (y0 + y) as u32),
                     depth.get(source_x(x) as u32, (y0 + y) as u32),
                 );
-                batch.image.push(i);
-                batch.depth.push(d);
                 weights[y * c + x] = ANCHOR_FLOOR + i.max(d).max(0.0);
+                if image_power == 1.0 {
+                    batch.image.push(i);
+                    batch.depth.push(d);
+                } else {
+                    batch.image.push(i.max(0.0).powf(image_power));
+                    batch.depth.push(d.max(0.0).powf(depth_power));
+                }
             }
         }
         let mut cumulative = Vec::with_capacity(c * c);
@@ -604,6 +628,40 @@ mod tests {
             mirrored > 0 && mirrored < 24,
             "{mirrored} of 24 crops mirrored"
         );
+    }
+
+    #[test]
+    fn jitter_raises_each_crop_of_each_cr_to_a_power_of_its_own() {
+        // Values in (0, 1): pixel p of 40x20 at (p + 1) / 801.
+        let plain: Vec<f32> = (0..800).map(|p| (p + 1) as f32 / 801.0).collect();
+        let cr = ImageF32::from_vec(40, 20, plain).unwrap();
+        let crs = vec![(cr.clone(), cr)];
+        let settings = DescriptorTraining {
+            batch_size: 4,
+            crop: 10,
+            anchors: 4,
+            jitter: 0.5,
+            ..DescriptorTraining::default()
+        };
+        let b = anchor_batch(&crs, &settings, 3).unwrap();
+        let mut powers = Vec::new();
+        for (image, depth) in b.image.chunks_exact(100).zip(b.depth.chunks_exact(100)) {
+            // Both sides are powers of one window: log(image) / log(depth) is one constant.
+            let ratio = image[0].ln() / depth[0].ln();
+            for (i, d) in image.iter().zip(depth) {
+                assert!((i.ln() / d.ln() - ratio).abs() < 1e-3 * ratio.abs().max(1.0));
+            }
+            powers.push(ratio);
+        }
+        assert!(powers.iter().any(|r| (r - 1.0).abs() > 0.05), "{powers:?}");
+        let e = DescriptorTraining {
+            jitter: -1.0,
+            ..DescriptorTraining::default()
+        }
+        .check()
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("`jitter`"), "{e}");
     }
 
     #[test]
