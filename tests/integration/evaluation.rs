@@ -846,6 +846,18 @@ fn a_descriptor_head_trains_into_the_run_and_adds_a_learned_column() {
             "4",
         ])
     };
+    // Settings that would allocate without bound are refused by name, before any work.
+    let o = commonrep(&[
+        "descriptors",
+        "--run",
+        run.to_str().unwrap(),
+        "--batch-size",
+        "100",
+        "--anchors",
+        "100",
+    ]);
+    assert_fails_with(&o, &["`batch_size` times `anchors` must be at most 4096"]);
+    assert!(!run.join("descriptors").exists());
     assert_ok(&train("150"));
     let head = run.join("descriptors");
     assert_eq!(

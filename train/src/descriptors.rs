@@ -39,6 +39,15 @@ pub const LOSS_FILE: &str = "loss.csv";
 /// An anchor's weight is this plus the larger of its two CR values: anchors go mostly where
 /// the CRs draw (where the detectors put their keypoints), some anywhere.
 const ANCHOR_FLOOR: f32 = 0.05;
+/// The most anchors one step may draw in all (`batch_size * anchors`): the exclusion mask and
+/// the logits are square in it (4096 anchors: two 64 MiB matrices).
+pub const MAX_ANCHORS_PER_STEP: usize = 4096;
+/// Bounds on the head's size, so that a setting cannot ask for an unbounded allocation.
+pub const MAX_HEAD_WIDTH: usize = 512;
+/// See [`MAX_HEAD_WIDTH`].
+pub const MAX_HEAD_LAYERS: usize = 16;
+/// See [`MAX_HEAD_WIDTH`]: a dilation past this reaches beyond any crop.
+pub const MAX_DILATION: usize = 256;
 /// Steps between progress lines.
 const PROGRESS_INTERVAL: usize = 50;
 
@@ -112,6 +121,15 @@ impl DescriptorTraining {
                 format!("must be between 2 and 1024, got {}", self.anchors),
             );
         }
+        if self.batch_size.saturating_mul(self.anchors) > MAX_ANCHORS_PER_STEP {
+            return bad(
+                "batch_size",
+                format!(
+                    "times `anchors` must be at most {MAX_ANCHORS_PER_STEP}, got {} x {}",
+                    self.batch_size, self.anchors
+                ),
+            );
+        }
         if !(self.temperature.is_finite() && self.temperature > 0.0) {
             return bad(
                 "temperature",
@@ -144,6 +162,19 @@ impl DescriptorTraining {
             return bad(
                 "head",
                 "needs channels, a dimension and dilations of at least 1".into(),
+            );
+        }
+        if h.channels > MAX_HEAD_WIDTH
+            || h.dimension > MAX_HEAD_WIDTH
+            || h.dilations.len() > MAX_HEAD_LAYERS
+            || h.dilations.iter().any(|&d| d > MAX_DILATION)
+        {
+            return bad(
+                "head",
+                format!(
+                    "allows at most {MAX_HEAD_WIDTH} channels and dimensions and {MAX_HEAD_LAYERS} layers of dilation at most {MAX_DILATION}, got {} channels, {} dimensions, dilations {:?}",
+                    h.channels, h.dimension, h.dilations
+                ),
             );
         }
         Ok(())
@@ -716,6 +747,20 @@ mod tests {
                     ..DescriptorTraining::default()
                 },
                 "`anchors`",
+            ),
+            (
+                DescriptorTraining {
+                    batch_size: 1 << 40,
+                    ..DescriptorTraining::default()
+                },
+                "`batch_size` times `anchors` must be at most 4096",
+            ),
+            (
+                DescriptorTraining {
+                    head: DescriptorHeadConfig::new().with_dimension(1 << 30),
+                    ..DescriptorTraining::default()
+                },
+                "`head` allows at most 512 channels and dimensions",
             ),
         ] {
             let e = bad.check().unwrap_err().to_string();
