@@ -74,7 +74,7 @@ pub struct DescriptorTraining {
     pub max_frames: usize,
     /// Each crop of each CR is raised to a power of its own, `exp(u)` with `u` uniform in
     /// `[-jitter, jitter]` (0: off), so that the head does not rely on how bright a line of
-    /// one CR is against the other's.
+    /// one CR is against the other's. A record written before the setting existed had none.
     #[serde(default)]
     pub jitter: f32,
     /// Seed of the head's initial weights and of every step's crops.
@@ -93,7 +93,7 @@ impl Default for DescriptorTraining {
             learning_rate: 1e-3,
             exclusion_px: 4.0,
             max_frames: 200,
-            jitter: 0.0,
+            jitter: 0.5,
             seed: 0,
         }
     }
@@ -633,6 +633,7 @@ mod tests {
             batch_size: 6,
             crop: 12,
             anchors: 9,
+            jitter: 0.0,
             ..DescriptorTraining::default()
         };
         let mut mirrored = 0;
