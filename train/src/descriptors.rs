@@ -24,7 +24,7 @@ use commonrep_model::{info_nce_loss, DescriptorHead, DescriptorHeadConfig};
 
 use crate::data::{open_source, prepare};
 use crate::error::{Result, TrainError};
-use crate::inference::{Run, INFER_BATCH};
+use crate::inference::Run;
 use crate::Backend;
 
 /// The folder of a run that holds its descriptor head.
@@ -229,16 +229,7 @@ pub fn training_crs(run: &Run, max_frames: usize) -> Result<Vec<(ImageF32, Image
             start: split.frames.start,
             end: Some(end),
         };
-        let prepared = prepare(&seq, data, &split.source, range)?;
-        for chunk in prepared.chunks(INFER_BATCH) {
-            let images: Vec<_> = chunk.iter().map(|p| p.camera_input()).collect();
-            let depths: Vec<&ImageF32> = chunk.iter().map(|p| &p.depth).collect();
-            let crs = run
-                .generate_batch(&images, true)?
-                .into_iter()
-                .zip(run.generate_batch(&depths, false)?);
-            out.extend(crs);
-        }
+        out.extend(run.frame_crs(&prepare(&seq, data, &split.source, range)?)?);
     }
     Ok(out)
 }

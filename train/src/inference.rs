@@ -14,6 +14,7 @@ use commonrep_data::{DepthMap, DepthRange, FitToSize, ImageF32};
 use crate::backend::Backend;
 use crate::checkpoint;
 use crate::config::TrainConfig;
+use crate::data::PreparedFrame;
 use crate::error::{Result, TrainError};
 use crate::network::Network;
 use crate::sensor_edges::{DepthEdges, ImageGate};
@@ -398,6 +399,22 @@ impl Run {
         }
         let grey = fit_gray(&ImageF32::from_gray8(&rgb_to_gray(image)), &fit)?;
         self.generate(&grey, true)
+    }
+
+    /// The image CR and the depth CR of each prepared frame, in batches of [`INFER_BATCH`]
+    /// frames (the evaluation's test frames, the descriptor head's training frames).
+    pub fn frame_crs(&self, frames: &[PreparedFrame]) -> Result<Vec<(ImageF32, ImageF32)>> {
+        let mut out = Vec::with_capacity(frames.len());
+        for chunk in frames.chunks(INFER_BATCH) {
+            let images: Vec<_> = chunk.iter().map(|p| p.camera_input()).collect();
+            let depths: Vec<&ImageF32> = chunk.iter().map(|p| &p.depth).collect();
+            let crs = self
+                .generate_batch(&images, true)?
+                .into_iter()
+                .zip(self.generate_batch(&depths, false)?);
+            out.extend(crs);
+        }
+        Ok(out)
     }
 
     /// The CR of a metric depth map already rendered at the network size.

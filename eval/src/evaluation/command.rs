@@ -410,12 +410,9 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
     let mut prepared = prepared.into_iter().peekable();
     while prepared.peek().is_some() {
         let chunk: Vec<_> = prepared.by_ref().take(INFER_BATCH).collect();
-        let images: Vec<_> = chunk.iter().map(|p| p.camera_input()).collect();
-        let depths: Vec<&ImageF32> = chunk.iter().map(|p| &p.depth).collect();
         let crs: Vec<(ImageF32, ImageF32)> = run
-            .generate_batch(&images, true)?
+            .frame_crs(&chunk)?
             .into_iter()
-            .zip(run.generate_batch(&depths, false)?)
             .map(|(cr_image, cr_depth)| match options.cr_ridges {
                 Some(f) => (
                     cr_ridges(&cr_image, f, target.soft_sigma),
