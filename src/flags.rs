@@ -24,7 +24,7 @@ use commonrep_eval::matching::{
 };
 use commonrep_eval::EvalError;
 use commonrep_train::config::DataSource as RunSource;
-use commonrep_train::descriptors::DescriptorTraining;
+use commonrep_train::descriptors::{DescriptorTraining, PatchSampling};
 use commonrep_train::Backend;
 
 #[derive(Parser)]
@@ -76,7 +76,8 @@ pub enum Command {
     )]
     Localize(LocalizeArgs),
     /// Train a learned descriptor head on a run's CRs (the networks fixed), saved into the run
-    /// as `descriptors/`; `eval` then adds a `learned` column to the CR rows.
+    /// as `descriptors/`; `eval` then adds a `learned` column to the CR rows. With `--patch`,
+    /// a CR refiner instead, saved as `refiner/` and scored by `eval --refined`.
     #[command(after_help = "Example:\n  commonrep descriptors --run runs/quickstart --steps 300")]
     Descriptors(DescriptorArgs),
 }
@@ -289,9 +290,9 @@ pub struct DescriptorArgs {
     /// Anchors per crop.
     #[arg(long, default_value_t = DescriptorTraining::default().anchors)]
     pub anchors: usize,
-    /// Descriptor length.
-    #[arg(long, default_value_t = DescriptorTraining::default().head.dimension)]
-    pub dimension: usize,
+    /// Descriptor length [default: 32, or 1 for a refiner (`--patch`)].
+    #[arg(long)]
+    pub dimension: Option<usize>,
     /// The dilation of each hidden 3x3 layer of the head (its context is 1 + 2 x their sum
     /// pixels).
     #[arg(long, value_delimiter = ',', default_values_t = DescriptorTraining::default().head.dilations)]
@@ -308,6 +309,14 @@ pub struct DescriptorArgs {
     /// Each CR crop raised to exp(u), u uniform in [-J, J] (0: off).
     #[arg(long, default_value_t = DescriptorTraining::default().jitter)]
     pub jitter: f32,
+    /// Train a CR refiner instead (saved as `refiner/`; `eval --refined` scores its refined
+    /// CRs with ORB and SIFT): a one-channel head whose patches of SIDE x SIDE samples match
+    /// across the two CRs.
+    #[arg(long, value_name = "SIDE")]
+    pub patch: Option<usize>,
+    /// Pixels between a refiner's patch samples.
+    #[arg(long, default_value_t = 2, requires = "patch")]
+    pub patch_stride: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     #[arg(long, default_value = "flex")]
@@ -322,7 +331,10 @@ impl DescriptorArgs {
             head: defaults
                 .head
                 .clone()
-                .with_dimension(self.dimension)
+                .with_dimension(self.dimension.unwrap_or(match self.patch {
+                    Some(_) => 1,
+                    None => defaults.head.dimension,
+                }))
                 .with_dilations(self.dilations.clone()),
             steps: self.steps,
             batch_size: self.batch_size,
@@ -332,6 +344,10 @@ impl DescriptorArgs {
             learning_rate: self.learning_rate,
             max_frames: self.max_frames,
             jitter: self.jitter,
+            patch: self.patch.map(|side| PatchSampling {
+                side,
+                stride: self.patch_stride,
+            }),
             seed: self.seed,
             ..defaults
         }
@@ -401,6 +417,10 @@ pub struct EvalArgs {
     /// with the training target's profile before the detectors (every CR row and the control).
     #[arg(long, value_name = "FRACTION")]
     pub cr_ridges: Option<f32>,
+    /// Score the CRs passed through the run's CR refiner (`commonrep descriptors --patch`) on
+    /// every CR row and the control
+    #[arg(long)]
+    pub refined: bool,
     #[command(flatten)]
     pub detectors: DetectorArgs,
     #[arg(long, default_value = "flex")]
@@ -452,6 +472,7 @@ impl EvalArgs {
             ensemble: self.ensemble.clone(),
             flip_average: self.flip_average,
             cr_ridges: self.cr_ridges,
+            refined: self.refined,
             // The own-scan flag alone still asks for a map, so that it is refused, not ignored.
             local_map: (self.local_map_radius.is_some() || self.local_map_without_own_scan).then(
                 || commonrep_train::config::LocalMapConfig {

@@ -225,13 +225,18 @@ fn localize(args: &flags::LocalizeArgs) -> Result<()> {
 }
 
 fn descriptors(args: &flags::DescriptorArgs) -> Result<()> {
+    let settings = args.settings();
+    let what = match settings.patch {
+        Some(_) => "a CR refiner",
+        None => "a descriptor head",
+    };
     let record =
-        commonrep_train::descriptors::train_descriptors(&args.run, &args.settings(), args.backend)
-            .with_context(|| format!("training a descriptor head on {}", args.run.display()))?;
+        commonrep_train::descriptors::train_descriptors(&args.run, &settings, args.backend)
+            .with_context(|| format!("training {what} on {}", args.run.display()))?;
     println!("{record}");
     println!(
         "wrote {}",
-        commonrep_train::descriptors::descriptor_dir(&args.run).display()
+        commonrep_train::descriptors::head_dir(&args.run, &settings).display()
     );
     Ok(())
 }

@@ -212,7 +212,7 @@ pub fn canny_u8(image: &GrayImage, low: f32, high: f32) -> GrayImage {
 }
 
 /// The index a reflected border (`dcb|abcd|cba`) reads for position `i` of a line of `n`.
-fn reflect(i: isize, n: isize) -> usize {
+pub fn reflect(i: isize, n: isize) -> usize {
     if n == 1 {
         return 0;
     }

@@ -70,10 +70,17 @@ impl DescriptorHeadConfig {
 }
 
 impl DescriptorHead {
+    /// The head's output before the normalisation: `[batch, dimension, H, W]`. A head of one
+    /// dimension used as a CR refiner (`commonrep descriptors --patch`) is read here, where its
+    /// single value per pixel still carries sign and scale.
+    pub fn raw(&self, cr: Tensor<4>) -> Tensor<4> {
+        let x = self.hidden.iter().fold(cr, |x, conv| relu(conv.forward(x)));
+        self.out.forward(x)
+    }
+
     /// Unit-length descriptors of every pixel of `cr`.
     pub fn forward(&self, cr: Tensor<4>) -> Tensor<4> {
-        let x = self.hidden.iter().fold(cr, |x, conv| relu(conv.forward(x)));
-        let d = self.out.forward(x);
+        let d = self.raw(cr);
         let norm = d.clone().square().sum_dim(1).sqrt().clamp_min(NORM_EPSILON);
         d / norm
     }
@@ -100,6 +107,22 @@ pub fn info_nce_loss(
     let cols = (log_softmax(logits, 0) * eye).sum_dim(0);
     (rows.mean() + cols.mean()).neg() / 2.0
 }
+
+/// Each row of `rows` (`[n, k]`) minus its mean and scaled to unit length: a patch of a
+/// refined CR as a descriptor whose cosine with another is their normalised cross-correlation,
+/// blind to the brightness and contrast of either side.
+pub fn centred_unit_rows(rows: Tensor<2>) -> Tensor<2> {
+    let centred = rows.clone() - rows.mean_dim(1);
+    // Smooth at zero: a flat patch (a refiner that draws nothing there yet) must give a finite
+    // gradient, where the square root's at 0 is infinite and turns the step into NaN.
+    let norm =
+        (centred.clone().square().sum_dim(1) + PATCH_NORM_EPSILON * PATCH_NORM_EPSILON).sqrt();
+    centred / norm
+}
+
+/// A patch whose centred length is near or below this is treated as flat by
+/// [`centred_unit_rows`].
+const PATCH_NORM_EPSILON: f32 = 1e-3;
 
 /// The logit offset that takes an excluded pair out of the softmax (its share becomes
 /// exp(-1e4), zero in f32) while staying finite.

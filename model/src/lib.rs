@@ -19,7 +19,7 @@ pub use architecture::{
     Architecture, CommonEdges, CommonEdgesConfig, DoubleSiamese, DoubleSiameseConfig,
 };
 pub use backbone::{MobileNetUNet, MobileNetV2};
-pub use descriptor::{info_nce_loss, DescriptorHead, DescriptorHeadConfig};
+pub use descriptor::{centred_unit_rows, info_nce_loss, DescriptorHead, DescriptorHeadConfig};
 pub use generator::{Generator, GeneratorConfig, ImageBackbone};
 pub use loss::{
     balanced_bce, common_edges_loss, common_edges_loss_with, dice_loss, double_siamese_loss,

@@ -546,6 +546,55 @@ fn descriptor_head_keeps_the_size_and_gives_unit_descriptors() {
 }
 
 #[test]
+fn centred_unit_rows_by_hand() {
+    let dev = device();
+    // (1, 2, 3) centres to (-1, 0, 1), of length sqrt(2); (5, 5, 5) centres to zeros and stays
+    // there instead of dividing by zero; an affine change of a row leaves it as it was.
+    let got = centred_unit_rows(rows(
+        vec![1.0, 2.0, 3.0, 5.0, 5.0, 5.0, 10.0, 30.0, 50.0],
+        3,
+        3,
+        &dev,
+    ))
+    .try_into_vec_as::<f32>()
+    .unwrap();
+    let h = 0.5f32.sqrt();
+    let expected = [-h, 0.0, h, 0.0, 0.0, 0.0, -h, 0.0, h];
+    for (g, e) in got.iter().zip(expected) {
+        assert!((g - e).abs() < 1e-6, "{got:?}");
+    }
+    // A flat patch has a finite gradient (a refiner drawing nothing there yet must not turn
+    // its training step into NaN).
+    let ad = device().autodiff();
+    let flat = Tensor::<2>::from_data(TensorData::new(vec![0.5f32; 6], [2, 3]), &ad).require_grad();
+    let weights = Tensor::<2>::from_data(
+        TensorData::new(vec![1.0f32, -2.0, 3.0, 0.5, 0.0, -1.0], [2, 3]),
+        &ad,
+    );
+    let grads = (centred_unit_rows(flat.clone()) * weights).sum().backward();
+    let g = flat
+        .grad(&grads)
+        .expect("a gradient")
+        .try_into_vec_as::<f32>()
+        .unwrap();
+    assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
+    // A head of one dimension normalises its raw output to its sign: the raw output is what a
+    // refiner reads.
+    dev.seed(3);
+    let head = DescriptorHeadConfig::new()
+        .with_dimension(1)
+        .with_dilations(vec![1, 2])
+        .init(&dev);
+    let input = uniform([1, 1, 9, 9], 1.0, &dev);
+    let raw = values(head.raw(input.clone()));
+    let unit = values(head.forward(input));
+    assert_eq!(raw.len(), 81);
+    for (r, u) in raw.iter().zip(&unit) {
+        assert!(r.abs() > 1e-5 && (u - r.signum()).abs() < 1e-4, "{r} {u}");
+    }
+}
+
+#[test]
 fn info_nce_by_hand() {
     let dev = device();
     // Two orthogonal unit descriptors, each side the same: positives have cosine 1, negatives

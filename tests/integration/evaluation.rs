@@ -919,6 +919,92 @@ fn a_descriptor_head_trains_into_the_run_and_adds_a_learned_column() {
 }
 
 #[test]
+fn a_cr_refiner_trains_into_the_run_and_eval_scores_its_refined_crs() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run(dir.path(), "common_edges", 3);
+    let refused = dir.path().join("refused");
+    let o = report_cli("eval", &run, &refused, &["--pairs", "2", "--refined"]);
+    assert_fails_with(&o, &["no CR refiner", "--patch"]);
+    assert!(!refused.exists());
+
+    let train = |extra: &[&str]| {
+        let mut args = vec![
+            "descriptors",
+            "--run",
+            run.to_str().unwrap(),
+            "--steps",
+            "120",
+            "--crop",
+            "16",
+            "--anchors",
+            "32",
+            "--batch-size",
+            "4",
+        ];
+        args.extend_from_slice(extra);
+        commonrep(&args)
+    };
+    // A refiner is one channel: another dimension is refused by name before any work.
+    assert_fails_with(
+        &train(&["--patch", "3", "--dimension", "8"]),
+        &["`dimension` must be 1 for a refiner"],
+    );
+    assert!(!run.join("refiner").exists());
+    assert_ok(&train(&["--patch", "3", "--patch-stride", "2"]));
+    let refiner = run.join("refiner");
+    assert_eq!(
+        files_in(&refiner),
+        ["descriptors.json", "head.bpk", "loss.csv"]
+    );
+    assert!(!run.join("descriptors").exists());
+    let record = read_json(&refiner.join("descriptors.json"));
+    assert_eq!(record["training"]["patch"]["side"], 3);
+    assert_eq!(record["training"]["head"]["dimension"], 1);
+    // The tiny run's CRs are near flat, so the loss need not fall here (the refiner's unit
+    // test trains on textured CRs); it must stay finite.
+    assert!(record["last_loss"].as_f64().unwrap().is_finite());
+
+    let out = dir.path().join("refined");
+    assert_ok(&report_cli(
+        "eval",
+        &run,
+        &out,
+        &["--pairs", "2", "--refined"],
+    ));
+    let json = read_json(&out.join("report.json"));
+    assert_eq!(json["refiner"]["training"]["patch"]["stride"], 2);
+    assert_eq!(json["descriptor_head"], serde_json::Value::Null);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains("each CR then passed through the run's CR refiner"),
+        "{md}"
+    );
+    // Without the flag the CRs are scored as drawn and the report names no refiner.
+    let plain = dir.path().join("plain");
+    assert_ok(&report_cli("eval", &run, &plain, &["--pairs", "2"]));
+    assert_eq!(
+        read_json(&plain.join("report.json"))["refiner"],
+        serde_json::Value::Null
+    );
+
+    // A damaged record is an error naming the file, and no report is written.
+    let settings = std::fs::read(refiner.join("descriptors.json")).unwrap();
+    std::fs::write(refiner.join("descriptors.json"), b"{\"training\": ").unwrap();
+    let o = report_cli("eval", &run, &refused, &["--pairs", "2", "--refined"]);
+    assert_fails_with(
+        &o,
+        &["descriptors.json", "not a descriptor head's settings"],
+    );
+    assert!(!refused.exists());
+    // A refiner where a descriptor head belongs is refused as one, not read as a head.
+    std::fs::write(refiner.join("descriptors.json"), settings).unwrap();
+    std::fs::rename(&refiner, run.join("descriptors")).unwrap();
+    let o = report_cli("eval", &run, &refused, &["--pairs", "2"]);
+    assert_fails_with(&o, &["describes a CR refiner", "not a descriptor head"]);
+    assert!(!refused.exists());
+}
+
+#[test]
 fn mutual_nearest_neighbours_match_opencvs_cross_checked_matcher() {
     use opencv::core::{DMatch, Vector, NORM_L2};
     use opencv::features2d::BFMatcher;

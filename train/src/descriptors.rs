@@ -18,9 +18,10 @@ use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use commonrep_data::image_io::write_folder_atomic;
+use commonrep_data::preprocess::reflect;
 use commonrep_data::sampler::SplitMix64;
 use commonrep_data::{FrameRange, ImageF32};
-use commonrep_model::{info_nce_loss, DescriptorHead, DescriptorHeadConfig};
+use commonrep_model::{centred_unit_rows, info_nce_loss, DescriptorHead, DescriptorHeadConfig};
 
 use crate::data::{open_source, prepare};
 use crate::error::{Result, TrainError};
@@ -29,6 +30,9 @@ use crate::Backend;
 
 /// The folder of a run that holds its descriptor head.
 pub const DESCRIPTOR_DIR: &str = "descriptors";
+/// The folder of a run that holds its CR refiner (a head of one dimension trained on patches,
+/// [`PatchSampling`]); same files as [`DESCRIPTOR_DIR`].
+pub const REFINER_DIR: &str = "refiner";
 /// The head's weights (Burn record bytes) in [`DESCRIPTOR_DIR`].
 pub const HEAD_FILE: &str = "head.bpk";
 /// The settings the head was trained with, and what the training did, in [`DESCRIPTOR_DIR`].
@@ -50,6 +54,36 @@ pub const MAX_HEAD_LAYERS: usize = 16;
 pub const MAX_DILATION: usize = 256;
 /// Steps between progress lines.
 const PROGRESS_INTERVAL: usize = 50;
+/// Bounds on a refiner's patch: samples per side and pixels between samples.
+pub const MAX_PATCH_SIDE: usize = 15;
+/// See [`MAX_PATCH_SIDE`].
+pub const MAX_PATCH_STRIDE: usize = 8;
+/// A refined CR is its refiner's output stretched from this quantile of the CR's values to
+/// [`REFINED_HIGH_QUANTILE`]'s onto [0, 1], so that the 8-bit detectors see its full range
+/// whatever scale the refiner's output has (its training is blind to scale).
+pub const REFINED_LOW_QUANTILE: f64 = 0.01;
+/// See [`REFINED_LOW_QUANTILE`].
+pub const REFINED_HIGH_QUANTILE: f64 = 0.99;
+
+/// How a CR refiner describes an anchor: by the `side` x `side` values of its one-channel
+/// output around it, `stride` pixels apart, centred and scaled to unit length. Where the
+/// descriptor head gives each pixel a vector that only a learned matcher can read, a refiner
+/// learns a one-channel image whose patches match across the two CRs, which is what ORB's
+/// intensity tests and SIFT's gradients compare.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PatchSampling {
+    /// Samples along each side of the patch (odd, so that the anchor is its centre).
+    pub side: usize,
+    /// Pixels between neighbouring samples.
+    pub stride: usize,
+}
+
+impl PatchSampling {
+    /// Pixels from the patch's centre to its outermost samples.
+    pub fn reach(&self) -> usize {
+        self.side / 2 * self.stride
+    }
+}
 
 /// How a descriptor head is trained (`commonrep descriptors`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -77,6 +111,11 @@ pub struct DescriptorTraining {
     /// one CR is against the other's. A record written before the setting existed had none.
     #[serde(default)]
     pub jitter: f32,
+    /// Train a CR refiner instead of a descriptor head: the head's one-dimensional output is
+    /// described by patches of it ([`PatchSampling`]). `None` (the default): a descriptor
+    /// head.
+    #[serde(default)]
+    pub patch: Option<PatchSampling>,
     /// Seed of the head's initial weights and of every step's crops.
     pub seed: u64,
 }
@@ -94,12 +133,26 @@ impl Default for DescriptorTraining {
             exclusion_px: 4.0,
             max_frames: 200,
             jitter: 0.5,
+            patch: None,
             seed: 0,
         }
     }
 }
 
 impl DescriptorTraining {
+    /// Pixels of the frame read beyond each side of a crop (and of a whole CR when refined):
+    /// a refiner's output is an image the detectors read everywhere, so none of its pixels may
+    /// see the convolutions' zero padding, which would draw the same frame around every
+    /// refined CR (fixed-pattern matches); the margin is the head's reach, reflected at the
+    /// frame's borders. A descriptor head has none: it is read only at ORB's keypoints, which
+    /// keep further from the border (ORB's edge threshold) than its reach.
+    pub fn context_margin(&self) -> usize {
+        match self.patch {
+            Some(_) => self.head.dilations.iter().sum(),
+            None => 0,
+        }
+    }
+
     /// Rejects settings that cannot train, naming the setting.
     pub fn check(&self) -> Result<()> {
         let bad = |key: &str, why: String| Err(TrainError::Config(format!("`{key}` {why}")));
@@ -157,6 +210,47 @@ impl DescriptorTraining {
         if self.max_frames == 0 {
             return bad("max_frames", "must be at least 1".into());
         }
+        if let Some(p) = self.patch {
+            if p.side % 2 == 0 || !(3..=MAX_PATCH_SIDE).contains(&p.side) {
+                return bad(
+                    "patch",
+                    format!(
+                        "needs an odd side of 3 to {MAX_PATCH_SIDE} samples, got {}",
+                        p.side
+                    ),
+                );
+            }
+            if !(1..=MAX_PATCH_STRIDE).contains(&p.stride) {
+                return bad(
+                    "patch_stride",
+                    format!(
+                        "must be between 1 and {MAX_PATCH_STRIDE} pixels, got {}",
+                        p.stride
+                    ),
+                );
+            }
+            if 2 * p.reach() >= self.crop {
+                return bad(
+                    "patch",
+                    format!(
+                        "of {} samples {} px apart spans {} px, more than the crop of {} px",
+                        p.side,
+                        p.stride,
+                        2 * p.reach() + 1,
+                        self.crop
+                    ),
+                );
+            }
+            if self.head.dimension != 1 {
+                return bad(
+                    "dimension",
+                    format!(
+                        "must be 1 for a refiner (`patch`): its one channel is the refined CR, got {}",
+                        self.head.dimension
+                    ),
+                );
+            }
+        }
         let h = &self.head;
         if h.channels == 0 || h.dimension == 0 || h.dilations.contains(&0) {
             return bad(
@@ -199,11 +293,25 @@ pub struct DescriptorRecord {
 impl std::fmt::Display for DescriptorRecord {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let t = &self.training;
+        match t.patch {
+            Some(p) => write!(
+                f,
+                "CR refiner ({} px of context, patches of {}x{} samples {} px apart)",
+                t.head.receptive_field(),
+                p.side,
+                p.side,
+                p.stride
+            )?,
+            None => write!(
+                f,
+                "descriptor head ({} dims, {} px of context)",
+                t.head.dimension,
+                t.head.receptive_field()
+            )?,
+        }
         write!(
             f,
-            "descriptor head ({} dims, {} px of context): {} steps of {} crops of {}x{} px, {} anchors each, from {} frames; loss {:.4} -> {:.4}; {:.0} s",
-            t.head.dimension,
-            t.head.receptive_field(),
+            ": {} steps of {} crops of {}x{} px, {} anchors each, from {} frames; loss {:.4} -> {:.4}; {:.0} s",
             t.steps,
             t.batch_size,
             t.crop,
@@ -237,11 +345,12 @@ pub fn training_crs(run: &Run, max_frames: usize) -> Result<Vec<(ImageF32, Image
 /// One step's crops and anchors.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AnchorBatch {
-    /// Image CR crops, `[batch, 1, crop, crop]` flat.
+    /// Image CR crops, `[batch, 1, side, side]` flat, `side` the crop and a context margin on
+    /// each side ([`DescriptorTraining::context_margin`]).
     pub image: Vec<f32>,
     /// Depth CR crops of the same windows.
     pub depth: Vec<f32>,
-    /// Each anchor's pixel in the flat `[batch, crop, crop]` layout.
+    /// Each anchor's pixel in the flat `[batch, side, side]` layout, inside the margin.
     pub pixels: Vec<i64>,
     /// Each anchor's frame and pixel in that frame (before the mirroring).
     pub origins: Vec<(usize, f32, f32)>,
@@ -265,6 +374,8 @@ pub fn anchor_batch(
             "`crop` of {c} px does not fit the run's {w}x{h} frames"
         )));
     }
+    let m = settings.context_margin();
+    let side = c + 2 * m;
     let mut r = SplitMix64::new(
         settings
             .seed
@@ -273,8 +384,8 @@ pub fn anchor_batch(
     );
     let n = settings.batch_size;
     let mut batch = AnchorBatch {
-        image: Vec::with_capacity(n * c * c),
-        depth: Vec::with_capacity(n * c * c),
+        image: Vec::with_capacity(n * side * side),
+        depth: Vec::with_capacity(n * side * side),
         pixels: Vec::with_capacity(n * settings.anchors),
         origins: Vec::with_capacity(n * settings.anchors),
     };
@@ -291,14 +402,28 @@ pub fn anchor_batch(
             (1.0, 1.0)
         };
         let source_x = |x: usize| if mirrored { x0 + c - 1 - x } else { x0 + x };
+        // The margin reads the frame beyond the crop, reflected at the frame's borders.
+        let frame_x = |x: usize| {
+            let centred = x as isize - m as isize;
+            let fx = if mirrored {
+                (x0 + c - 1) as isize - centred
+            } else {
+                x0 as isize + centred
+            };
+            reflect(fx, w as isize) as u32
+        };
+        let frame_y = |y: usize| reflect((y0 + y) as isize - m as isize, h as isize) as u32;
         let (image, depth) = &crs[k];
-        for y in 0..c {
-            for x in 0..c {
+        for y in 0..side {
+            for x in 0..side {
                 let (i, d) = (
-                    image.get(source_x(x) as u32, (y0 + y) as u32),
-                    depth.get(source_x(x) as u32, (y0 + y) as u32),
+                    image.get(frame_x(x), frame_y(y)),
+                    depth.get(frame_x(x), frame_y(y)),
                 );
-                weights[y * c + x] = ANCHOR_FLOOR + i.max(d).max(0.0);
+                let inside = (m..m + c).contains(&x) && (m..m + c).contains(&y);
+                if inside {
+                    weights[(y - m) * c + (x - m)] = ANCHOR_FLOOR + i.max(d).max(0.0);
+                }
                 if image_power == 1.0 {
                     batch.image.push(i);
                     batch.depth.push(d);
@@ -318,7 +443,9 @@ pub fn anchor_batch(
             let u = r.next_f64() * total;
             let p = cumulative.partition_point(|&s| s <= u).min(c * c - 1);
             let (x, y) = (p % c, p / c);
-            batch.pixels.push((b * c * c + p) as i64);
+            batch
+                .pixels
+                .push((b * side * side + (y + m) * side + x + m) as i64);
             batch.origins.push((k, source_x(x) as f32, (y0 + y) as f32));
         }
     }
@@ -350,6 +477,49 @@ fn gather(descriptors: Tensor<4>, pixels: &[i64], device: &Device) -> Tensor<2> 
     rows.select(0, index)
 }
 
+/// The flat `[batch, side, side]` indices of the patch samples of each anchor of `pixels`, row
+/// by row, anchor after anchor, for crops of `crop` pixels inside a margin of `margin` (`side`
+/// = `crop + 2 margin`); samples beyond the crop take its nearest pixel inside the margin.
+pub fn patch_indices(pixels: &[i64], crop: usize, margin: usize, patch: PatchSampling) -> Vec<i64> {
+    let (c, m) = (crop as i64, margin as i64);
+    let s = c + 2 * m;
+    let (side, stride, reach) = (patch.side as i64, patch.stride as i64, patch.reach() as i64);
+    let mut out = Vec::with_capacity(pixels.len() * patch.side * patch.side);
+    for &p in pixels {
+        let (b, y, x) = (p / (s * s), p % (s * s) / s, p % s);
+        for dy in 0..side {
+            let yy = (y - reach + dy * stride).clamp(m, m + c - 1);
+            for dx in 0..side {
+                let xx = (x - reach + dx * stride).clamp(m, m + c - 1);
+                out.push(b * s * s + yy * s + xx);
+            }
+        }
+    }
+    out
+}
+
+/// The `[anchors, D]` descriptors the loss compares: the head's unit descriptors at the
+/// anchors, or a refiner's centred, unit-length patches around them.
+fn anchor_descriptors(
+    out: Tensor<4>,
+    pixels: &[i64],
+    settings: &DescriptorTraining,
+    device: &Device,
+) -> Tensor<2> {
+    match settings.patch {
+        None => gather(out, pixels, device),
+        Some(patch) => {
+            let k = patch.side * patch.side;
+            let samples = gather(
+                out,
+                &patch_indices(pixels, settings.crop, settings.context_margin(), patch),
+                device,
+            );
+            centred_unit_rows(samples.reshape([pixels.len(), k]))
+        }
+    }
+}
+
 /// The loss of one batch, as a graph.
 fn batch_loss(
     head: &DescriptorHead,
@@ -357,14 +527,16 @@ fn batch_loss(
     settings: &DescriptorTraining,
     device: &Device,
 ) -> Tensor<1> {
-    let (n, c) = (settings.batch_size, settings.crop);
+    let n = settings.batch_size;
+    let side = settings.crop + 2 * settings.context_margin();
     let crops =
-        |v: &[f32]| Tensor::<4>::from_data(TensorData::new(v.to_vec(), [n, 1, c, c]), device);
+        |v: &[f32]| Tensor::<4>::from_data(TensorData::new(v.to_vec(), [n, 1, side, side]), device);
     // One pass for both sides: the head is shared.
-    let both = head.forward(Tensor::cat(
-        vec![crops(&batch.image), crops(&batch.depth)],
-        0,
-    ));
+    let input = Tensor::cat(vec![crops(&batch.image), crops(&batch.depth)], 0);
+    let both = match settings.patch {
+        None => head.forward(input),
+        Some(_) => head.raw(input),
+    };
     let image = both.clone().narrow(0, 0, n);
     let depth = both.narrow(0, n, n);
     let m = batch.pixels.len();
@@ -376,8 +548,8 @@ fn batch_loss(
         device,
     );
     info_nce_loss(
-        gather(image, &batch.pixels, device),
-        gather(depth, &batch.pixels, device),
+        anchor_descriptors(image, &batch.pixels, settings, device),
+        anchor_descriptors(depth, &batch.pixels, settings, device),
         excluded,
         settings.temperature,
     )
@@ -388,42 +560,38 @@ pub fn descriptor_dir(run_dir: &Path) -> PathBuf {
     run_dir.join(DESCRIPTOR_DIR)
 }
 
-/// Trains a descriptor head on `run_dir`'s CRs of its training frames (the networks fixed) and
-/// writes it into `run_dir/descriptors`, which must not exist yet (or be empty); the folder
-/// appears whole or not at all.
-pub fn train_descriptors(
-    run_dir: &Path,
+/// The CR refiner's folder of a run.
+pub fn refiner_dir(run_dir: &Path) -> PathBuf {
+    run_dir.join(REFINER_DIR)
+}
+
+/// Where training with `settings` writes its head: the refiner's folder with a patch, the
+/// descriptor folder without.
+pub fn head_dir(run_dir: &Path, settings: &DescriptorTraining) -> PathBuf {
+    match settings.patch {
+        Some(_) => refiner_dir(run_dir),
+        None => descriptor_dir(run_dir),
+    }
+}
+
+/// Trains a head of `settings` on `crs` (image CR, depth CR pairs of one size): the head and
+/// the loss of every step.
+pub fn fit_head(
+    crs: &[(ImageF32, ImageF32)],
     settings: &DescriptorTraining,
     backend: Backend,
-) -> Result<DescriptorRecord> {
-    settings.check()?;
-    let out = descriptor_dir(run_dir);
-    if out.exists()
-        && std::fs::read_dir(&out)
-            .map_err(|e| TrainError::io(&out, e))?
-            .next()
-            .is_some()
-    {
-        return Err(TrainError::ConfigFile {
-            path: out,
-            message: "the run already has a descriptor head; remove this folder to train another"
-                .into(),
-        });
-    }
-    let run = Run::open(run_dir, backend)?;
-    let crs = training_crs(&run, settings.max_frames)?;
+) -> Result<(DescriptorHead, Vec<f32>)> {
     // Fail on a crop that does not fit before any step.
-    anchor_batch(&crs, settings, 0)?;
+    anchor_batch(crs, settings, 0)?;
     let device = backend.device().autodiff();
     device.seed(settings.seed);
     let head = settings.head.init(&device);
     let optim = AdamConfig::new().with_epsilon(1e-8).init();
-    let start = std::time::Instant::now();
-    let (head, losses) = backend.run(|| -> Result<(DescriptorHead, Vec<f32>)> {
+    backend.run(|| -> Result<(DescriptorHead, Vec<f32>)> {
         let (mut head, mut optim): (DescriptorHead, ModuleOptimizer) = (head, optim);
         let mut losses = Vec::with_capacity(settings.steps);
         for step in 0..settings.steps {
-            let batch = anchor_batch(&crs, settings, step)?;
+            let batch = anchor_batch(crs, settings, step)?;
             let loss = batch_loss(&head, &batch, settings, &device);
             let value = loss
                 .clone()
@@ -449,7 +617,42 @@ pub fn train_descriptors(
             }
         }
         Ok((head, losses))
-    })?;
+    })
+}
+
+/// Trains a descriptor head (or, with a patch, a CR refiner) on `run_dir`'s CRs of its
+/// training frames (the networks fixed) and writes it into `run_dir/descriptors` (or
+/// `run_dir/refiner`), which must not exist yet (or be empty); the folder appears whole or not
+/// at all.
+pub fn train_descriptors(
+    run_dir: &Path,
+    settings: &DescriptorTraining,
+    backend: Backend,
+) -> Result<DescriptorRecord> {
+    settings.check()?;
+    let out = head_dir(run_dir, settings);
+    if out.exists()
+        && std::fs::read_dir(&out)
+            .map_err(|e| TrainError::io(&out, e))?
+            .next()
+            .is_some()
+    {
+        return Err(TrainError::ConfigFile {
+            path: out,
+            message: format!(
+                "the run already has a {}; remove this folder to train another",
+                if settings.patch.is_some() {
+                    "CR refiner"
+                } else {
+                    "descriptor head"
+                }
+            ),
+        });
+    }
+    let run = Run::open(run_dir, backend)?;
+    let crs = training_crs(&run, settings.max_frames)?;
+    let start = std::time::Instant::now();
+    let (head, losses) = fit_head(&crs, settings, backend)?;
     let window = PROGRESS_INTERVAL.min(losses.len());
     let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
     let record = DescriptorRecord {
@@ -525,7 +728,15 @@ impl DescriptorMap {
 impl LearnedDescriptors {
     /// The descriptor head of `run_dir`, `None` when the run has none.
     pub fn open(run_dir: &Path, backend: Backend) -> Result<Option<LearnedDescriptors>> {
-        let dir = descriptor_dir(run_dir);
+        Self::open_dir(&descriptor_dir(run_dir), false, backend)
+    }
+
+    /// The CR refiner of `run_dir`, `None` when the run has none.
+    pub fn open_refiner(run_dir: &Path, backend: Backend) -> Result<Option<LearnedDescriptors>> {
+        Self::open_dir(&refiner_dir(run_dir), true, backend)
+    }
+
+    fn open_dir(dir: &Path, refiner: bool, backend: Backend) -> Result<Option<LearnedDescriptors>> {
         if !dir.exists() {
             return Ok(None);
         }
@@ -544,6 +755,16 @@ impl LearnedDescriptors {
                 path: settings_path.clone(),
                 message: e.to_string(),
             })?;
+        if record.training.patch.is_some() != refiner {
+            return Err(TrainError::ConfigFile {
+                path: settings_path,
+                message: if refiner {
+                    "describes a descriptor head, not a CR refiner (no `patch`)".into()
+                } else {
+                    "describes a CR refiner (`patch`), not a descriptor head".into()
+                },
+            });
+        }
         let head_path = dir.join(HEAD_FILE);
         let bytes = std::fs::read(&head_path).map_err(|e| TrainError::io(&head_path, e))?;
         let device = backend.device();
@@ -564,10 +785,11 @@ impl LearnedDescriptors {
         }))
     }
 
-    /// The descriptor maps of CRs of one size, in one pass.
-    pub fn describe(&self, crs: &[&ImageF32]) -> Result<Vec<DescriptorMap>> {
+    /// The head's output on CRs of one size in one pass, normalised (`raw` false) or not:
+    /// the values of each CR's `[dimension, H, W]` in turn.
+    fn outputs(&self, crs: &[&ImageF32], raw: bool) -> Result<(u32, u32, Vec<f32>)> {
         let Some(first) = crs.first() else {
-            return Ok(Vec::new());
+            return Ok((0, 0, Vec::new()));
         };
         let (w, h) = (first.width, first.height);
         if let Some(other) = crs.iter().find(|c| (c.width, c.height) != (w, h)) {
@@ -580,17 +802,29 @@ impl LearnedDescriptors {
         for c in crs {
             data.extend_from_slice(&c.data);
         }
-        let input = TensorData::new(data, [crs.len(), 1, h as usize, w as usize]);
-        let dimension = self.record.training.head.dimension;
+        let input = Tensor::<4>::from_data(
+            TensorData::new(data, [crs.len(), 1, h as usize, w as usize]),
+            &self.device,
+        );
         let values = self.backend.run(|| {
-            self.head
-                .forward(Tensor::<4>::from_data(input, &self.device))
-                .try_into_vec_as::<f32>()
+            let out = if raw {
+                self.head.raw(input)
+            } else {
+                self.head.forward(input)
+            };
+            out.try_into_vec_as::<f32>()
                 .map_err(|e| TrainError::Model(format!("{e:?}")))
         })?;
+        Ok((w, h, values))
+    }
+
+    /// The descriptor maps of CRs of one size, in one pass.
+    pub fn describe(&self, crs: &[&ImageF32]) -> Result<Vec<DescriptorMap>> {
+        let dimension = self.record.training.head.dimension;
+        let (w, h, values) = self.outputs(crs, false)?;
         let per_map = dimension * (w * h) as usize;
         Ok(values
-            .chunks_exact(per_map)
+            .chunks_exact(per_map.max(1))
             .map(|one| DescriptorMap {
                 width: w,
                 height: h,
@@ -599,6 +833,86 @@ impl LearnedDescriptors {
             })
             .collect())
     }
+
+    /// The refined CRs of CRs of one size (a refiner's one-channel output, stretched onto
+    /// [0, 1] by [`stretch_to_unit`]).
+    pub fn refine(&self, crs: &[&ImageF32]) -> Result<Vec<ImageF32>> {
+        if self.record.training.patch.is_none() {
+            return Err(TrainError::Model(
+                "a descriptor head does not refine CRs; a refiner has a `patch`".into(),
+            ));
+        }
+        let m = self.record.training.context_margin();
+        let padded: Vec<ImageF32> = crs.iter().map(|c| reflect_padded(c, m)).collect();
+        let (pw, ph, values) = self.outputs(&padded.iter().collect::<Vec<_>>(), true)?;
+        values
+            .chunks_exact(((pw * ph) as usize).max(1))
+            .zip(crs)
+            .map(|(one, cr)| {
+                let (w, h) = (cr.width as usize, cr.height as usize);
+                let inner: Vec<f32> = (0..h)
+                    .flat_map(|y| {
+                        let row = (y + m) * pw as usize + m;
+                        one[row..row + w].iter().copied()
+                    })
+                    .collect();
+                Ok(ImageF32::from_vec(
+                    cr.width,
+                    cr.height,
+                    stretch_to_unit(&inner),
+                )?)
+            })
+            .collect()
+    }
+}
+
+/// `image` with `margin` pixels on each side, reflected at its borders (`dcb|abcd|cba`).
+pub fn reflect_padded(image: &ImageF32, margin: usize) -> ImageF32 {
+    let (w, h) = (image.width as usize, image.height as usize);
+    if w == 0 || h == 0 {
+        return image.clone();
+    }
+    let (pw, ph) = (w + 2 * margin, h + 2 * margin);
+    let data = (0..ph)
+        .flat_map(|y| {
+            let sy = reflect(y as isize - margin as isize, h as isize);
+            (0..pw).map(move |x| {
+                let sx = reflect(x as isize - margin as isize, w as isize);
+                image.data[sy * w + sx]
+            })
+        })
+        .collect();
+    ImageF32 {
+        width: pw as u32,
+        height: ph as u32,
+        data,
+    }
+}
+
+/// `values` mapped linearly from their [`REFINED_LOW_QUANTILE`] to their
+/// [`REFINED_HIGH_QUANTILE`] onto [0, 1] and clamped there; all zeros where the two quantiles
+/// meet (a flat output has nothing to stretch).
+pub fn stretch_to_unit(values: &[f32]) -> Vec<f32> {
+    let mut sorted: Vec<f32> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    if sorted.is_empty() {
+        return vec![0.0; values.len()];
+    }
+    sorted.sort_by(f32::total_cmp);
+    let at = |q: f64| sorted[((sorted.len() - 1) as f64 * q).round() as usize];
+    let (low, high) = (at(REFINED_LOW_QUANTILE), at(REFINED_HIGH_QUANTILE));
+    if high - low <= f32::EPSILON * high.abs().max(low.abs()).max(1.0) {
+        return vec![0.0; values.len()];
+    }
+    values
+        .iter()
+        .map(|&v| {
+            if v.is_finite() {
+                ((v - low) / (high - low)).clamp(0.0, 1.0)
+            } else {
+                0.0
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -754,11 +1068,191 @@ mod tests {
                 },
                 "`head` allows at most 512 channels and dimensions",
             ),
+            (
+                DescriptorTraining {
+                    head: DescriptorHeadConfig::new().with_dimension(1),
+                    patch: Some(PatchSampling { side: 8, stride: 2 }),
+                    ..DescriptorTraining::default()
+                },
+                "`patch` needs an odd side",
+            ),
+            (
+                DescriptorTraining {
+                    head: DescriptorHeadConfig::new().with_dimension(1),
+                    patch: Some(PatchSampling { side: 9, stride: 0 }),
+                    ..DescriptorTraining::default()
+                },
+                "`patch_stride`",
+            ),
+            (
+                DescriptorTraining {
+                    head: DescriptorHeadConfig::new().with_dimension(1),
+                    patch: Some(PatchSampling {
+                        side: 15,
+                        stride: 5,
+                    }),
+                    ..DescriptorTraining::default()
+                },
+                "spans 71 px, more than the crop of 64 px",
+            ),
+            (
+                DescriptorTraining {
+                    patch: Some(PatchSampling { side: 9, stride: 2 }),
+                    ..DescriptorTraining::default()
+                },
+                "`dimension` must be 1 for a refiner",
+            ),
         ] {
             let e = bad.check().unwrap_err().to_string();
             assert!(e.contains(key), "{e}");
         }
         DescriptorTraining::default().check().unwrap();
+        DescriptorTraining {
+            head: DescriptorHeadConfig::new().with_dimension(1),
+            patch: Some(PatchSampling { side: 9, stride: 2 }),
+            ..DescriptorTraining::default()
+        }
+        .check()
+        .unwrap();
+    }
+
+    #[test]
+    fn patch_samples_by_hand_clamped_into_the_crop() {
+        // Crop 5x5, batch 2: the anchor at (x 2, y 1) of the second crop (index 25 + 7) with
+        // 3x3 samples 2 px apart reaches rows -1, 1, 3 (row -1 clamps to 0) and columns 0, 2, 4.
+        let patch = PatchSampling { side: 3, stride: 2 };
+        assert_eq!(patch.reach(), 2);
+        let got = patch_indices(&[25 + 7], 5, 0, patch);
+        let at = |x: i64, y: i64| 25 + 5 * y + x;
+        assert_eq!(
+            got,
+            vec![
+                at(0, 0),
+                at(2, 0),
+                at(4, 0),
+                at(0, 1),
+                at(2, 1),
+                at(4, 1),
+                at(0, 3),
+                at(2, 3),
+                at(4, 3)
+            ]
+        );
+        // Two anchors give their samples one after the other.
+        assert_eq!(patch_indices(&[0, 24], 5, 0, patch).len(), 18);
+        // Inside a margin of 1 (crops of 7x7) the same anchor, now at (3, 2), clamps to the
+        // crop's rows and columns 1..=5.
+        let got = patch_indices(&[49 + 2 * 7 + 3], 5, 1, patch);
+        let at = |x: i64, y: i64| 49 + 7 * y + x;
+        assert_eq!(got[..3], [at(1, 1), at(3, 1), at(5, 1)]);
+        assert_eq!(got[6..], [at(1, 4), at(3, 4), at(5, 4)]);
+    }
+
+    #[test]
+    fn reflect_padding_by_hand() {
+        let image = ImageF32::from_vec(3, 2, vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]).unwrap();
+        let padded = reflect_padded(&image, 2);
+        assert_eq!((padded.width, padded.height), (7, 6));
+        // Rows -2..4 read rows 0, 1, 0, 1, 0, 1; columns -2..5 read 2, 1, 0, 1, 2, 1, 0.
+        let row = |r: [f32; 3]| vec![r[2], r[1], r[0], r[1], r[2], r[1], r[0]];
+        let (top, bottom) = (row([1.0, 2.0, 3.0]), row([4.0, 5.0, 6.0]));
+        let expected: Vec<f32> = [&top, &bottom, &top, &bottom, &top, &bottom]
+            .into_iter()
+            .flatten()
+            .copied()
+            .collect();
+        assert_eq!(padded.data, expected);
+        assert_eq!(reflect_padded(&image, 0), image);
+    }
+
+    #[test]
+    fn a_refiners_crops_carry_the_frame_beyond_them_and_anchors_stay_inside() {
+        let crs = vec![marked(40, 20)];
+        let settings = DescriptorTraining {
+            head: DescriptorHeadConfig::new()
+                .with_dimension(1)
+                .with_dilations(vec![1, 2]),
+            patch: Some(PatchSampling { side: 3, stride: 1 }),
+            batch_size: 4,
+            crop: 12,
+            anchors: 20,
+            jitter: 0.0,
+            ..DescriptorTraining::default()
+        };
+        settings.check().unwrap();
+        let m = settings.context_margin();
+        assert_eq!(m, 3);
+        let side = 12 + 2 * m;
+        let b = anchor_batch(&crs, &settings, 1).unwrap();
+        assert_eq!(b.image.len(), 4 * side * side);
+        for crop in b.image.chunks_exact(side * side) {
+            // Every value of the crop and its margin is a frame pixel's mark (reflected beyond
+            // the frame), and consecutive rows are one frame row apart.
+            for v in crop {
+                let (x, y) = (*v as i64 % 1000, *v as i64 / 1000);
+                assert!((0..40).contains(&x) && (0..20).contains(&y), "{v}");
+            }
+            assert_eq!((crop[side] - crop[0]).abs(), 1000.0);
+        }
+        for (&p, &(_, ox, oy)) in b.pixels.iter().zip(&b.origins) {
+            // Anchors stay inside the margin and point at their origin's mark.
+            let q = p as usize % (side * side);
+            let (x, y) = (q % side, q / side);
+            assert!((m..m + 12).contains(&x) && (m..m + 12).contains(&y));
+            assert_eq!(b.image[p as usize], ox + 1000.0 * oy);
+        }
+    }
+
+    #[test]
+    fn a_refiner_learns_patches_that_match_across_two_textured_crs() {
+        // Two CRs of one texture, the depth side at a different contrast: a refiner blind to
+        // the padding can only lower its loss by drawing patches that tell anchors apart.
+        let (w, h) = (48u32, 32u32);
+        let texture: Vec<f32> = (0..w * h)
+            .map(|p| {
+                let (x, y) = ((p % w) as f32, (p / w) as f32);
+                0.5 + 0.25 * (0.7 * x + 0.3 * y).sin() * (0.4 * y - 0.2 * x).cos()
+            })
+            .collect();
+        let depth = texture.iter().map(|v| v * v).collect();
+        let crs = vec![(
+            ImageF32::from_vec(w, h, texture).unwrap(),
+            ImageF32::from_vec(w, h, depth).unwrap(),
+        )];
+        let settings = DescriptorTraining {
+            head: DescriptorHeadConfig::new()
+                .with_channels(8)
+                .with_dimension(1)
+                .with_dilations(vec![1, 2]),
+            patch: Some(PatchSampling { side: 3, stride: 2 }),
+            steps: 60,
+            batch_size: 2,
+            crop: 16,
+            anchors: 24,
+            jitter: 0.0,
+            ..DescriptorTraining::default()
+        };
+        let (_, losses) = fit_head(&crs, &settings, Backend::Flex).unwrap();
+        let mean = |v: &[f32]| v.iter().sum::<f32>() / v.len() as f32;
+        let (first, last) = (mean(&losses[..10]), mean(&losses[50..]));
+        assert!(last < 0.9 * first, "loss {first} -> {last}");
+    }
+
+    #[test]
+    fn stretch_to_unit_by_hand() {
+        // 0..=100: the 1st and 99th percentiles are 1 and 99; values beyond them clamp.
+        let values: Vec<f32> = (0..=100).map(|v| v as f32).collect();
+        let got = stretch_to_unit(&values);
+        assert_eq!(got[0], 0.0);
+        assert_eq!(got[1], 0.0);
+        assert!((got[50] - 49.0 / 98.0).abs() < 1e-6);
+        assert_eq!(got[99], 1.0);
+        assert_eq!(got[100], 1.0);
+        // A flat output has nothing to stretch; a non-finite value becomes 0.
+        assert_eq!(stretch_to_unit(&[3.0; 4]), vec![0.0; 4]);
+        let mut with_nan = values.clone();
+        with_nan[7] = f32::NAN;
+        assert_eq!(stretch_to_unit(&with_nan)[7], 0.0);
     }
 
     #[test]

@@ -90,6 +90,10 @@ pub struct EvalOptions {
     /// with the training target's profile before the detectors ([`crate::ridges`]); `None`:
     /// the CRs as the networks draw them.
     pub cr_ridges: Option<f32>,
+    /// Score the CRs passed through the run's CR refiner (`commonrep descriptors --patch`)
+    /// instead of the CRs as drawn, on every CR row and the control; the learned column is
+    /// left out (the descriptor head describes the CRs as drawn).
+    pub refined: bool,
 }
 
 impl Default for EvalOptions {
@@ -110,6 +114,7 @@ impl Default for EvalOptions {
             ensemble: Vec::new(),
             flip_average: false,
             cr_ridges: None,
+            refined: false,
         }
     }
 }
@@ -202,6 +207,7 @@ fn cr_sentence(
     ensemble: &[String],
     flip_average: bool,
     ridges: Option<(f32, f32)>,
+    refiner: Option<&LearnedDescriptors>,
     model: &ModelConfig,
 ) -> String {
     let mut how = if ensemble.is_empty() {
@@ -228,6 +234,14 @@ fn cr_sentence(
         how.push_str(&format!(
             "; each CR thinned to its crests above {fraction} of its {} quantile and redrawn with the target's profile (sigma {sigma} px) before the detectors",
             crate::ridges::RIDGE_REFERENCE_QUANTILE
+        ));
+    }
+    if let Some(r) = refiner {
+        how.push_str(&format!(
+            "; each CR then passed through the run's {} and stretched from its {} to its {} quantile onto [0, 1] before the detectors (`eval --refined`)",
+            r.record,
+            commonrep_train::descriptors::REFINED_LOW_QUANTILE,
+            commonrep_train::descriptors::REFINED_HIGH_QUANTILE
         ));
     }
     how
@@ -276,6 +290,20 @@ fn learned_side(
         descriptors,
         dimension: map.dimension,
     })
+}
+
+/// The CR pairs of one size passed through a CR refiner, each side as the other.
+fn refined_crs(
+    refiner: &LearnedDescriptors,
+    crs: Vec<(ImageF32, ImageF32)>,
+) -> Result<Vec<(ImageF32, ImageF32)>> {
+    let images: Vec<&ImageF32> = crs.iter().map(|c| &c.0).collect();
+    let depths: Vec<&ImageF32> = crs.iter().map(|c| &c.1).collect();
+    Ok(refiner
+        .refine(&images)?
+        .into_iter()
+        .zip(refiner.refine(&depths)?)
+        .collect())
 }
 
 /// The learned features of CR pairs of one size, `None` each without a head.
@@ -398,13 +426,34 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
         .collect();
     let canny = data.canny.params();
     let target = data.target.params();
+    let refiner = if options.refined {
+        Some(
+            LearnedDescriptors::open_refiner(run_dir, options.backend)?.ok_or_else(|| {
+                EvalError::Option {
+                    option: "refined",
+                    why: format!(
+                        "{} has no CR refiner; train one with `commonrep descriptors --run {} --patch 9`",
+                        run_dir.display(),
+                        run_dir.display()
+                    ),
+                }
+            })?,
+        )
+    } else {
+        None
+    };
     let crs_made = cr_sentence(
         &ensemble,
         options.flip_average,
         options.cr_ridges.map(|f| (f, target.soft_sigma)),
+        refiner.as_ref(),
         &run.config.model,
     );
-    let head = LearnedDescriptors::open(run_dir, options.backend)?;
+    // The descriptor head describes the CRs as drawn, not refined ones.
+    let head = match refiner {
+        Some(_) => None,
+        None => LearnedDescriptors::open(run_dir, options.backend)?,
+    };
     let settings = &options.detector_settings;
     let mut frames = Vec::with_capacity(prepared.len());
     let mut prepared = prepared.into_iter().peekable();
@@ -421,6 +470,10 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
                 None => (cr_image, cr_depth),
             })
             .collect();
+        let crs = match &refiner {
+            Some(r) => refined_crs(r, crs)?,
+            None => crs,
+        };
         let learned = learned_features(head.as_ref(), &crs, settings)?;
         for ((p, (cr_image, cr_depth)), learned) in chunk.into_iter().zip(crs).zip(learned) {
             let seen = network_depth(&p.metric_depth, data.densify);
@@ -497,6 +550,15 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
             ("ensemble", ensemble.into()),
             ("flip_average", options.flip_average.into()),
             ("cr_ridges", options.cr_ridges.into()),
+            (
+                "refiner",
+                refiner
+                    .as_ref()
+                    .map(|r| serde_json::to_value(&r.record))
+                    .transpose()
+                    .map_err(|e| EvalError::Mat(format!("the refiner's record: {e}")))?
+                    .into(),
+            ),
             ("orb_features", settings.orb_features.into()),
             ("orb_patch_size", settings.orb_patch_size.into()),
             (
