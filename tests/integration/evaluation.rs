@@ -827,25 +827,30 @@ fn keypoints_by_row(
         .collect()
 }
 
+/// `commonrep descriptors` on a tiny run: small crops and batches, `steps` steps, then `extra`.
+fn train_head(run: &std::path::Path, steps: &str, extra: &[&str]) -> std::process::Output {
+    let mut args = vec![
+        "descriptors",
+        "--run",
+        run.to_str().unwrap(),
+        "--steps",
+        steps,
+        "--crop",
+        "16",
+        "--anchors",
+        "32",
+        "--batch-size",
+        "4",
+    ];
+    args.extend_from_slice(extra);
+    commonrep(&args)
+}
+
 #[test]
 fn a_descriptor_head_trains_into_the_run_and_adds_a_learned_column() {
     let dir = tempfile::tempdir().unwrap();
     let run = tiny_run(dir.path(), "common_edges", 3);
-    let train = |steps: &str| {
-        commonrep(&[
-            "descriptors",
-            "--run",
-            run.to_str().unwrap(),
-            "--steps",
-            steps,
-            "--crop",
-            "16",
-            "--anchors",
-            "32",
-            "--batch-size",
-            "4",
-        ])
-    };
+    let train = |steps: &str| train_head(&run, steps, &[]);
     // Settings that would allocate without bound are refused by name, before any work.
     let o = commonrep(&[
         "descriptors",
@@ -927,23 +932,7 @@ fn a_cr_refiner_trains_into_the_run_and_eval_scores_its_refined_crs() {
     assert_fails_with(&o, &["no CR refiner", "--patch"]);
     assert!(!refused.exists());
 
-    let train = |extra: &[&str]| {
-        let mut args = vec![
-            "descriptors",
-            "--run",
-            run.to_str().unwrap(),
-            "--steps",
-            "120",
-            "--crop",
-            "16",
-            "--anchors",
-            "32",
-            "--batch-size",
-            "4",
-        ];
-        args.extend_from_slice(extra);
-        commonrep(&args)
-    };
+    let train = |extra: &[&str]| train_head(&run, "120", extra);
     // A refiner is one channel: another dimension is refused by name before any work.
     assert_fails_with(
         &train(&["--patch", "3", "--dimension", "8"]),
