@@ -7,6 +7,7 @@ use nalgebra::Point2;
 
 use crate::camera::{Fisheye, FitToSize, Pinhole};
 use crate::error::{DataError, Result};
+use crate::preprocess::reflect;
 
 /// A single-channel `f32` image. Grey images live in [0, 1]; depth maps hold metres, 0 = none.
 #[derive(Debug, Clone, PartialEq)]
@@ -78,6 +79,29 @@ impl ImageF32 {
     pub fn to_gray8(&self) -> GrayImage {
         let raw = self.data.iter().map(|&v| unit_to_u8(v)).collect();
         GrayImage::from_raw(self.width, self.height, raw).expect("size matches by construction")
+    }
+
+    /// The image with `margin` pixels on each side, reflected at its borders (`dcb|abcd|cba`).
+    pub fn reflect_padded(&self, margin: usize) -> ImageF32 {
+        let (w, h) = (self.width as usize, self.height as usize);
+        if w == 0 || h == 0 {
+            return self.clone();
+        }
+        let (pw, ph) = (w + 2 * margin, h + 2 * margin);
+        let data = (0..ph)
+            .flat_map(|y| {
+                let sy = reflect(y as isize - margin as isize, h as isize);
+                (0..pw).map(move |x| {
+                    let sx = reflect(x as isize - margin as isize, w as isize);
+                    self.data[sy * w + sx]
+                })
+            })
+            .collect();
+        ImageF32 {
+            width: pw as u32,
+            height: ph as u32,
+            data,
+        }
     }
 
     /// The red, green and blue planes of an 8-bit colour image, each scaled to [0, 1] as
@@ -284,9 +308,37 @@ impl RemapTable {
     }
 }
 
+/// The `q` quantile of the finite `values` (nearest rank; 0 for none).
+pub fn quantile(values: &[f32], q: f32) -> f32 {
+    let mut finite: Vec<f32> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    if finite.is_empty() {
+        return 0.0;
+    }
+    let k = ((finite.len() - 1) as f32 * q.clamp(0.0, 1.0)).round() as usize;
+    let (_, v, _) = finite.select_nth_unstable_by(k, f32::total_cmp);
+    *v
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn reflect_padding_by_hand() {
+        let image = ImageF32::from_vec(3, 2, vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]).unwrap();
+        let padded = image.reflect_padded(2);
+        assert_eq!((padded.width, padded.height), (7, 6));
+        // Rows -2..4 read rows 0, 1, 0, 1, 0, 1; columns -2..5 read 2, 1, 0, 1, 2, 1, 0.
+        let row = |r: [f32; 3]| vec![r[2], r[1], r[0], r[1], r[2], r[1], r[0]];
+        let (top, bottom) = (row([1.0, 2.0, 3.0]), row([4.0, 5.0, 6.0]));
+        let expected: Vec<f32> = [&top, &bottom, &top, &bottom, &top, &bottom]
+            .into_iter()
+            .flatten()
+            .copied()
+            .collect();
+        assert_eq!(padded.data, expected);
+        assert_eq!(image.reflect_padded(0), image);
+    }
 
     #[test]
     fn fit_identity_is_exact() {

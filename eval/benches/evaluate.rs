@@ -51,6 +51,8 @@ fn frames(cache: &Path, width: u32, height: u32) -> (Vec<EvalFrame>, commonrep_d
             depth_input: p.depth,
             depth: p.metric_depth,
             world_from_camera: p.world_from_camera,
+            // No descriptor head: the bench times the ORB and SIFT rows.
+            learned: None,
         })
         .collect();
     (frames, camera)

@@ -6,6 +6,7 @@
 //! row that scores a CR, the control included; the baselines are no CRs and stay as they are.
 
 use commonrep_data::preprocess::gaussian_blur;
+use commonrep_data::raster::quantile;
 use commonrep_data::targets::soften;
 use commonrep_data::ImageF32;
 
@@ -91,20 +92,6 @@ fn bilinear(image: &ImageF32, x: f32, y: f32) -> f32 {
     let top = at(x0, y0) * (1.0 - tx) + at(x1, y0) * tx;
     let bottom = at(x0, y1) * (1.0 - tx) + at(x1, y1) * tx;
     top * (1.0 - ty) + bottom * ty
-}
-
-/// The `q` quantile of `values` (nearest rank; 0 for none).
-fn quantile(values: &[f32], q: f32) -> f32 {
-    if values.is_empty() {
-        return 0.0;
-    }
-    let mut sorted: Vec<f32> = values.iter().copied().filter(|v| v.is_finite()).collect();
-    if sorted.is_empty() {
-        return 0.0;
-    }
-    let k = ((sorted.len() - 1) as f32 * q.clamp(0.0, 1.0)).round() as usize;
-    let (_, v, _) = sorted.select_nth_unstable_by(k, f32::total_cmp);
-    *v
 }
 
 #[cfg(test)]

@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use commonrep_data::image_io::write_folder_atomic;
 use commonrep_data::preprocess::reflect;
+use commonrep_data::raster::quantile;
 use commonrep_data::sampler::SplitMix64;
 use commonrep_data::{FrameRange, ImageF32};
 use commonrep_model::{centred_unit_rows, info_nce_loss, DescriptorHead, DescriptorHeadConfig};
@@ -61,9 +62,9 @@ pub const MAX_PATCH_STRIDE: usize = 8;
 /// A refined CR is its refiner's output stretched from this quantile of the CR's values to
 /// [`REFINED_HIGH_QUANTILE`]'s onto [0, 1], so that the 8-bit detectors see its full range
 /// whatever scale the refiner's output has (its training is blind to scale).
-pub const REFINED_LOW_QUANTILE: f64 = 0.01;
+pub const REFINED_LOW_QUANTILE: f32 = 0.01;
 /// See [`REFINED_LOW_QUANTILE`].
-pub const REFINED_HIGH_QUANTILE: f64 = 0.99;
+pub const REFINED_HIGH_QUANTILE: f32 = 0.99;
 
 /// How a CR refiner describes an anchor: by the `side` x `side` values of its one-channel
 /// output around it, `stride` pixels apart, centred and scaled to unit length. Where the
@@ -401,8 +402,8 @@ pub fn anchor_batch(
         } else {
             (1.0, 1.0)
         };
-        let source_x = |x: usize| if mirrored { x0 + c - 1 - x } else { x0 + x };
-        // The margin reads the frame beyond the crop, reflected at the frame's borders.
+        // Crop-and-margin coordinates to the frame's; the margin reads the frame beyond the
+        // crop, reflected at the frame's borders.
         let frame_x = |x: usize| {
             let centred = x as isize - m as isize;
             let fx = if mirrored {
@@ -416,10 +417,8 @@ pub fn anchor_batch(
         let (image, depth) = &crs[k];
         for y in 0..side {
             for x in 0..side {
-                let (i, d) = (
-                    image.get(frame_x(x), frame_y(y)),
-                    depth.get(frame_x(x), frame_y(y)),
-                );
+                let (fx, fy) = (frame_x(x), frame_y(y));
+                let (i, d) = (image.get(fx, fy), depth.get(fx, fy));
                 let inside = (m..m + c).contains(&x) && (m..m + c).contains(&y);
                 if inside {
                     weights[(y - m) * c + (x - m)] = ANCHOR_FLOOR + i.max(d).max(0.0);
@@ -446,7 +445,9 @@ pub fn anchor_batch(
             batch
                 .pixels
                 .push((b * side * side + (y + m) * side + x + m) as i64);
-            batch.origins.push((k, source_x(x) as f32, (y0 + y) as f32));
+            batch
+                .origins
+                .push((k, frame_x(x + m) as f32, frame_y(y + m) as f32));
         }
     }
     Ok(batch)
@@ -843,7 +844,7 @@ impl LearnedDescriptors {
             ));
         }
         let m = self.record.training.context_margin();
-        let padded: Vec<ImageF32> = crs.iter().map(|c| reflect_padded(c, m)).collect();
+        let padded: Vec<ImageF32> = crs.iter().map(|c| c.reflect_padded(m)).collect();
         let (pw, ph, values) = self.outputs(&padded.iter().collect::<Vec<_>>(), true)?;
         values
             .chunks_exact(((pw * ph) as usize).max(1))
@@ -866,40 +867,14 @@ impl LearnedDescriptors {
     }
 }
 
-/// `image` with `margin` pixels on each side, reflected at its borders (`dcb|abcd|cba`).
-pub fn reflect_padded(image: &ImageF32, margin: usize) -> ImageF32 {
-    let (w, h) = (image.width as usize, image.height as usize);
-    if w == 0 || h == 0 {
-        return image.clone();
-    }
-    let (pw, ph) = (w + 2 * margin, h + 2 * margin);
-    let data = (0..ph)
-        .flat_map(|y| {
-            let sy = reflect(y as isize - margin as isize, h as isize);
-            (0..pw).map(move |x| {
-                let sx = reflect(x as isize - margin as isize, w as isize);
-                image.data[sy * w + sx]
-            })
-        })
-        .collect();
-    ImageF32 {
-        width: pw as u32,
-        height: ph as u32,
-        data,
-    }
-}
-
 /// `values` mapped linearly from their [`REFINED_LOW_QUANTILE`] to their
 /// [`REFINED_HIGH_QUANTILE`] onto [0, 1] and clamped there; all zeros where the two quantiles
-/// meet (a flat output has nothing to stretch).
+/// meet (a flat output, or one with no finite value, has nothing to stretch).
 pub fn stretch_to_unit(values: &[f32]) -> Vec<f32> {
-    let mut sorted: Vec<f32> = values.iter().copied().filter(|v| v.is_finite()).collect();
-    if sorted.is_empty() {
-        return vec![0.0; values.len()];
-    }
-    sorted.sort_by(f32::total_cmp);
-    let at = |q: f64| sorted[((sorted.len() - 1) as f64 * q).round() as usize];
-    let (low, high) = (at(REFINED_LOW_QUANTILE), at(REFINED_HIGH_QUANTILE));
+    let (low, high) = (
+        quantile(values, REFINED_LOW_QUANTILE),
+        quantile(values, REFINED_HIGH_QUANTILE),
+    );
     if high - low <= f32::EPSILON * high.abs().max(low.abs()).max(1.0) {
         return vec![0.0; values.len()];
     }
@@ -1146,23 +1121,6 @@ mod tests {
         let at = |x: i64, y: i64| 49 + 7 * y + x;
         assert_eq!(got[..3], [at(1, 1), at(3, 1), at(5, 1)]);
         assert_eq!(got[6..], [at(1, 4), at(3, 4), at(5, 4)]);
-    }
-
-    #[test]
-    fn reflect_padding_by_hand() {
-        let image = ImageF32::from_vec(3, 2, vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]).unwrap();
-        let padded = reflect_padded(&image, 2);
-        assert_eq!((padded.width, padded.height), (7, 6));
-        // Rows -2..4 read rows 0, 1, 0, 1, 0, 1; columns -2..5 read 2, 1, 0, 1, 2, 1, 0.
-        let row = |r: [f32; 3]| vec![r[2], r[1], r[0], r[1], r[2], r[1], r[0]];
-        let (top, bottom) = (row([1.0, 2.0, 3.0]), row([4.0, 5.0, 6.0]));
-        let expected: Vec<f32> = [&top, &bottom, &top, &bottom, &top, &bottom]
-            .into_iter()
-            .flatten()
-            .copied()
-            .collect();
-        assert_eq!(padded.data, expected);
-        assert_eq!(reflect_padded(&image, 0), image);
     }
 
     #[test]
