@@ -1030,3 +1030,105 @@ fn mutual_nearest_neighbours_match_opencvs_cross_checked_matcher() {
         );
     }
 }
+
+/// A tiny config whose networks train on the synthetic streets of each seed of `sources`
+/// (12 frames each) and validate on frames of the first, into `dir/name`, trained for 2 steps.
+fn tiny_run_on_sources(
+    dir: &std::path::Path,
+    name: &str,
+    sources: &[u64],
+    width: u32,
+) -> std::path::PathBuf {
+    let cache = dir.join("cache");
+    let source = |seed: u64, frames: &str, table: &str| {
+        format!(
+            "[[data.{table}]]\nframes = \"{frames}\"\nsource = {{ kind = \"synthetic\", frames = 12, seed = {seed}, image_size = \"128x48\", cache_dir = \"{}\" }}\n",
+            cache.display()
+        )
+    };
+    let mut text = format!(
+        "[data]\nwidth = {width}\nheight = 32\nprepared_cache = \"{}\"\n",
+        cache.join("prepared").display()
+    );
+    for &seed in sources {
+        text += &source(seed, "0..9", "train");
+    }
+    text += &source(sources[0], "9..12", "validation");
+    text += "[data.sampler]\np_similar = 0.5\nsimilar_window = [1, 2]\ndissimilar_gap = 4\nvalidation_dissimilar_gap = 1\nchebyshev_downsample = 8\n[model]\narchitecture = \"common_edges\"\nchannels = [4, 8]\n[loss]\nnorm = \"l1_mean\"\n[optimizer]\nlearning_rate = 0.01\n[training]\nbatch_size = 2\nsteps = 2\nvalidation_interval = 2\nvalidation_batches = 1\ncheckpoint_interval = 2\nseed = 7\n";
+    let config = dir.join(format!("{name}.toml"));
+    std::fs::write(&config, text).unwrap();
+    let run = dir.join(name);
+    assert_ok(&train_cli(&config, &run, &[]));
+    run
+}
+
+/// Cross-fitting (`descriptors --folds`): a refiner learns from the CRs that fold runs draw of
+/// the run's training sources they did not train on, each source from the folds that held it
+/// out, and folds that cannot serve are refused by name.
+#[test]
+fn a_cross_fitted_refiner_learns_from_the_folds_crs_of_the_sources_they_held_out() {
+    use commonrep_train::descriptors::{held_out_crs, source_crs, training_crs};
+    use commonrep_train::inference::Run;
+    use commonrep_train::Backend;
+    let dir = tempfile::tempdir().unwrap();
+    let run = tiny_run_on_sources(dir.path(), "run", &[1, 2], 64);
+    let only_1 = tiny_run_on_sources(dir.path(), "only_1", &[1], 64);
+    let only_2 = tiny_run_on_sources(dir.path(), "only_2", &[2], 64);
+
+    let open = |d: &std::path::Path| Run::open(d, Backend::Flex).unwrap();
+    let main = open(&run);
+    let splits = main.config.data.train_splits();
+    // In either order of the folds, source 1 comes from the fold that trained on source 2 only,
+    // and source 2 from the other, in the run's order of its sources.
+    let folds = [
+        (only_1.clone(), open(&only_1)),
+        (only_2.clone(), open(&only_2)),
+    ];
+    let crs = held_out_crs(&main, &folds, 200).unwrap();
+    let mut expected = source_crs(&folds[1].1, &splits[0], 200).unwrap();
+    expected.extend(source_crs(&folds[0].1, &splits[1], 200).unwrap());
+    assert_eq!(crs.len(), 18);
+    assert!(crs == expected, "the held-out CRs are not the folds' CRs");
+    let own = training_crs(&main, 200).unwrap();
+    assert_eq!(own.len(), 18);
+    assert!(crs != own, "the fold runs drew the run's own CRs");
+    assert_eq!(held_out_crs(&main, &folds, 4).unwrap().len(), 8);
+
+    let refine = |folds: &[&std::path::Path]| {
+        let mut extra = vec!["--patch", "3", "--folds"];
+        extra.extend(folds.iter().map(|f| f.to_str().unwrap()));
+        train_head(&run, "4", &extra)
+    };
+    // The run itself holds nothing out; one fold alone leaves a source no fold held out; a fold
+    // whose inputs are prepared otherwise cannot draw the run's CRs.
+    assert_fails_with(
+        &refine(&[&run]),
+        &["cannot serve as a fold", "every training source"],
+    );
+    assert_fails_with(
+        &refine(&[&only_1]),
+        &["every fold run trained on training source 1", "seed 1"],
+    );
+    let wide = tiny_run_on_sources(dir.path(), "wide", &[2], 128);
+    assert_fails_with(
+        &refine(&[&only_2, &wide]),
+        &[
+            "cannot serve as a fold",
+            "data.width is 128",
+            "the run's is 64",
+            "wide",
+        ],
+    );
+    assert!(!run.join("refiner").exists());
+
+    assert_ok(&refine(&[&only_2, &only_1]));
+    let record = read_json(&run.join("refiner").join("descriptors.json"));
+    assert_eq!(record["frames"], 18);
+    let folds: Vec<&str> = record["folds"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f.as_str().unwrap())
+        .collect();
+    assert_eq!(folds, [only_2.to_str().unwrap(), only_1.to_str().unwrap()]);
+}
