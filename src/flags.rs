@@ -317,11 +317,6 @@ pub struct DescriptorArgs {
     /// Pixels between a refiner's patch samples.
     #[arg(long, default_value_t = 2, requires = "patch")]
     pub patch_stride: usize,
-    /// Cross-fitting: learn from the CRs these runs (the same method, each trained without
-    /// some of RUN's training sources) draw of the sources they did not train on, instead of
-    /// RUN's own CRs of its training frames, which its networks have fitted.
-    #[arg(long, num_args = 1.., value_name = "FOLD_RUN")]
-    pub folds: Vec<PathBuf>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     #[arg(long, default_value = "flex")]

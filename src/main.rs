@@ -230,13 +230,9 @@ fn descriptors(args: &flags::DescriptorArgs) -> Result<()> {
         Some(_) => "a CR refiner",
         None => "a descriptor head",
     };
-    let record = commonrep_train::descriptors::train_descriptors(
-        &args.run,
-        &settings,
-        &args.folds,
-        args.backend,
-    )
-    .with_context(|| format!("training {what} on {}", args.run.display()))?;
+    let record =
+        commonrep_train::descriptors::train_descriptors(&args.run, &settings, args.backend)
+            .with_context(|| format!("training {what} on {}", args.run.display()))?;
     println!("{record}");
     println!(
         "wrote {}",

@@ -376,26 +376,6 @@ pub enum DataSource {
     },
 }
 
-impl DataSource {
-    /// The source in a few words, for messages: its folder or file, or its seed.
-    pub fn describe(&self) -> String {
-        match self {
-            DataSource::Synthetic { seed, drives, .. } => {
-                format!("synthetic streets, seed {seed}, {drives} drive(s)")
-            }
-            DataSource::KittiRaw { drive, camera } => {
-                format!("KITTI raw {}, camera {camera}", drive.display())
-            }
-            DataSource::KittiOdometry { sequence, camera } => {
-                format!("KITTI odometry {}, camera {camera}", sequence.display())
-            }
-            DataSource::Manifest { path, camera, .. } => {
-                format!("manifest {}, camera {camera}", path.display())
-            }
-        }
-    }
-}
-
 /// Double Siamese pair sampling (`[data.sampler]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

@@ -24,10 +24,9 @@ use commonrep_data::sampler::SplitMix64;
 use commonrep_data::{FrameRange, ImageF32};
 use commonrep_model::{centred_unit_rows, info_nce_loss, DescriptorHead, DescriptorHeadConfig};
 
-use crate::config::SourceSplit;
 use crate::data::{open_source, prepare};
 use crate::error::{Result, TrainError};
-use crate::inference::{input_mismatch, Run};
+use crate::inference::Run;
 use crate::Backend;
 
 /// The folder of a run that holds its descriptor head.
@@ -284,10 +283,6 @@ pub struct DescriptorRecord {
     pub training: DescriptorTraining,
     /// The image CR / depth CR pairs it drew from.
     pub frames: usize,
-    /// The fold runs whose CRs it learned from (cross-fitting), as given; empty: the run's
-    /// own CRs. A record written before the option existed has none.
-    #[serde(default)]
-    pub folds: Vec<String>,
     /// The mean loss of the first and of the last [`PROGRESS_INTERVAL`] steps (or fewer).
     pub first_loss: f32,
     /// See `first_loss`.
@@ -327,97 +322,23 @@ impl std::fmt::Display for DescriptorRecord {
             self.first_loss,
             self.last_loss,
             self.seconds
-        )?;
-        if !self.folds.is_empty() {
-            write!(f, "; CRs drawn by the fold runs {}", self.folds.join(", "))?;
-        }
-        Ok(())
+        )
     }
 }
 
 /// The image CR and depth CR of the first `max_frames` frames of each training source of `run`.
 pub fn training_crs(run: &Run, max_frames: usize) -> Result<Vec<(ImageF32, ImageF32)>> {
+    let data = &run.config.data;
     let mut out = Vec::new();
-    for split in run.config.data.train_splits() {
-        out.extend(source_crs(run, &split, max_frames)?);
-    }
-    Ok(out)
-}
-
-/// The CRs `drawer` draws of the first `max_frames` frames of `split`.
-pub fn source_crs(
-    drawer: &Run,
-    split: &SourceSplit,
-    max_frames: usize,
-) -> Result<Vec<(ImageF32, ImageF32)>> {
-    let seq = open_source(&split.source)?;
-    let end = split.frames.end.unwrap_or(seq.len()).min(seq.len());
-    let end = end.min(split.frames.start.saturating_add(max_frames));
-    let range = FrameRange {
-        start: split.frames.start,
-        end: Some(end),
-    };
-    drawer.frame_crs(&prepare(&seq, &drawer.config.data, &split.source, range)?)
-}
-
-/// The CRs a cross-fitted head learns from (`commonrep descriptors --folds`): the same frames
-/// as [`training_crs`], each drawn by a fold run that never trained on its source.
-///
-/// A run's CRs of its own training frames are fitted: its two networks draw them far more
-/// alike than they draw a drive they never saw (stop 46 measured a refiner keeping a third of
-/// its training-drive matches on drive 0009), so a head trained on them learns an easier task
-/// than the one it is used for. A fold run (the same method, trained without one of `run`'s
-/// sources) draws that source as it would draw a new drive. Every training source of `run` must
-/// be held out by at least one fold, and every fold must hold out at least one source; a fold
-/// must prepare its inputs as `run` does.
-pub fn held_out_crs(
-    run: &Run,
-    folds: &[(PathBuf, Run)],
-    max_frames: usize,
-) -> Result<Vec<(ImageF32, ImageF32)>> {
-    let splits = run.config.data.train_splits();
-    let trained_on = |fold: &Run, split: &SourceSplit| {
-        fold.config
-            .data
-            .train_splits()
-            .iter()
-            .any(|s| s.source == split.source)
-    };
-    for (dir, fold) in folds {
-        if let Some((key, mine, theirs)) = input_mismatch(&run.config, &fold.config) {
-            return Err(TrainError::Checkpoint {
-                path: dir.clone(),
-                message: format!(
-                    "cannot serve as a fold: its {key} is {theirs}, the run's is {mine}"
-                ),
-            });
-        }
-        if splits.iter().all(|split| trained_on(fold, split)) {
-            return Err(TrainError::Checkpoint {
-                path: dir.clone(),
-                message: "cannot serve as a fold: it trained on every training source of the \
-                          run, so none of its CRs is of a drive it never saw"
-                    .into(),
-            });
-        }
-    }
-    let mut out = Vec::new();
-    for (i, split) in splits.iter().enumerate() {
-        let holding_out: Vec<&Run> = folds
-            .iter()
-            .map(|(_, fold)| fold)
-            .filter(|fold| !trained_on(fold, split))
-            .collect();
-        if holding_out.is_empty() {
-            return Err(TrainError::Config(format!(
-                "every fold run trained on training source {} ({}); give a fold trained without it",
-                i + 1,
-                split.source.describe()
-            )));
-        }
-        for fold in holding_out {
-            out.extend(source_crs(fold, split, max_frames)?);
-        }
+    for split in data.train_splits() {
+        let seq = open_source(&split.source)?;
+        let end = split.frames.end.unwrap_or(seq.len()).min(seq.len());
+        let end = end.min(split.frames.start.saturating_add(max_frames));
+        let range = FrameRange {
+            start: split.frames.start,
+            end: Some(end),
+        };
+        out.extend(run.frame_crs(&prepare(&seq, data, &split.source, range)?)?);
     }
     Ok(out)
 }
@@ -704,13 +625,9 @@ pub fn fit_head(
 /// training frames (the networks fixed) and writes it into `run_dir/descriptors` (or
 /// `run_dir/refiner`), which must not exist yet (or be empty); the folder appears whole or not
 /// at all.
-///
-/// With `folds` (cross-fitting, [`held_out_crs`]) it learns from the CRs those runs draw of
-/// the run's training frames instead of the run's own.
 pub fn train_descriptors(
     run_dir: &Path,
     settings: &DescriptorTraining,
-    folds: &[PathBuf],
     backend: Backend,
 ) -> Result<DescriptorRecord> {
     settings.check()?;
@@ -734,15 +651,7 @@ pub fn train_descriptors(
         });
     }
     let run = Run::open(run_dir, backend)?;
-    let crs = if folds.is_empty() {
-        training_crs(&run, settings.max_frames)?
-    } else {
-        let folds = folds
-            .iter()
-            .map(|dir| Ok((dir.clone(), Run::open(dir, backend)?)))
-            .collect::<Result<Vec<_>>>()?;
-        held_out_crs(&run, &folds, settings.max_frames)?
-    };
+    let crs = training_crs(&run, settings.max_frames)?;
     let start = std::time::Instant::now();
     let (head, losses) = fit_head(&crs, settings, backend)?;
     let window = PROGRESS_INTERVAL.min(losses.len());
@@ -750,7 +659,6 @@ pub fn train_descriptors(
     let record = DescriptorRecord {
         training: settings.clone(),
         frames: crs.len(),
-        folds: folds.iter().map(|d| d.display().to_string()).collect(),
         first_loss: mean(&losses[..window]),
         last_loss: mean(&losses[losses.len() - window..]),
         seconds: start.elapsed().as_secs_f64(),

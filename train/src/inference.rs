@@ -66,10 +66,7 @@ pub struct Run {
 
 /// Whether two runs prepare their networks' inputs alike, so that their CRs of one frame can be
 /// averaged: the first setting they differ in, with both values.
-pub(crate) fn input_mismatch(
-    a: &TrainConfig,
-    b: &TrainConfig,
-) -> Option<(&'static str, String, String)> {
+fn input_mismatch(a: &TrainConfig, b: &TrainConfig) -> Option<(&'static str, String, String)> {
     let (a, b) = (&a.data, &b.data);
     let keys: [(&'static str, String, String); 7] = [
         ("data.width", a.width.to_string(), b.width.to_string()),
