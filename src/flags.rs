@@ -309,12 +309,6 @@ pub struct DescriptorArgs {
     /// Each CR crop raised to exp(u), u uniform in [-J, J] (0: off).
     #[arg(long, default_value_t = DescriptorTraining::default().jitter)]
     pub jitter: f32,
-    /// Each CR crop gains Gaussian noise, its sigma uniform in [0, N] (0: off).
-    #[arg(long, default_value_t = DescriptorTraining::default().noise)]
-    pub noise: f32,
-    /// With probability P, each CR crop has one square of 8-24 px of its own set to 0 (0: off).
-    #[arg(long, default_value_t = DescriptorTraining::default().erase)]
-    pub erase: f32,
     /// Train a CR refiner instead (saved as `refiner/`; `eval --refined` scores its refined
     /// CRs with ORB and SIFT): a one-channel head whose patches of SIDE x SIDE samples match
     /// across the two CRs.
@@ -350,8 +344,6 @@ impl DescriptorArgs {
             learning_rate: self.learning_rate,
             max_frames: self.max_frames,
             jitter: self.jitter,
-            noise: self.noise,
-            erase: self.erase,
             patch: self.patch.map(|side| PatchSampling {
                 side,
                 stride: self.patch_stride,

@@ -279,7 +279,7 @@ impl Augmentation {
 }
 
 /// A standard normal draw (Box-Muller).
-pub(crate) fn standard_normal(r: &mut SplitMix64) -> f32 {
+fn standard_normal(r: &mut SplitMix64) -> f32 {
     let u1 = r.next_f64().max(f64::MIN_POSITIVE);
     let u2 = r.next_f64();
     ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32

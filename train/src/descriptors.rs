@@ -24,7 +24,6 @@ use commonrep_data::sampler::SplitMix64;
 use commonrep_data::{FrameRange, ImageF32};
 use commonrep_model::{centred_unit_rows, info_nce_loss, DescriptorHead, DescriptorHeadConfig};
 
-use crate::augment::standard_normal;
 use crate::data::{open_source, prepare};
 use crate::error::{Result, TrainError};
 use crate::inference::Run;
@@ -64,10 +63,6 @@ pub const MAX_PATCH_STRIDE: usize = 8;
 /// [`REFINED_HIGH_QUANTILE`]'s onto [0, 1], so that the 8-bit detectors see its full range
 /// whatever scale the refiner's output has (its training is blind to scale).
 pub const REFINED_LOW_QUANTILE: f32 = 0.01;
-/// The smallest square `erase` blanks in a crop, pixels.
-pub const ERASE_MIN_SIDE: usize = 8;
-/// The largest (a crop and its margin narrower than this are blanked whole).
-pub const ERASE_MAX_SIDE: usize = 24;
 /// See [`REFINED_LOW_QUANTILE`].
 pub const REFINED_HIGH_QUANTILE: f32 = 0.99;
 
@@ -117,16 +112,6 @@ pub struct DescriptorTraining {
     /// one CR is against the other's. A record written before the setting existed had none.
     #[serde(default)]
     pub jitter: f32,
-    /// Each CR crop gains Gaussian noise of its own, its sigma uniform in `[0, noise]` (0:
-    /// off): the two networks' CRs of a drive they never saw differ by more than their
-    /// fitted CRs of the training frames do. A record written before the setting had none.
-    #[serde(default)]
-    pub noise: f32,
-    /// With this probability, each CR crop has one square of its own (side uniform in
-    /// [`ERASE_MIN_SIDE`, `ERASE_MAX_SIDE`] px) set to 0, as if that network drew nothing
-    /// there (0: off): on a new drive each network misses some of the other's edges.
-    #[serde(default)]
-    pub erase: f32,
     /// Train a CR refiner instead of a descriptor head: the head's one-dimensional output is
     /// described by patches of it ([`PatchSampling`]). `None` (the default): a descriptor
     /// head.
@@ -149,8 +134,6 @@ impl Default for DescriptorTraining {
             exclusion_px: 4.0,
             max_frames: 200,
             jitter: 0.5,
-            noise: 0.0,
-            erase: 0.0,
             patch: None,
             seed: 0,
         }
@@ -217,18 +200,6 @@ impl DescriptorTraining {
             return bad(
                 "exclusion_px",
                 format!("must be 0 or more, got {}", self.exclusion_px),
-            );
-        }
-        if !(self.noise.is_finite() && (0.0..=1.0).contains(&self.noise)) {
-            return bad(
-                "noise",
-                format!("must be between 0 and 1, got {}", self.noise),
-            );
-        }
-        if !(self.erase.is_finite() && (0.0..=1.0).contains(&self.erase)) {
-            return bad(
-                "erase",
-                format!("must be a probability, 0 to 1, got {}", self.erase),
             );
         }
         if !(self.jitter.is_finite() && (0.0..=2.0).contains(&self.jitter)) {
@@ -431,25 +402,6 @@ pub fn anchor_batch(
         } else {
             (1.0, 1.0)
         };
-        // Each drawn only when on, so that the crops of a run without them stay as they were.
-        let noise = if settings.noise > 0.0 {
-            [
-                r.uniform(0.0, settings.noise as f64) as f32,
-                r.uniform(0.0, settings.noise as f64) as f32,
-            ]
-        } else {
-            [0.0; 2]
-        };
-        let erased = if settings.erase > 0.0 {
-            [(); 2].map(|_| {
-                let on = r.next_f64() < settings.erase as f64;
-                let a = (ERASE_MIN_SIDE + r.below(ERASE_MAX_SIDE - ERASE_MIN_SIDE + 1)).min(side);
-                let (ex, ey) = (r.below(side - a + 1), r.below(side - a + 1));
-                on.then_some((ex..ex + a, ey..ey + a))
-            })
-        } else {
-            [None, None]
-        };
         // Crop-and-margin coordinates to the frame's; the margin reads the frame beyond the
         // crop, reflected at the frame's borders.
         let frame_x = |x: usize| {
@@ -471,26 +423,13 @@ pub fn anchor_batch(
                 if inside {
                     weights[(y - m) * c + (x - m)] = ANCHOR_FLOOR + i.max(d).max(0.0);
                 }
-                let (mut i, mut d) = if image_power == 1.0 {
-                    (i, d)
+                if image_power == 1.0 {
+                    batch.image.push(i);
+                    batch.depth.push(d);
                 } else {
-                    (i.max(0.0).powf(image_power), d.max(0.0).powf(depth_power))
-                };
-                for (value, (sigma, erase)) in
-                    [&mut i, &mut d].into_iter().zip(noise.iter().zip(&erased))
-                {
-                    if *sigma > 0.0 {
-                        *value += sigma * standard_normal(&mut r);
-                    }
-                    if erase
-                        .as_ref()
-                        .is_some_and(|(ex, ey)| ex.contains(&x) && ey.contains(&y))
-                    {
-                        *value = 0.0;
-                    }
+                    batch.image.push(i.max(0.0).powf(image_power));
+                    batch.depth.push(d.max(0.0).powf(depth_power));
                 }
-                batch.image.push(i);
-                batch.depth.push(d);
             }
         }
         let mut cumulative = Vec::with_capacity(c * c);
@@ -1035,87 +974,6 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("`jitter`"), "{e}");
-    }
-
-    #[test]
-    fn noise_and_erasing_change_each_side_of_each_crop_on_its_own() {
-        // A flat CR of 0.5: every change is the augmentation's.
-        let cr = ImageF32::from_vec(40, 20, vec![0.5; 800]).unwrap();
-        let crs = vec![(cr.clone(), cr)];
-        let plain = DescriptorTraining {
-            batch_size: 16,
-            crop: 10,
-            anchors: 4,
-            jitter: 0.0,
-            ..DescriptorTraining::default()
-        };
-        let base = anchor_batch(&crs, &plain, 5).unwrap();
-        assert!(base.image.iter().chain(&base.depth).all(|&v| v == 0.5));
-
-        let noisy = DescriptorTraining {
-            noise: 0.2,
-            ..plain.clone()
-        };
-        let b = anchor_batch(&crs, &noisy, 5).unwrap();
-        // As many anchors as before; the values are the flat CR's plus the noise.
-        assert_eq!(b.pixels.len(), base.pixels.len());
-        let spread = |v: &[f32]| {
-            let m = v.iter().sum::<f32>() / v.len() as f32;
-            (v.iter().map(|x| (x - m).powi(2)).sum::<f32>() / v.len() as f32).sqrt()
-        };
-        let sigmas: Vec<(f32, f32)> = b
-            .image
-            .chunks_exact(100)
-            .zip(b.depth.chunks_exact(100))
-            .map(|(i, d)| (spread(i), spread(d)))
-            .collect();
-        // Each crop's sigma is its own, at most 0.2 (a sample of 100 values: some slack), and
-        // the two sides of one crop differ.
-        assert!(
-            sigmas.iter().all(|&(i, d)| i < 0.28 && d < 0.28),
-            "{sigmas:?}"
-        );
-        assert!(
-            sigmas.iter().any(|&(i, d)| (i - d).abs() > 0.03),
-            "{sigmas:?}"
-        );
-        assert!(b.image != b.depth);
-
-        let erasing = DescriptorTraining {
-            erase: 1.0,
-            ..plain.clone()
-        };
-        let b = anchor_batch(&crs, &erasing, 5).unwrap();
-        assert_eq!(b.pixels, anchor_batch(&crs, &erasing, 5).unwrap().pixels);
-        for (image, depth) in b.image.chunks_exact(100).zip(b.depth.chunks_exact(100)) {
-            for side in [image, depth] {
-                // One square of at least 8x8 px (the whole 10x10 crop at most) is blanked,
-                // the rest untouched.
-                let zeros = side.iter().filter(|&&v| v == 0.0).count();
-                assert!((64..=100).contains(&zeros), "{zeros} zeros");
-                assert!(side.iter().all(|&v| v == 0.0 || v == 0.5));
-            }
-        }
-        assert!(b.image != b.depth, "both sides blanked alike");
-        for (key, bad) in [
-            (
-                "`noise`",
-                DescriptorTraining {
-                    noise: -0.1,
-                    ..plain.clone()
-                },
-            ),
-            (
-                "`erase`",
-                DescriptorTraining {
-                    erase: 1.5,
-                    ..plain.clone()
-                },
-            ),
-        ] {
-            let e = bad.check().unwrap_err().to_string();
-            assert!(e.contains(key), "{e}");
-        }
     }
 
     #[test]
