@@ -929,7 +929,7 @@ fn a_cr_refiner_trains_into_the_run_and_eval_scores_its_refined_crs() {
     let run = tiny_run(dir.path(), "common_edges", 3);
     let refused = dir.path().join("refused");
     let o = report_cli("eval", &run, &refused, &["--pairs", "2", "--refined"]);
-    assert_fails_with(&o, &["no CR refiner", "--patch"]);
+    assert_fails_with(&o, &["no CR refiner", "--patch 13"]);
     assert!(!refused.exists());
 
     let train = |extra: &[&str]| train_head(&run, "120", extra);

@@ -432,7 +432,8 @@ pub fn evaluate_run(run_dir: &Path, options: &EvalOptions, out: &Path) -> Result
                 EvalError::Option {
                     option: "refined",
                     why: format!(
-                        "{} has no CR refiner; train one with `commonrep descriptors --run {} --patch 9`",
+                        "{} has no CR refiner; train one with `commonrep descriptors --run {} --patch 13 \
+                         --dilations 1,2,4 --jitter 1.0` (docs/manual.md, \"CR refiner\")",
                         run_dir.display(),
                         run_dir.display()
                     ),
